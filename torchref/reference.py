@@ -1,0 +1,283 @@
+"""The flat-ground LIP reference of paper Sec. III-A, batched over environments.
+
+From an SE(2) velocity command ``[v_x, v_y, omega_z]`` (stance/body frame) and a
+:class:`~torchref.gait.GaitState`, :func:`flat_reference` produces every tracked signal at the
+current phase: desired footstep, CoM trajectory, pelvis yaw, Bezier swing foot, swing lift,
+CoM height and arm sinusoids. All outputs are in the world frame unless suffixed ``_b``
+(stance frame), differentiable with respect to the command and the gait parameters.
+
+Conventions and choices (paper text in quotes):
+
+* Heights are relative to the stance sole: on flat ground the swing target has the stance
+  foot's z ("flat reference"); the terrain-consistency module replaces that assumption.
+* Turning: each stance frame is yawed by ``omega_z T`` from the last. The CoM orbit is the
+  period-two fixed point of the LIP with that rotation applied at impact
+  (:meth:`~torchref.lip.LIP.turning_orbit`), which equals the paper's decoupled orbits when
+  ``omega_z = 0`` and keeps the CoM position and velocity continuous in the world when not.
+* CoM height ``z_d(t) = z0 + z_a |v_x| / vbar_x (sin(2 pi t / T + pi) - 1)``: the paper's
+  sinusoid with ``|v_x|`` so walking backwards also lowers (never raises) the CoM; the arm
+  sinusoids keep the signed ``v_x`` so the arm swing reverses with the gait.
+* Commands outside ``[cmd_min, cmd_max]`` are clipped (gradient zero beyond the limits).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import torch
+
+from torchref.angles import rotate_xy, wrap_to_pi
+from torchref.exceptions import ConfigError, DeviceError
+from torchref.gait import GaitState
+from torchref.lip import LIP
+from torchref.swing import cubic_blend, swing_lift
+from torchref.validation import check_finite, check_tensor
+
+Param = float | torch.Tensor
+
+
+@dataclass
+class ReferenceConfig:
+    """Gait parameters. Floats, or tensors broadcastable to (B,) (e.g. to differentiate)."""
+
+    z0: Param = 0.75
+    """Nominal CoM (pelvis) height above the stance sole in metres (LIP height)."""
+    T: float = 0.4
+    """Step period in seconds (fixed, as in the paper)."""
+    g: float = 9.81
+    """Gravity in m/s^2."""
+    step_width: Param = 0.24
+    """Nominal lateral step width w in metres (G1 feet are 0.237 m apart standing)."""
+    swing_height: Param = 0.10
+    """Swing apex zbar_sw above the line joining lift-off and touchdown, in metres."""
+    com_amplitude: Param = 0.02
+    """CoM height amplitude z_a at the maximum forward speed, in metres."""
+    arm_amplitude: Param = 0.3
+    """Shoulder-pitch amplitude theta_a at the maximum forward speed, in radians."""
+    vx_max: float = 1.0
+    """Maximum forward speed vbar_x in m/s, at which the CoM and arm amplitudes apply."""
+    arm_phase: tuple[float, float] = (0.0, math.pi)
+    """Phase offsets theta_0 (left, right) of the arm sinusoids: opposite arms swing in
+    opposite phase."""
+    cmd_min: tuple[float, float, float] = (-0.5, -0.4, -1.0)
+    """Lower command limits [v_x, v_y, omega_z] (m/s, m/s, rad/s); smaller values are clipped."""
+    cmd_max: tuple[float, float, float] = (1.0, 0.4, 1.0)
+    """Upper command limits [v_x, v_y, omega_z]; larger values are clipped."""
+
+    def __post_init__(self) -> None:
+        for name in ("z0", "step_width", "swing_height", "com_amplitude", "arm_amplitude"):
+            value = getattr(self, name)
+            ok = bool(torch.all(torch.as_tensor(value) >= 0)) and bool(
+                torch.all(torch.isfinite(torch.as_tensor(value)))
+            )
+            if not ok:
+                raise ConfigError(f"{name} must be finite and >= 0, got {value}")
+        if not bool(torch.all(torch.as_tensor(self.z0) > 0)):
+            raise ConfigError(f"z0 must be > 0, got {self.z0}")
+        if not (self.T > 0 and self.g > 0 and self.vx_max > 0):
+            raise ConfigError(f"T, g and vx_max must be > 0, got {self.T}, {self.g}, {self.vx_max}")
+        if any(lo > hi for lo, hi in zip(self.cmd_min, self.cmd_max)):
+            raise ConfigError(f"cmd_min {self.cmd_min} exceeds cmd_max {self.cmd_max}")
+
+    def command_limits(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(cmd_min, cmd_max)`` as (3,) tensors in ``like``'s dtype and device (cached, so the
+        hot path makes no host-to-device copies)."""
+        key = (like.dtype, like.device)
+        cache = self.__dict__.setdefault("_limit_cache", {})
+        if key not in cache:
+            cache[key] = tuple(
+                torch.tensor(v, dtype=like.dtype, device=like.device)
+                for v in (self.cmd_min, self.cmd_max)
+            )
+        return cache[key]
+
+    @cached_property
+    def lip(self) -> LIP:
+        """The LIP of this configuration (built and validated once)."""
+        return LIP(z0=self.z0, T=self.T, g=self.g)
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Reference of B environments at the current phase (world frame unless ``_b``)."""
+
+    com_pos_w: torch.Tensor
+    """CoM (pelvis) position; z = stance z + com_height. Shape: (B, 3)."""
+    com_vel_w: torch.Tensor
+    """CoM velocity. Shape: (B, 3)."""
+    pelvis_yaw_w: torch.Tensor
+    """Pelvis yaw psi = stance yaw + omega (t - T/2); roll and pitch are zero. Shape: (B,)."""
+    pelvis_yaw_rate: torch.Tensor
+    """Pelvis yaw rate. Shape: (B,)."""
+    swing_pos_w: torch.Tensor
+    """Swing sole position. Shape: (B, 3)."""
+    swing_vel_w: torch.Tensor
+    """Swing sole velocity. Shape: (B, 3)."""
+    swing_rpy_w: torch.Tensor
+    """Swing foot roll, pitch, yaw. Shape: (B, 3)."""
+    swing_rpy_rate: torch.Tensor
+    """Rates of swing roll, pitch, yaw. Shape: (B, 3)."""
+    step_target_pos_w: torch.Tensor
+    """Desired footstep u^d in the world (z: stance z on flat ground). Shape: (B, 3)."""
+    step_target_yaw_w: torch.Tensor
+    """Desired touchdown yaw: stance yaw + omega T. Shape: (B,)."""
+    step_target_b: torch.Tensor
+    """Desired footstep u^d = [u_x, u_y] in the stance frame. Shape: (B, 2)."""
+    stance_pos_w: torch.Tensor
+    """Stance sole position. Shape: (B, 3)."""
+    stance_yaw_w: torch.Tensor
+    """Stance foot yaw. Shape: (B,)."""
+    swing_start_pos_w: torch.Tensor
+    """Swing sole position at lift-off. Shape: (B, 3)."""
+    swing_start_yaw_w: torch.Tensor
+    """Swing yaw at lift-off. Shape: (B,)."""
+    com_height: torch.Tensor
+    """The paper's z^d(t): CoM height above the stance sole. Shape: (B,)."""
+    com_height_rate: torch.Tensor
+    """Rate of com_height. Shape: (B,)."""
+    swing_lift: torch.Tensor
+    """The paper's z_sw(t): swing lift above the lift-off/touchdown line. Shape: (B,)."""
+    swing_lift_rate: torch.Tensor
+    """Rate of swing_lift. Shape: (B,)."""
+    arm_pitch: torch.Tensor
+    """Shoulder-pitch references [left, right] in radians. Shape: (B, 2)."""
+    arm_pitch_rate: torch.Tensor
+    """Shoulder-pitch rates. Shape: (B, 2)."""
+    phase_time: torch.Tensor
+    """Time since the stance switch, in [0, T). Shape: (B,)."""
+    bezier: torch.Tensor
+    """The blend b(t). Shape: (B,)."""
+    bezier_rate: torch.Tensor
+    """b'(t). Shape: (B,)."""
+    stance_left: torch.Tensor
+    """True where the left foot is the stance foot. Shape: (B,), bool."""
+    command: torch.Tensor
+    """The command after clipping [v_x, v_y, omega_z]. Shape: (B, 3)."""
+
+
+def clip_command(cmd: torch.Tensor, cfg: ReferenceConfig) -> torch.Tensor:
+    """Clip an SE(2) command (B, 3) to ``[cfg.cmd_min, cfg.cmd_max]`` per component."""
+    lo, hi = cfg.command_limits(cmd)
+    return torch.clamp(cmd, lo, hi)
+
+
+def flat_reference(
+    cmd: torch.Tensor, gait: GaitState, cfg: ReferenceConfig, *, check: bool = False
+) -> Reference:
+    """The paper's flat-ground reference for every env at its current phase.
+
+    Args:
+        cmd: SE(2) velocity commands [v_x, v_y, omega_z] in the stance frame (m/s, rad/s);
+            clipped to the configured limits. Shape: (B, 3).
+        gait: Gait state of the same batch, device and dtype.
+        cfg: Gait parameters.
+        check: Validate shapes, devices and finiteness first (synchronises with the device;
+            leave False in a training loop once the inputs are known to be good).
+
+    Returns:
+        The :class:`Reference` at ``gait.phase_time``.
+    """
+    if check:
+        check_reference_inputs(cmd, gait)
+    cmd = clip_command(cmd, cfg)
+    T = cfg.T
+    vx, vy, wz = cmd.unbind(-1)
+    t, yaw_st = gait.phase_time, gait.stance_yaw_w
+
+    # Footsteps (paper: u_x = v_x T, u_y = v_y T +/- w) and the orbit they induce.
+    ux, uy = vx * T, vy * T
+    u1 = torch.stack([ux, uy + cfg.step_width], dim=-1)
+    u2 = torch.stack([ux, uy - cfg.step_width], dim=-1)
+    x1, x2 = cfg.lip.turning_orbit(u1, u2, wz * T)
+    first = ~gait.stance_left[:, None]  # right stance: the step u1 (left foot swings left)
+    x0 = torch.where(first, x1, x2)
+    step_b = torch.where(first, u1, u2)
+
+    p, v = cfg.lip.flow_pv(x0[:, :2], x0[:, 2:], t[:, None])
+    com_h, com_h_rate = _com_height(t, vx, cfg)
+    st_xy, st_z = gait.stance_pos_w[:, :2], gait.stance_pos_w[:, 2]
+    com_pos = torch.cat([st_xy + rotate_xy(yaw_st, p), (st_z + com_h)[:, None]], dim=-1)
+    com_vel = torch.cat([rotate_xy(yaw_st, v), com_h_rate[:, None]], dim=-1)
+
+    target_pos = torch.cat([st_xy + rotate_xy(yaw_st, step_b), st_z[:, None]], dim=-1)
+    target_yaw = yaw_st + wz * T
+    swing = _swing(gait, target_pos, wz * T, t, cfg)
+    arm, arm_rate = _arms(t, vx, cfg)
+    return Reference(
+        com_pos_w=com_pos,
+        com_vel_w=com_vel,
+        pelvis_yaw_w=yaw_st + wz * (t - 0.5 * T),
+        pelvis_yaw_rate=wz,
+        step_target_pos_w=target_pos,
+        step_target_yaw_w=target_yaw,
+        step_target_b=step_b,
+        stance_pos_w=gait.stance_pos_w,
+        stance_yaw_w=yaw_st,
+        swing_start_pos_w=gait.swing_start_pos_w,
+        swing_start_yaw_w=gait.swing_start_yaw_w,
+        com_height=com_h,
+        com_height_rate=com_h_rate,
+        arm_pitch=arm,
+        arm_pitch_rate=arm_rate,
+        phase_time=t,
+        stance_left=gait.stance_left,
+        command=cmd,
+        **swing,
+    )
+
+
+def _com_height(t: torch.Tensor, vx: torch.Tensor, cfg: ReferenceConfig):
+    w = 2.0 * math.pi / cfg.T
+    amp = cfg.com_amplitude * vx.abs() / cfg.vx_max
+    return cfg.z0 + amp * (torch.sin(w * t + math.pi) - 1.0), amp * w * torch.cos(w * t + math.pi)
+
+
+def _arms(t: torch.Tensor, vx: torch.Tensor, cfg: ReferenceConfig):
+    w = 2.0 * math.pi / cfg.T
+    amp = (cfg.arm_amplitude * vx / cfg.vx_max)[:, None]
+    arg = torch.stack([w * t + cfg.arm_phase[0], w * t + cfg.arm_phase[1]], dim=-1)
+    return amp * torch.sin(arg), amp * w * torch.cos(arg)
+
+
+def _swing(gait: GaitState, target_pos: torch.Tensor, target_yaw_rel, t, cfg) -> dict:
+    """Paper Eq. (9) for x, y (and z between lift-off and touchdown) plus the swing lift and
+    the yaw blend psi_sw = omega T b + (1 - b) psi_sw0, relative to the stance yaw."""
+    b, b_dot = cubic_blend(t, cfg.T)
+    start = gait.swing_start_pos_w
+    lift, lift_rate = swing_lift(t, cfg.T, cfg.swing_height)
+    delta = target_pos - start
+    up = torch.zeros_like(delta)
+    up[:, 2] = 1.0
+    pos = start + b[:, None] * delta + lift[:, None] * up
+    vel = b_dot[:, None] * delta + lift_rate[:, None] * up
+    yaw0 = wrap_to_pi(gait.swing_start_yaw_w - gait.stance_yaw_w)
+    yaw = gait.stance_yaw_w + yaw0 + b * (target_yaw_rel - yaw0)
+    yaw_rate = b_dot * (target_yaw_rel - yaw0)
+    zero = torch.zeros_like(yaw)
+    return {
+        "swing_pos_w": pos,
+        "swing_vel_w": vel,
+        "swing_rpy_w": torch.stack([zero, zero, yaw], dim=-1),
+        "swing_rpy_rate": torch.stack([zero, zero, yaw_rate], dim=-1),
+        "swing_lift": lift,
+        "swing_lift_rate": lift_rate,
+        "bezier": b,
+        "bezier_rate": b_dot,
+    }
+
+
+def check_reference_inputs(cmd: torch.Tensor, gait: GaitState) -> None:
+    """Validate a command and gait state for :func:`flat_reference` (synchronises)."""
+    B = gait.num_envs
+    check_tensor("cmd", cmd, (B, 3), dtype=gait.dtype)
+    if cmd.device != gait.device:
+        raise DeviceError(f"cmd is on {cmd.device} but the gait state is on {gait.device}")
+    check_tensor("gait.stance_pos_w", gait.stance_pos_w, (B, 3), dtype=gait.dtype)
+    check_tensor("gait.swing_start_pos_w", gait.swing_start_pos_w, (B, 3), dtype=gait.dtype)
+    check_tensor("gait.stance_yaw_w", gait.stance_yaw_w, (B,), dtype=gait.dtype)
+    check_finite("cmd", cmd)
+    check_finite("gait.phase_time", gait.phase_time)
+    check_finite("gait.stance_pos_w", gait.stance_pos_w)
+    check_finite("gait.swing_start_pos_w", gait.swing_start_pos_w)
