@@ -94,3 +94,7 @@ class InfeasiblePlanError(PlannerError):
 
 class CheckpointError(TorchRefError, RuntimeError):
     """A checkpoint is missing, corrupt or incompatible with the requested run."""
+
+
+class BrowserError(TorchRefError, RuntimeError):
+    """The headless browser of a dashboard check is missing, failed to start or never loaded."""
