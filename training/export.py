@@ -1,0 +1,147 @@
+"""ONNX export of the trained actors, with a JSON sidecar describing the deployment interface.
+
+The exported graph takes two inputs, ``proprio`` ``(B, n_prop)`` (the actor's 1-D observation
+groups concatenated in layout order, already noised/scaled as in training) and ``depth``
+``(B, 1, 26, 30)`` (the post-processed depth image), and returns ``actions`` ``(B, n_a)``: the
+deterministic (mean) action, i.e. joint-position offsets to scale by ``action_scale`` and add
+to ``default_joint_pos``. Observation normalisation is inside the graph.
+
+rsl-rl's own ``as_onnx`` wrappers assume a single 1-D input (MLP) or its CNN layout, so each
+actor class here provides ``forward_tensors`` and :class:`OnnxPolicy` wraps that.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from torchref.exceptions import CheckpointError, ShapeError
+
+
+class OnnxPolicy(nn.Module):
+    """Export wrapper: ``(proprio, depth) -> actions`` of a copy of the actor (CPU, eval)."""
+
+    def __init__(self, actor: nn.Module) -> None:
+        super().__init__()
+        if not hasattr(actor, "forward_tensors"):
+            raise ShapeError(f"{type(actor).__name__} has no forward_tensors(proprio, depth)")
+        self.actor = copy.deepcopy(actor).to("cpu").eval()
+        self.proprio_dim = int(actor.proprio_dim)
+        self.depth_shape = tuple(actor.image_shapes[0]) if actor.image_shapes else None
+
+    def forward(self, proprio: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+        return self.actor.forward_tensors(proprio, depth)
+
+    def dummy_inputs(self, batch: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+        """Zero inputs of the exported shapes."""
+        return torch.zeros(batch, self.proprio_dim), torch.zeros(batch, *self.depth_shape)
+
+
+@dataclass
+class PolicyInterface:
+    """What a deployment needs besides the network (written as the JSON sidecar)."""
+
+    joint_names: list[str]
+    """Actuated joints in action order."""
+    default_joint_pos: list[float]
+    """Default pose in rad; the action is an offset from it. Length: n_a."""
+    action_scale: float
+    """Joint target = default + action_scale * action."""
+    kp: list[float]
+    """PD position gains per joint (N m / rad)."""
+    kd: list[float]
+    """PD damping per joint (N m s / rad)."""
+    control_dt: float
+    """Policy period in seconds (0.02 for 50 Hz)."""
+    observation_layout: list[dict]
+    """``proprio`` terms in order: ``{"name", "size", "scale"}``."""
+    depth: dict = field(default_factory=dict)
+    """Depth input: shape, intrinsics, clipping, offset and scale of the post-processing."""
+    variant: str = ""
+    """Training variant name."""
+
+
+def export_onnx(
+    actor: nn.Module, path: str | os.PathLike, interface: PolicyInterface | None = None
+) -> Path:
+    """Export ``actor`` to ONNX at ``path`` (plus ``path`` with ``.json`` if ``interface``).
+
+    Files are written to a temporary name and renamed, so a reader never sees a partial file.
+
+    Args:
+        actor: A :class:`~training.networks.DepthMLPModel` or
+            :class:`~training.networks.CrossAttentionModel`.
+        path: Output ``.onnx`` path.
+        interface: Deployment description for the sidecar.
+
+    Returns:
+        The ONNX path.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    wrapper = OnnxPolicy(actor)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".onnx.tmp")
+    os.close(fd)
+    try:
+        torch.onnx.export(
+            wrapper,
+            wrapper.dummy_inputs(),
+            tmp,
+            input_names=["proprio", "depth"],
+            output_names=["actions"],
+            dynamic_axes={"proprio": {0: "batch"}, "depth": {0: "batch"}, "actions": {0: "batch"}},
+            opset_version=18,
+            dynamo=False,
+        )
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    if interface is not None:
+        write_json_atomic(path.with_suffix(".json"), interface.__dict__)
+    return path
+
+
+def write_json_atomic(path: Path, obj: dict) -> None:
+    """Write JSON through a temporary file and ``os.replace``."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".json.tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(obj, f, indent=2)
+    os.replace(tmp, path)
+
+
+def onnx_actions(path: str | os.PathLike, proprio: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """Run an exported policy with onnxruntime (CPU).
+
+    Args:
+        path: The ``.onnx`` file.
+        proprio: Shape: (B, n_prop), float32.
+        depth: Shape: (B, 1, H, W), float32.
+
+    Returns:
+        Actions. Shape: (B, n_a).
+    """
+    import onnxruntime as ort
+
+    if not Path(path).is_file():
+        raise CheckpointError(f"no ONNX file at {path}")
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    feeds = {"proprio": proprio.astype(np.float32), "depth": depth.astype(np.float32)}
+    return sess.run(["actions"], feeds)[0]
+
+
+def layout_entries(names: Sequence[str], sizes: Sequence[int], scales: Sequence) -> list[dict]:
+    """``observation_layout`` entries from parallel name/size/scale lists."""
+    return [
+        {"name": n, "size": int(s), "scale": sc if isinstance(sc, float) else list(sc)}
+        for n, s, sc in zip(names, sizes, scales)
+    ]
