@@ -1,0 +1,105 @@
+"""The default long navigation course (>= 70 m) of ellipses and half-planes.
+
+Shared by the closed-loop demo, the benchmark and later the dashboard and notebooks, so all
+of them drive the same map. Obstacles are given raw (the physical shapes) and inflated by the
+robot radius for the planner.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .obstacles import Ellipse, HalfPlane, Obstacle
+
+__all__ = ["Course", "default_course", "random_scene"]
+
+
+@dataclass(frozen=True)
+class Course:
+    """A navigation task.
+
+    Attributes:
+        raw_obstacles: Physical obstacles (not inflated).
+        obstacles: Obstacles inflated by ``robot_radius`` (what the planner gets).
+        start: Start pose ``[x, y, theta]``. Shape: ``(3,)``.
+        waypoints: Goal poses visited in order; the last one is the goal. Shape: ``(W, 3)``.
+        robot_radius: Inflation radius [m].
+    """
+
+    raw_obstacles: tuple[Obstacle, ...]
+    obstacles: tuple[Obstacle, ...]
+    start: np.ndarray
+    waypoints: np.ndarray
+    robot_radius: float
+
+    @property
+    def route_length_m(self) -> float:
+        """Length of the polyline start -> waypoints [m]."""
+        pts = np.vstack([self.start[None, :2], self.waypoints[:, :2]])
+        return float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+
+
+def default_course(robot_radius: float = 0.35) -> Course:
+    """A ~80 m route: east through a boulder field, north-east between trees, east along the
+    northern fence and south-east to the goal; fences and the map border are half-planes.
+    """
+    ellipses = [
+        Ellipse((6.0, 0.6), (1.0, 0.6), 0.4),
+        Ellipse((11.0, -1.3), (0.8, 0.8)),
+        Ellipse((15.5, 0.9), (1.2, 0.5), -0.3),
+        Ellipse((20.5, -0.8), (0.7, 1.1), 0.2),
+        Ellipse((25.5, 3.0), (0.9, 0.6), 0.8),
+        Ellipse((29.0, 8.5), (1.0, 0.7), -0.5),
+        Ellipse((31.5, 5.0), (0.6, 0.6)),
+        Ellipse((39.0, 10.8), (1.1, 0.6), 0.1),
+        Ellipse((44.5, 8.6), (0.8, 0.5), -0.6),
+        Ellipse((49.5, 11.2), (0.9, 0.9)),
+        Ellipse((54.5, 9.0), (1.3, 0.5), 0.3),
+        Ellipse((60.5, 7.6), (0.8, 0.6), 1.0),
+        Ellipse((65.0, 3.0), (0.7, 1.0), -0.2),
+        Ellipse((69.0, 2.2), (0.6, 0.6)),
+    ]
+    walls = [
+        HalfPlane((0.0, 1.0), -4.0),  # y >= -4: southern fence
+        HalfPlane((0.0, -1.0), -14.5),  # y <= 14.5: northern fence
+        HalfPlane((-1.0, 0.0), -78.0),  # x <= 78: eastern border
+        HalfPlane((1.0, 0.0), -3.0),  # x >= -3: western border
+    ]
+    raw = tuple(ellipses + walls)
+    inflated = tuple(ob.inflate(robot_radius) for ob in raw)
+    waypoints = np.array([[22.0, 1.5, 0.0], [34.0, 9.5, 0.6], [57.0, 11.5, 0.0], [74.0, 1.0, -0.5]])
+    return Course(raw, inflated, np.array([0.0, 0.0, 0.0]), waypoints, robot_radius)
+
+
+def random_scene(
+    rng: np.random.Generator, num_ellipses: int = 8, robot_radius: float = 0.3
+) -> Course:
+    """A random scene: ellipses between start and goal plus one wall, start/goal outside all.
+
+    Args:
+        rng: Random generator (deterministic under its seed).
+        num_ellipses: Number of ellipses.
+        robot_radius: Inflation radius [m].
+
+    Returns:
+        A course with a single waypoint (the goal), 6-9 m from the start.
+    """
+    start = np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)])
+    dist = rng.uniform(6.0, 9.0)
+    bearing = rng.uniform(-0.4, 0.4)
+    goal = np.array([dist * np.cos(bearing), dist * np.sin(bearing), rng.uniform(-np.pi, np.pi)])
+    side = rng.choice([-1.0, 1.0])
+    wall = HalfPlane((0.0, -side), -rng.uniform(3.0, 4.0))  # a fence on one side
+    raw: list[Obstacle] = [wall]
+    tries = 0
+    while len(raw) < num_ellipses + 1 and tries < 500:
+        tries += 1
+        c = np.array([rng.uniform(1.5, dist - 1.0), rng.uniform(-2.5, 2.5)])
+        ell = Ellipse(tuple(c), tuple(rng.uniform(0.25, 0.7, 2)), rng.uniform(0, np.pi))
+        inf = ell.inflate(robot_radius + 0.3)
+        if inf.h(start[:2]) > 0.5 and inf.h(goal[:2]) > 0.5 and wall.h(c) > 1.0:
+            raw.append(ell)
+    inflated = tuple(ob.inflate(robot_radius) for ob in raw)
+    return Course(tuple(raw), inflated, start, goal[None], robot_radius)

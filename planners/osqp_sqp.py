@@ -1,0 +1,265 @@
+"""SQP for the navigation OCP on OSQP: one sparse QP per iteration, values updated in place.
+
+Each iteration linearises the dynamics and DCBFs around the current iterate
+(:meth:`NavProblem.linearise`), writes the new values into the QP OSQP already factorised the
+pattern of (``P`` never changes thanks to the Gauss-Newton heading Hessian), warm starts OSQP
+with the previous primal and dual values and takes the full step. It stops when the step is
+below ``step_tol``, after ``max_iter`` iterations, or at an optional deadline.
+
+Why our own SQP and not a general NLP solver: the problem has one fixed structure, so a QP
+factorisation plus a few value updates is far cheaper than IPOPT's barrier iterations with
+CasADi's per-call overhead (see ``benchmarks/bench_mpc.py``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from torchref.exceptions import ConfigError
+
+from .problem import NavProblem, rollout
+
+__all__ = ["OsqpSqpSettings", "OsqpSqpSolver", "SolveResult"]
+
+
+@dataclass(frozen=True)
+class OsqpSqpSettings:
+    """Settings of the OSQP-based SQP."""
+
+    max_iter: int = 4
+    """SQP iteration cap for a warm-started solve (>= 1)."""
+    max_iter_cold: int = 15
+    """SQP iteration cap when there is no previous plan to start from (>= 1)."""
+    step_tol: float = 1e-3
+    """Stop when the largest accepted input change is below this."""
+    merit_rtol: float = 1e-4
+    """Stop when the merit decreases by less than this (relative)."""
+    line_search_steps: int = 4
+    """Backtracking halvings tried on the merit (step 1, 1/2, 1/4, ...)."""
+    prox_theta: float = 0.1
+    """Proximal weight on heading changes per SQP iteration (>= 0)."""
+    prox_v: float = 0.1
+    """Proximal weight on input changes per SQP iteration (>= 0)."""
+    deadline_s: float | None = None
+    """Optional wall-clock budget per solve [s]; at least one iteration always runs."""
+    eps_abs: float = 1e-4
+    """OSQP absolute tolerance."""
+    eps_rel: float = 1e-4
+    """OSQP relative tolerance."""
+    osqp_max_iter: int = 4000
+    """OSQP ADMM iteration cap per QP."""
+
+    def __post_init__(self) -> None:
+        if self.max_iter < 1 or self.max_iter_cold < 1:
+            raise ConfigError("max_iter and max_iter_cold must be >= 1")
+        if self.prox_theta < 0.0 or self.prox_v < 0.0 or self.line_search_steps < 1:
+            raise ConfigError("prox_theta, prox_v must be >= 0 and line_search_steps >= 1")
+        if self.step_tol <= 0.0:
+            raise ConfigError(f"step_tol must be > 0, got {self.step_tol}")
+        if self.deadline_s is not None and self.deadline_s <= 0.0:
+            raise ConfigError(f"deadline_s must be > 0 or None, got {self.deadline_s}")
+
+
+@dataclass
+class SolveResult:
+    """Raw result of one solve, before :class:`planners.mpc.Plan` is made from it."""
+
+    z: np.ndarray
+    """States re-rolled from ``v`` through the nonlinear dynamics. Shape: ``(N + 1, 3)``."""
+    v: np.ndarray
+    """Inputs. Shape: ``(N, 3)``."""
+    s: np.ndarray
+    """DCBF slacks per step. Shape: ``(N,)``."""
+    y: np.ndarray | None
+    """Constraint duals in the solver's own layout (for warm starts)."""
+    x_dual: np.ndarray | None
+    """Bound duals (IPOPT only)."""
+    converged: bool
+    """The solver's own convergence test passed."""
+    inaccurate: bool
+    """The solver stopped at reduced accuracy."""
+    failed: bool
+    """No usable solution came back (the plan is the fallback)."""
+    iterations: int
+    """SQP iterations (OSQP) or IPOPT iterations."""
+
+
+class OsqpSqpSolver:
+    """SQP solver for one :class:`NavProblem` (one fixed sparsity pattern)."""
+
+    def __init__(self, problem: NavProblem, settings: OsqpSqpSettings | None = None) -> None:
+        self.problem = problem
+        self.settings = settings or OsqpSqpSettings()
+        self._solver: osqp.OSQP | None = None
+        st = self.settings
+        # Proximal term 1/2 mu |x - x_bar|^2 on headings and inputs: a constant addition to P
+        # (so the pattern and values of P never change) that damps the SQP's heading steps.
+        prox = np.zeros(problem.n)
+        prox[2 : problem.n_z : 3] = st.prox_theta
+        prox[problem.n_z : problem.n_z + problem.n_v] = st.prox_v
+        self._prox = prox
+        self._P = (problem.P + sp.diags(prox, format="csc")).tocsc()
+        self._P.sort_indices()
+
+    def _setup(self, data, q) -> None:
+        pb, st = self.problem, self.settings
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            self._P,
+            q,
+            pb.A_matrix(data),
+            data.l,
+            data.u,
+            verbose=False,
+            eps_abs=st.eps_abs,
+            eps_rel=st.eps_rel,
+            max_iter=st.osqp_max_iter,
+            polish=False,
+            warm_starting=True,
+            check_dualgap=False,  # measured: doubles the p95 here and adds nothing for SQP
+        )
+
+    def solve(
+        self,
+        z0: np.ndarray,
+        goal: np.ndarray,
+        quad: tuple[np.ndarray, np.ndarray, np.ndarray],
+        z_guess: np.ndarray,
+        v_guess: np.ndarray,
+        y_guess: np.ndarray | None,
+        warm: bool,
+        x_dual_guess: np.ndarray | None = None,
+    ) -> SolveResult:
+        """Run the SQP from the guess.
+
+        Args:
+            z0: Initial state. Shape: ``(3,)``.
+            goal: Goal pose. Shape: ``(3,)``.
+            quad: Slot quadratic forms ``(M, w, c0)``.
+            z_guess: Initial states. Shape: ``(N + 1, 3)``.
+            v_guess: Initial inputs. Shape: ``(N, 3)``.
+            y_guess: Initial constraint duals (``(m,)``) or None.
+            warm: Whether the guess is a shifted previous plan for the same goal (selects the
+                iteration cap).
+            x_dual_guess: Unused (OSQP has no separate bound duals); kept for one interface.
+
+        Returns:
+            The result; ``z`` is re-rolled through the nonlinear dynamics.
+        """
+        pb, st = self.problem, self.settings
+        cfg = pb.config
+        t0 = time.perf_counter()
+        cap = st.max_iter if warm else st.max_iter_cold
+        v_bar = np.clip(v_guess, cfg.v_min, cfg.v_max)
+        z_bar = rollout(z0, v_bar, cfg.dt)
+        phi = self.merit(z_bar, v_bar, goal, quad)
+        s_bar = np.zeros(cfg.horizon)
+        y = y_guess
+        self.admm_iterations: list[int] = []  # per QP of the last solve (diagnostics)
+        converged = inaccurate = failed = False
+        it = 0
+        for it in range(1, cap + 1):  # noqa: B007 (it is reported)
+            data = pb.linearise(z_bar, v_bar, z0, goal, *quad)
+            x_bar = pb.join(z_bar, v_bar, s_bar)
+            q = data.q - self._prox * x_bar
+            if self._solver is None:
+                self._setup(data, q)
+            else:
+                self._solver.update(q=q, l=data.l, u=data.u, Ax=data.A_data)
+            if y is not None and y.shape == (pb.m,):
+                self._solver.warm_start(x=x_bar, y=y)
+            else:
+                self._solver.warm_start(x=x_bar)
+            res = self._solver.solve(raise_error=False)
+            self.admm_iterations.append(int(res.info.iter))
+            status = res.info.status
+            # An ADMM iterate stopped at its cap is still a usable direction: the merit line
+            # search below rejects it if it does not descend.
+            usable = status in ("solved", "solved inaccurate", "maximum iterations reached")
+            if not usable or not np.all(np.isfinite(res.x)):
+                failed = it == 1
+                break
+            inaccurate = status != "solved"
+            _, v_qp, s_qp = pb.split(res.x)
+            y = res.y.copy()
+            dv = np.clip(v_qp, cfg.v_min, cfg.v_max) - v_bar
+            if float(np.max(np.abs(dv))) < st.step_tol:
+                converged = True  # the QP confirms the iterate: no line search needed
+                s_bar = s_qp.copy()
+                break
+            # Backtracking on the exact-penalty merit of the re-rolled trajectory: full SQP
+            # steps oscillate (the linearised heading coupling is poor for large turns).
+            tau, accepted = 1.0, False
+            for _ in range(st.line_search_steps):
+                v_try = v_bar + tau * dv
+                z_try = rollout(z0, v_try, cfg.dt)
+                phi_try = self.merit(z_try, v_try, goal, quad)
+                if phi_try < phi:
+                    accepted = True
+                    break
+                tau *= 0.5
+            step = tau * float(np.max(np.abs(dv)))
+            if not accepted:
+                converged = True  # no descent along the QP direction: a stationary point
+                break
+            decrease = phi - phi_try
+            z_bar, v_bar, s_bar, phi = z_try, v_try, s_qp.copy(), phi_try
+            if step < st.step_tol or decrease < st.merit_rtol * max(1.0, abs(phi)):
+                converged = True
+                break
+            if st.deadline_s is not None and time.perf_counter() - t0 > st.deadline_s:
+                break
+        return SolveResult(
+            z=z_bar,
+            v=v_bar,
+            s=np.maximum(s_bar, 0.0),
+            y=y,
+            x_dual=None,
+            converged=converged,
+            inaccurate=inaccurate,
+            failed=failed,
+            iterations=it,
+        )
+
+    def merit(self, z, v, goal, quad) -> float:
+        """Exact L1 merit: cost plus ``rho`` (or 1e3 for hard DCBFs) times per-step violation."""
+        pb = self.problem
+        rho = pb.config.slack_weight if pb.config.slack_weight is not None else 1e3
+        viol = np.maximum(-np.min(pb.dcbf(z, *quad), axis=1, initial=0.0), 0.0)
+        return pb.cost(z, v, goal) + rho * float(np.sum(viol))
+
+    def shift_duals(self, y: np.ndarray, shift: int, slot_map: np.ndarray) -> np.ndarray:
+        """Shift constraint duals by ``shift`` steps and re-slot the DCBF duals.
+
+        Args:
+            y: Duals of the previous solve. Shape: ``(m,)``.
+            shift: Steps the plan moved forward.
+            slot_map: For each new slot, the old slot holding the same obstacle, or -1.
+
+        Returns:
+            Duals for the shifted problem (the tail repeats the last step's). Shape: ``(m,)``.
+        """
+        pb = self.problem
+        N, K = pb.config.horizon, pb.num_slots
+        rb = pb.rows
+        out = np.zeros_like(y)
+        idx = np.minimum(np.arange(N) + shift, N - 1)
+
+        def blk(name, width):
+            return y[rb[name]].reshape(N, width)[idx]
+
+        out[rb["dynamics"]] = blk("dynamics", 3).ravel()
+        # init duals equal the first dynamics row's multipliers after a shift; reuse them
+        out[rb["init"]] = y[rb["init"]] if shift == 0 else y[rb["dynamics"]][3 * (shift - 1) :][:3]
+        out[rb["input"]] = blk("input", 3).ravel()
+        out[rb["slack"]] = blk("slack", 1).ravel()
+        if K:
+            old = blk("dcbf", K)
+            new = np.where(slot_map[None, :] >= 0, old[:, np.maximum(slot_map, 0)], 0.0)
+            out[rb["dcbf"]] = new.ravel()
+        return out

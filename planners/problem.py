@@ -1,0 +1,486 @@
+"""The navigation optimal control problem (paper Sec. IV-D), built separately from its solvers.
+
+State ``z = [x, y, theta]`` (world frame), input ``v = [v_par, v_perp, omega]`` (body frame),
+explicit Euler at ``dt``::
+
+    z_{k+1} = z_k + dt * [R(theta_k) [v_par, v_perp]; omega]
+
+Cost (every stage and the terminal state)::
+
+    c(z) = q_xy |p - p_g|^2 + q_theta (sin^2 e + (1 - cos e)^2),   e = theta - theta_g
+    J = c(z_N) + sum_k c(z_k) + v_k^T R v_k
+
+Discrete-time CBFs for every obstacle slot ``i`` and step ``k = 0..N-1``, each step with one
+non-negative slack ``s_k`` shared by its obstacles (an exact L1 penalty ``rho * s_k``; with
+``slack_weight=None`` the slacks are fixed to 0 and the constraints are hard)::
+
+    g_ik = h_i(p_{k+1}) - (1 - alpha) h_i(p_k) + s_k >= delta
+
+Every obstacle is stored as a quadratic form ``h(p) = p^T M p + w^T p + c0`` (ellipses have
+``M != 0``, half-planes ``M = 0``, an unused slot ``M = 0, w = 0, c0 = 1e3`` which is always
+satisfied), so one sparsity pattern serves any mix of obstacles.
+
+The SQP's quadratic program over ``x = [z_0..z_N, v_0..v_{N-1}, s_0..s_{N-1}]`` is
+``min 1/2 x^T P x + q^T x  s.t.  l <= A x <= u`` with
+
+* ``P`` constant: the position cost is quadratic and the heading cost uses the Gauss-Newton
+  Hessian of the residuals ``(sin e, 1 - cos e)``, which is ``2 q_theta`` for every ``e``
+  (the exact Hessian ``2 q_theta cos e`` is indefinite past 90 degrees);
+* ``A`` with a fixed sparsity pattern, built explicitly (values can be exactly zero, e.g. the
+  heading coupling at zero speed, and scipy would drop them), so OSQP can update its values.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from torchref.exceptions import ConfigError, NonFiniteError, ShapeError
+
+from .obstacles import Ellipse, HalfPlane, Obstacle
+
+__all__ = [
+    "UNUSED_SLOT_C0",
+    "NavConfig",
+    "NavProblem",
+    "QPData",
+    "dynamics",
+    "obstacle_quadratic",
+    "rollout",
+    "wrap_angle",
+]
+
+UNUSED_SLOT_C0 = 1e3
+"""Constant barrier value of an unused obstacle slot (its DCBF is always satisfied)."""
+
+
+def wrap_angle(a):
+    """Wrap angles to ``[-pi, pi)``. Shape: any."""
+    return (np.asarray(a, dtype=float) + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass(frozen=True)
+class NavConfig:
+    """Parameters of the navigation OCP (defaults: the paper's, Sec. IV-D and V-B)."""
+
+    horizon: int = 25
+    """Number of steps N (>= 1)."""
+    dt: float = 0.4
+    """Discretisation step [s] (> 0)."""
+    q_xy: float = 1.0
+    """Weight of the squared position error [1/m^2] (>= 0)."""
+    q_theta: float = 0.5
+    """Weight of the heading term sin^2 e + (1 - cos e)^2 (>= 0)."""
+    r: tuple[float, float, float] = (0.1, 0.1, 0.05)
+    """Diagonal of the input weight R for (v_par, v_perp, omega) (each > 0)."""
+    alpha: float = 0.2
+    """DCBF decay rate in (0, 1]."""
+    delta: float = 0.05
+    """DCBF margin (>= 0)."""
+    v_min: tuple[float, float, float] = (-0.3, -0.2, -0.8)
+    """Lower input bounds [m/s, m/s, rad/s]."""
+    v_max: tuple[float, float, float] = (0.8, 0.2, 0.8)
+    """Upper input bounds [m/s, m/s, rad/s]; each > the matching v_min."""
+    slack_weight: float | None = 1e3
+    """L1 penalty rho on the per-step DCBF slack; None makes the DCBFs hard (paper's form)."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.horizon, bool) or int(self.horizon) != self.horizon:
+            raise ConfigError(f"horizon must be an integer >= 1, got {self.horizon!r}")
+        if self.horizon < 1:
+            raise ConfigError(f"horizon must be >= 1, got {self.horizon}")
+        object.__setattr__(self, "horizon", int(self.horizon))
+        for name in ("dt", "q_xy", "q_theta", "alpha", "delta"):
+            val = float(getattr(self, name))
+            if not math.isfinite(val):
+                raise ConfigError(f"{name} must be finite, got {val}")
+            object.__setattr__(self, name, val)
+        if self.dt <= 0.0:
+            raise ConfigError(f"dt must be > 0, got {self.dt}")
+        if self.q_xy < 0.0 or self.q_theta < 0.0:
+            raise ConfigError(f"q_xy and q_theta must be >= 0, got {self.q_xy}, {self.q_theta}")
+        if not 0.0 < self.alpha <= 1.0:
+            raise ConfigError(f"alpha must be in (0, 1], got {self.alpha}")
+        if self.delta < 0.0:
+            raise ConfigError(f"delta must be >= 0, got {self.delta}")
+        for name in ("r", "v_min", "v_max"):
+            arr = np.asarray(getattr(self, name), dtype=float)
+            if arr.shape != (3,):
+                raise ConfigError(f"{name} must have 3 entries, got shape {arr.shape}")
+            if not np.all(np.isfinite(arr)):
+                raise ConfigError(f"{name} must be finite, got {arr.tolist()}")
+            object.__setattr__(self, name, tuple(float(x) for x in arr))
+        if min(self.r) <= 0.0:
+            raise ConfigError(f"r must be > 0, got {self.r}")
+        if np.any(np.asarray(self.v_max) <= np.asarray(self.v_min)):
+            raise ConfigError(f"v_max must exceed v_min, got {self.v_min} and {self.v_max}")
+        if self.slack_weight is not None:
+            w = float(self.slack_weight)
+            if not math.isfinite(w) or w <= 0.0:
+                raise ConfigError(f"slack_weight must be > 0 or None, got {self.slack_weight}")
+            object.__setattr__(self, "slack_weight", w)
+
+
+def dynamics(z: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
+    """One Euler step of the single integrator with heading.
+
+    Args:
+        z: States. Shape: ``(..., 3)``.
+        v: Body-frame inputs. Shape: ``(..., 3)``.
+        dt: Step [s].
+
+    Returns:
+        Next states. Shape: ``(..., 3)``.
+    """
+    c, s = np.cos(z[..., 2]), np.sin(z[..., 2])
+    dx = c * v[..., 0] - s * v[..., 1]
+    dy = s * v[..., 0] + c * v[..., 1]
+    return z + dt * np.stack([dx, dy, v[..., 2]], axis=-1)
+
+
+def rollout(z0: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
+    """States from ``z0`` under inputs ``v``. Shape: ``(3,), (N, 3) -> (N + 1, 3)``."""
+    # The heading does not depend on the position, so Euler integration is two cumsums.
+    z = np.empty((v.shape[0] + 1, 3))
+    z[0] = z0
+    z[1:, 2] = z0[2] + dt * np.cumsum(v[:, 2])
+    th = z[:-1, 2]
+    c, s = np.cos(th), np.sin(th)
+    z[1:, 0] = z0[0] + dt * np.cumsum(c * v[:, 0] - s * v[:, 1])
+    z[1:, 1] = z0[1] + dt * np.cumsum(s * v[:, 0] + c * v[:, 1])
+    return z
+
+
+def obstacle_quadratic(obstacles: list[Obstacle | None]) -> tuple[np.ndarray, ...]:
+    """Stack obstacles as quadratic forms ``h(p) = p^T M p + w^T p + c0``.
+
+    ``None`` marks an unused slot (``h = UNUSED_SLOT_C0`` everywhere).
+
+    Returns:
+        ``(M, w, c0)`` with shapes ``(K, 2, 2), (K, 2), (K,)``.
+    """
+    k = len(obstacles)
+    M = np.zeros((k, 2, 2))
+    w = np.zeros((k, 2))
+    c0 = np.full(k, UNUSED_SLOT_C0)
+    for i, ob in enumerate(obstacles):
+        if isinstance(ob, Ellipse):
+            m = ob.shape_matrix
+            c = np.asarray(ob.center)
+            M[i] = m
+            w[i] = -2.0 * m @ c
+            c0[i] = c @ m @ c - 1.0
+        elif isinstance(ob, HalfPlane):
+            w[i] = ob.normal
+            c0[i] = -ob.offset
+        elif ob is not None:
+            raise ShapeError(f"obstacles[{i}] must be Ellipse, HalfPlane or None, got {ob!r}")
+    return M, w, c0
+
+
+@dataclass
+class QPData:
+    """Values of one SQP subproblem (the pattern lives in :class:`NavProblem`)."""
+
+    q: np.ndarray
+    """Linear cost. Shape: ``(n,)``."""
+    A_data: np.ndarray
+    """Constraint matrix values in the fixed CSC order of ``NavProblem.A_pattern``."""
+    l: np.ndarray
+    """Lower bounds. Shape: ``(m,)``."""
+    u: np.ndarray
+    """Upper bounds. Shape: ``(m,)``."""
+
+
+@dataclass
+class NavProblem:
+    """The OCP for ``num_slots`` obstacle slots: nonlinear functions and the QP structure.
+
+    Attributes:
+        config: The OCP parameters.
+        num_slots: Number of obstacle slots K (DCBF rows per step).
+    """
+
+    config: NavConfig
+    num_slots: int
+    P: sp.csc_matrix = field(init=False, repr=False)
+    A_pattern: sp.csc_matrix = field(init=False, repr=False)
+    _perm: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.num_slots < 0:
+            raise ConfigError(f"num_slots must be >= 0, got {self.num_slots}")
+        self._build_structure()
+
+    # --- layout ---------------------------------------------------------------------------
+
+    @property
+    def n_z(self) -> int:
+        return 3 * (self.config.horizon + 1)
+
+    @property
+    def n_v(self) -> int:
+        return 3 * self.config.horizon
+
+    @property
+    def n(self) -> int:
+        """Number of QP variables."""
+        return self.n_z + self.n_v + self.config.horizon
+
+    @property
+    def m(self) -> int:
+        """Number of QP constraint rows."""
+        N, K = self.config.horizon, self.num_slots
+        return 3 + 3 * N + N * K + 3 * N + N
+
+    @property
+    def rows(self) -> dict[str, slice]:
+        """Row blocks: init, dynamics, dcbf, input, slack."""
+        N, K = self.config.horizon, self.num_slots
+        r0 = 3
+        r1 = r0 + 3 * N
+        r2 = r1 + N * K
+        r3 = r2 + 3 * N
+        return {
+            "init": slice(0, r0),
+            "dynamics": slice(r0, r1),
+            "dcbf": slice(r1, r2),
+            "input": slice(r2, r3),
+            "slack": slice(r3, r3 + N),
+        }
+
+    def split(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``x -> (z (N+1, 3), v (N, 3), s (N,))``."""
+        N = self.config.horizon
+        z = x[: self.n_z].reshape(N + 1, 3)
+        v = x[self.n_z : self.n_z + self.n_v].reshape(N, 3)
+        s = x[self.n_z + self.n_v :]
+        return z, v, s
+
+    def join(self, z: np.ndarray, v: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`split`."""
+        return np.concatenate([z.ravel(), v.ravel(), s.ravel()])
+
+    # --- structure ------------------------------------------------------------------------
+
+    def _build_structure(self) -> None:
+        cfg = self.config
+        N, K = cfg.horizon, self.num_slots
+        zi = lambda k, j: 3 * k + j  # noqa: E731
+        vi = lambda k, j: self.n_z + 3 * k + j  # noqa: E731
+        si = lambda k: self.n_z + self.n_v + k  # noqa: E731
+        rows, cols = [], []
+
+        def add(r, c):
+            rows.append(r)
+            cols.append(c)
+
+        rb = self.rows
+        for j in range(3):
+            add(j, zi(0, j))
+        for k in range(N):  # per step: +z_{k+1}, -A_k z_k (diag + heading column), -B_k v_k
+            r = rb["dynamics"].start + 3 * k
+            for j in range(3):
+                add(r + j, zi(k + 1, j))
+            for j in range(3):
+                add(r + j, zi(k, j))
+            add(r + 0, zi(k, 2))
+            add(r + 1, zi(k, 2))
+            add(r + 0, vi(k, 0))
+            add(r + 0, vi(k, 1))
+            add(r + 1, vi(k, 0))
+            add(r + 1, vi(k, 1))
+            add(r + 2, vi(k, 2))
+        for k in range(N):  # per (step, slot): grad h at p_{k+1}, -(1-alpha) grad h at p_k, s_k
+            for i in range(K):
+                r = rb["dcbf"].start + k * K + i
+                add(r, zi(k + 1, 0))
+                add(r, zi(k + 1, 1))
+                add(r, zi(k, 0))
+                add(r, zi(k, 1))
+                add(r, si(k))
+        for k in range(N):
+            for j in range(3):
+                add(rb["input"].start + 3 * k + j, vi(k, j))
+        for k in range(N):
+            add(rb["slack"].start + k, si(k))
+        rows_a, cols_a = np.asarray(rows), np.asarray(cols)
+        nnz = rows_a.size
+        tag = sp.coo_matrix(
+            (np.arange(1, nnz + 1, dtype=float), (rows_a, cols_a)), shape=(self.m, self.n)
+        ).tocsc()
+        if tag.nnz != nnz:
+            raise ConfigError("internal: duplicate entries in the QP pattern")
+        self._perm = tag.data.astype(np.int64) - 1  # CSC slot -> COO entry
+        self.A_pattern = sp.csc_matrix(
+            (np.ones(nnz), tag.indices.copy(), tag.indptr.copy()), shape=(self.m, self.n)
+        )
+        self._coo_rows, self._coo_cols = rows_a, cols_a
+        p = np.concatenate(
+            [
+                np.tile([2 * cfg.q_xy, 2 * cfg.q_xy, 2 * cfg.q_theta], N + 1),
+                np.tile(2.0 * np.asarray(cfg.r), N),
+                np.zeros(N),
+            ]
+        )
+        # Zero diagonal entries are kept explicitly so OSQP's P pattern never changes.
+        idx = np.arange(self.n)
+        self.P = sp.csc_matrix((p, idx, np.arange(self.n + 1)), shape=(self.n, self.n))
+
+    # --- nonlinear functions ----------------------------------------------------------------
+
+    def stage_cost(self, z: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """``c(z)`` per state. Shape: ``(..., 3), (3,) -> (...)``."""
+        cfg = self.config
+        e = z[..., 2] - goal[2]
+        dp = z[..., :2] - goal[:2]
+        return cfg.q_xy * np.sum(dp**2, axis=-1) + cfg.q_theta * (
+            np.sin(e) ** 2 + (1.0 - np.cos(e)) ** 2
+        )
+
+    def cost(self, z: np.ndarray, v: np.ndarray, goal: np.ndarray, s=None) -> float:
+        """Objective ``J`` (plus the slack penalty when ``s`` is given)."""
+        J = float(np.sum(self.stage_cost(z, goal)) + np.sum(v**2 * np.asarray(self.config.r)))
+        if s is not None and self.config.slack_weight is not None:
+            J += self.config.slack_weight * float(np.sum(s))
+        return J
+
+    @staticmethod
+    def barrier(p: np.ndarray, M, w, c0) -> tuple[np.ndarray, np.ndarray]:
+        """``h`` and ``dh/dp`` for every slot at every point.
+
+        Args:
+            p: Points. Shape: ``(T, 2)``.
+            M, w, c0: Quadratic forms from :func:`obstacle_quadratic`.
+
+        Returns:
+            ``h`` of shape ``(T, K)`` and its gradient of shape ``(T, K, 2)``.
+        """
+        Mp = np.einsum("kij,tj->tki", M, p)
+        h = np.einsum("ti,tki->tk", p, Mp) + p @ w.T + c0
+        grad = 2.0 * Mp + w[None]
+        return h, grad
+
+    def dcbf(self, z: np.ndarray, M, w, c0) -> np.ndarray:
+        """``g_ik - delta = h(p_{k+1}) - (1 - alpha) h(p_k) - delta``. Shape: ``(N, K)``."""
+        h, _ = self.barrier(z[:, :2], M, w, c0)
+        return h[1:] - (1.0 - self.config.alpha) * h[:-1] - self.config.delta
+
+    # --- linearisation ----------------------------------------------------------------------
+
+    def linearise(
+        self,
+        z_bar: np.ndarray,
+        v_bar: np.ndarray,
+        z0: np.ndarray,
+        goal: np.ndarray,
+        M: np.ndarray,
+        w: np.ndarray,
+        c0: np.ndarray,
+    ) -> QPData:
+        """The SQP subproblem around ``(z_bar, v_bar)``, in absolute variables.
+
+        Args:
+            z_bar: Linearisation states. Shape: ``(N + 1, 3)``.
+            v_bar: Linearisation inputs. Shape: ``(N, 3)``.
+            z0: Initial state. Shape: ``(3,)``.
+            goal: Goal pose. Shape: ``(3,)``.
+            M, w, c0: Slot quadratic forms, ``(K, 2, 2), (K, 2), (K,)``.
+
+        Returns:
+            ``q``, ``A`` values (CSC order of :attr:`A_pattern`), ``l``, ``u``.
+        """
+        cfg = self.config
+        N, K, dt = cfg.horizon, self.num_slots, cfg.dt
+        if z_bar.shape != (N + 1, 3) or v_bar.shape != (N, 3):
+            raise ShapeError(f"z_bar/v_bar must be ({N + 1}, 3)/({N}, 3)")
+        th = z_bar[:-1, 2]
+        c, s = np.cos(th), np.sin(th)
+        vp, vq = v_bar[:, 0], v_bar[:, 1]
+        d02 = dt * (-s * vp - c * vq)  # d(x_{k+1})/d(theta_k) - 0
+        d12 = dt * (c * vp - s * vq)
+        ones = np.ones(N)
+        dyn_vals = np.stack(
+            [
+                ones,
+                ones,
+                ones,
+                -ones,
+                -ones,
+                -ones,
+                -d02,
+                -d12,
+                -dt * c,
+                dt * s,
+                -dt * s,
+                -dt * c,
+                -dt * ones,
+            ],
+            axis=1,
+        )  # order matches _build_structure
+        f_bar = dynamics(z_bar[:-1], v_bar, dt)
+        Az = z_bar[:-1].copy()
+        Az[:, 0] += d02 * th
+        Az[:, 1] += d12 * th
+        Bv = np.stack([dt * (c * vp - s * vq), dt * (s * vp + c * vq), dt * v_bar[:, 2]], axis=1)
+        c_dyn = f_bar - Az - Bv  # z_{k+1} - A z_k - B v_k = c_k
+
+        p = z_bar[:, :2]
+        h, gh = self.barrier(p, M, w, c0)  # (N+1, K), (N+1, K, 2)
+        a1 = 1.0 - cfg.alpha
+        g_next = gh[1:]  # (N, K, 2)
+        g_prev = -a1 * gh[:-1]
+        lin_next = h[1:] - np.einsum("tki,ti->tk", gh[1:], p[1:])
+        lin_prev = h[:-1] - np.einsum("tki,ti->tk", gh[:-1], p[:-1])
+        dcbf_lb = cfg.delta - lin_next + a1 * lin_prev
+        # Each row (slack coefficient included) is divided by its gradient norm: the same
+        # constraint, but ellipse barriers grow quadratically and far rows would otherwise
+        # dominate OSQP's conditioning (measured: ADMM stalls at 4000 iterations without it).
+        scale = 1.0 / np.maximum(1.0, np.linalg.norm(g_next, axis=2))  # (N, K)
+        dcbf_vals = np.concatenate([g_next, g_prev, np.ones((N, K, 1))], axis=2) * scale[..., None]
+        dcbf_lb = dcbf_lb * scale
+
+        coo = np.concatenate(
+            [np.ones(3), dyn_vals.ravel(), dcbf_vals.ravel(), np.ones(3 * N), np.ones(N)]
+        )
+        A_data = coo[self._perm]
+
+        l = np.empty(self.m)
+        u = np.empty(self.m)
+        rb = self.rows
+        l[rb["init"]] = u[rb["init"]] = z0
+        l[rb["dynamics"]] = u[rb["dynamics"]] = c_dyn.ravel()
+        l[rb["dcbf"]] = dcbf_lb.ravel()
+        u[rb["dcbf"]] = np.inf
+        l[rb["input"]] = np.tile(cfg.v_min, N)
+        u[rb["input"]] = np.tile(cfg.v_max, N)
+        l[rb["slack"]] = 0.0
+        u[rb["slack"]] = np.inf if cfg.slack_weight is not None else 0.0
+
+        q = np.zeros(self.n)
+        qz = q[: self.n_z].reshape(N + 1, 3)
+        qz[:, 0] = -2.0 * cfg.q_xy * goal[0]
+        qz[:, 1] = -2.0 * cfg.q_xy * goal[1]
+        e = z_bar[:, 2] - goal[2]
+        qz[:, 2] = 2.0 * cfg.q_theta * (np.sin(e) - z_bar[:, 2])
+        q[self.n_z + self.n_v :] = cfg.slack_weight if cfg.slack_weight is not None else 0.0
+        return QPData(q=q, A_data=A_data, l=l, u=u)
+
+    def A_matrix(self, data: QPData) -> sp.csc_matrix:
+        """The constraint matrix with ``data``'s values (explicit zeros kept)."""
+        return sp.csc_matrix(
+            (data.A_data, self.A_pattern.indices, self.A_pattern.indptr), shape=(self.m, self.n)
+        )
+
+
+def check_state(z, name: str) -> np.ndarray:
+    """Validate a pose argument. Shape: ``(3,)``."""
+    arr = np.asarray(z, dtype=float)
+    if arr.shape != (3,):
+        raise ShapeError(f"{name} must have shape (3,), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise NonFiniteError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
