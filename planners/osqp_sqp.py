@@ -119,7 +119,7 @@ class OsqpSqpSolver:
             eps_abs=st.eps_abs,
             eps_rel=st.eps_rel,
             max_iter=st.osqp_max_iter,
-            polish=False,
+            polishing=False,
             warm_starting=True,
             check_dualgap=False,  # measured: doubles the p95 here and adds nothing for SQP
         )
