@@ -1,0 +1,467 @@
+"""Grid index of foothold polygons and the batched projection of footsteps onto them.
+
+Paper Sec. III-B: "the terrain is divided into a grid, and each grid cell stores an array of
+possible polygons to project to from within its grid cell. To query the projection operation,
+the desired foothold is projected onto every polygon in its corresponding grid cell, and the
+shortest projection is taken."
+
+Build time (numpy, once per terrain): a polygon ``P`` is a candidate of cell ``C`` iff
+``dist(C, P) <= min(U_C, reach)`` where ``U_C = min_P max_{corner} dist(corner, P)`` bounds the
+distance from any point of the cell to its nearest polygon (distance to a convex set is convex, so
+its maximum over the cell is at a corner). Hence, for every point whose nearest polygon lies
+within ``reach``, that polygon is among its cell's candidates and the projection is exact (equal
+to brute force over all polygons; tested). Candidate lists are padded to a common length K by
+repeating a candidate (harmless for a minimum), so a query is dense tensor arithmetic.
+
+Query time (torch, any device, no Python loop over points or polygons, no sync): for each point,
+over its cell's K candidates and their 4 edges: point-in-convex-polygon by edge cross products,
+else the nearest point on the edges; the nearest over all candidates wins.
+
+Bad input (fast path :meth:`FootholdIndex.project`): never NaN. A point that is non-finite, off
+the map, in an empty cell (no polygon within ``reach``) gets ``valid = False`` and the fallback
+"stay where you are": its (map-clamped, NaN -> map origin) x, y with the heightfield's height and
+slope. The checked entry point :meth:`FootholdIndex.project_checked` raises typed errors instead.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from torchref.exceptions import (
+    ConfigError,
+    DeviceError,
+    EmptyCellError,
+    NonFiniteError,
+    OffMapError,
+    ShapeError,
+)
+from torchref.terrain.footholds import Footholds
+from torchref.terrain.heightfield import HeightField
+
+
+@dataclass(frozen=True)
+class IndexConfig:
+    """Foothold grid-index parameters."""
+
+    cell_m: float = 0.2
+    """Side of an index cell in metres. 0.2 m divides the 0.4 m rough patches (the map origin
+    is patch-aligned), so a cell meets at most one patch diagonal: at most 8 candidates on the
+    default terrains, vs 16 with 0.25 m cells."""
+    reach_m: float = 0.6
+    """Largest projection distance served exactly; a cell with no polygon this close is empty."""
+    pair_chunk: int = 400_000
+    """Cell-polygon pairs evaluated per numpy chunk at build time (bounds build memory)."""
+
+    def __post_init__(self) -> None:
+        if not (self.cell_m > 0 and self.reach_m > 0 and self.pair_chunk > 0):
+            raise ConfigError("cell_m, reach_m and pair_chunk must be > 0")
+
+
+@dataclass(frozen=True)
+class Projection:
+    """Result of projecting B points onto the footholds.
+
+    Attributes:
+        pos_w: Projected point on the foothold plane (world). Shape: (B, 3).
+        roll: Terrain roll at the projection in the stance-yaw frame (rad). Shape: (B,).
+        pitch: Terrain pitch at the projection in the stance-yaw frame (rad); positive when the
+            terrain descends along the stance heading. Shape: (B,).
+        normal_w: Upward unit normal of the foothold plane. Shape: (B, 3).
+        poly_id: Chosen polygon, -1 where the fallback was used. Shape: (B,), int64.
+        distance: Horizontal projection distance in metres (0 inside a polygon). Shape: (B,).
+        inside: The point was already inside its polygon (returned unchanged). Shape: (B,), bool.
+        valid: Finite, on the map and in a non-empty cell; False means the fallback (the
+            point itself on the heightfield) was returned. Shape: (B,), bool.
+    """
+
+    pos_w: torch.Tensor
+    roll: torch.Tensor
+    pitch: torch.Tensor
+    normal_w: torch.Tensor
+    poly_id: torch.Tensor
+    distance: torch.Tensor
+    inside: torch.Tensor
+    valid: torch.Tensor
+
+
+def terrain_roll_pitch(normal_w: torch.Tensor, yaw: torch.Tensor):
+    """Roll and pitch (intrinsic Z-Y-X after ``yaw``) that align a foot's z axis with a normal.
+
+    With ``R = Rz(yaw) Ry(pitch) Rx(roll)``, ``R e_z = normal``: in the yaw frame the normal is
+    ``(cos(roll) sin(pitch), -sin(roll), cos(roll) cos(pitch))``.
+
+    Args:
+        normal_w: Unit normals (world). Shape: (B, 3).
+        yaw: Stance yaw. Shape: (B,).
+
+    Returns:
+        ``(roll, pitch)``, each (B,).
+    """
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    nx = c * normal_w[:, 0] + s * normal_w[:, 1]
+    ny = -s * normal_w[:, 0] + c * normal_w[:, 1]
+    nz = normal_w[:, 2]
+    pitch = torch.atan2(nx, nz)
+    roll = torch.atan2(-ny, torch.sqrt(nx * nx + nz * nz))
+    return roll, pitch
+
+
+@dataclass(frozen=True)
+class FootholdIndex:
+    """Padded per-cell candidate lists over the map, plus per-edge data for the projection.
+
+    Attributes:
+        footholds: The polygons.
+        heightfield: The terrain (for the fallback of invalid queries).
+        origin_xy_w: World x, y of the (-x, -y) corner of cell (0, 0). Shape: (2,).
+        cell_m: Cell side in metres.
+        nx: Cells along x.
+        ny: Cells along y.
+        reach_m: Projection reach used at build time.
+        candidates: Candidate polygon ids per cell (row-major, ``iy * nx + ix``), padded by
+            repetition. Shape: (ny * nx, K), int64.
+        num_candidates: Distinct candidates per cell (0 = empty). Shape: (ny * nx,), int64.
+        cell_valid: 1.0 where the cell has a candidate, else 0.0. Shape: (ny * nx,).
+        edge_start: First vertex of every polygon edge. Shape: (P, 4, 2).
+        edge_vec: Edge vectors (zero for padding). Shape: (P, 4, 2).
+        edge_inv_len2: 1 / squared edge length (0 for padding). Shape: (P, 4).
+        edge_table: The three above, field-major (:func:`pack_edges`). Shape: (5, P, 4).
+    """
+
+    footholds: Footholds
+    heightfield: HeightField
+    origin_xy_w: torch.Tensor
+    cell_m: float
+    nx: int
+    ny: int
+    reach_m: float
+    candidates: torch.Tensor
+    num_candidates: torch.Tensor
+    cell_valid: torch.Tensor
+    edge_start: torch.Tensor
+    edge_vec: torch.Tensor
+    edge_inv_len2: torch.Tensor
+    edge_table: torch.Tensor
+
+    @property
+    def max_candidates(self) -> int:
+        """The padded candidate count K."""
+        return int(self.candidates.shape[1])
+
+    @property
+    def device(self) -> torch.device:
+        """Device of the index tensors."""
+        return self.candidates.device
+
+    def to(
+        self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
+    ) -> FootholdIndex:
+        """Copy on ``device`` with floating tensors in ``dtype``."""
+        f = {"device": device, "dtype": dtype}
+        return FootholdIndex(
+            footholds=self.footholds.to(device, dtype),
+            heightfield=self.heightfield.to(device, dtype),
+            origin_xy_w=self.origin_xy_w.to(**f),
+            cell_m=self.cell_m,
+            nx=self.nx,
+            ny=self.ny,
+            reach_m=self.reach_m,
+            candidates=self.candidates.to(device=device),
+            num_candidates=self.num_candidates.to(device=device),
+            cell_valid=self.cell_valid.to(**f),
+            edge_start=self.edge_start.to(**f),
+            edge_vec=self.edge_vec.to(**f),
+            edge_inv_len2=self.edge_inv_len2.to(**f),
+            edge_table=self.edge_table.to(**f),
+        )
+
+    # --- queries -------------------------------------------------------------------------
+
+    def cell_of(self, xy_w: torch.Tensor):
+        """Cell ids of points (clamped to the map; NaN -> cell 0) and an on-map mask.
+
+        Args:
+            xy_w: World x, y. Shape: (B, 2).
+
+        Returns:
+            ``(cell_id (B,) int64, on_map (B,) bool)``.
+        """
+        uv = (xy_w - self.origin_xy_w) / self.cell_m
+        finite = torch.isfinite(uv).all(dim=-1)
+        uv = torch.nan_to_num(uv, nan=0.0, posinf=0.0, neginf=0.0)
+        ix = uv[:, 0].floor()
+        iy = uv[:, 1].floor()
+        on_map = finite & (ix >= 0) & (ix < self.nx) & (iy >= 0) & (iy < self.ny)
+        ix = ix.clamp(0, self.nx - 1).long()
+        iy = iy.clamp(0, self.ny - 1).long()
+        return iy * self.nx + ix, on_map
+
+    def project(self, xy_w: torch.Tensor, yaw: torch.Tensor) -> Projection:
+        """Projects points onto the nearest foothold (fast path: no validation, no sync).
+
+        Args:
+            xy_w: Desired footstep x, y (world). Shape: (B, 2).
+            yaw: Stance yaw, the frame of the returned roll and pitch. Shape: (B,).
+
+        Returns:
+            The :class:`Projection`; invalid points get the documented fallback.
+        """
+        cell, on_map = self.cell_of(xy_w)
+        q = torch.nan_to_num(xy_w, nan=0.0, posinf=0.0, neginf=0.0)
+        q = torch.where(on_map[:, None], q, self._clamp_to_map(q))
+        cand = self.candidates[cell]  # (B, K)
+        proj_xy, dist2, inside, pid = _project_candidates(q, cand, self.edge_table)
+        valid = on_map & (self.cell_valid[cell] > 0)
+        vf = valid.to(q.dtype)[:, None]
+        xy = vf * proj_xy + (1 - vf) * q
+        n_poly = _plane_normal(self.footholds.plane[pid])
+        z_poly = self.footholds.plane_height(pid, proj_xy)
+        z_hf = self.heightfield.height_at(q)
+        n_hf = self.heightfield.normal_at(q)
+        z = vf[:, 0] * z_poly + (1 - vf[:, 0]) * z_hf
+        normal = vf * n_poly + (1 - vf) * n_hf
+        roll, pitch = terrain_roll_pitch(normal, yaw)
+        return Projection(
+            pos_w=torch.cat([xy, z[:, None]], dim=-1),
+            roll=roll,
+            pitch=pitch,
+            normal_w=normal,
+            poly_id=torch.where(valid, pid, torch.full_like(pid, -1)),
+            distance=dist2.sqrt() * vf[:, 0],
+            inside=inside & valid,
+            valid=valid,
+        )
+
+    def project_checked(self, xy_w: torch.Tensor, yaw: torch.Tensor) -> Projection:
+        """Like :meth:`project`, but validates the input and raises instead of falling back.
+
+        Raises:
+            ShapeError: ``xy_w`` is not (B, 2) or ``yaw`` not (B,).
+            DeviceError: an input is on another device than the index.
+            NonFiniteError: an input holds NaN or inf.
+            OffMapError: a point lies outside the indexed map.
+            EmptyCellError: a point's cell has no foothold within ``reach_m``.
+        """
+        if not isinstance(xy_w, torch.Tensor) or xy_w.dim() != 2 or xy_w.shape[1] != 2:
+            raise ShapeError(f"xy_w must have shape (B, 2), got {getattr(xy_w, 'shape', None)}")
+        if not isinstance(yaw, torch.Tensor) or yaw.shape != xy_w.shape[:1]:
+            raise ShapeError(f"yaw must have shape ({xy_w.shape[0]},)")
+        for name, t in (("xy_w", xy_w), ("yaw", yaw)):
+            if t.device != self.device:
+                raise DeviceError(f"{name} is on {t.device}, the index on {self.device}")
+            if not bool(torch.isfinite(t).all()):
+                raise NonFiniteError(f"{name} holds NaN or inf")
+        cell, on_map = self.cell_of(xy_w)
+        if not bool(on_map.all()):
+            bad = xy_w[~on_map][0].tolist()
+            raise OffMapError(f"xy_w has points off the foothold map, e.g. {bad}")
+        empty = self.cell_valid[cell] <= 0
+        if bool(empty.any()):
+            bad = xy_w[empty][0].tolist()
+            raise EmptyCellError(
+                f"xy_w point {bad} lies in a cell with no foothold within {self.reach_m} m"
+            )
+        return self.project(xy_w, yaw)
+
+    def _clamp_to_map(self, q: torch.Tensor) -> torch.Tensor:
+        lo = self.origin_xy_w
+        size = torch.tensor([self.nx, self.ny], dtype=q.dtype, device=q.device) * self.cell_m
+        return torch.minimum(torch.maximum(q, lo), lo + size * (1 - 1e-6))
+
+
+def _plane_normal(plane: torch.Tensor) -> torch.Tensor:
+    g = plane[:, 1:]
+    n = torch.cat([-g, torch.ones_like(g[:, :1])], dim=-1)
+    return n / n.norm(dim=-1, keepdim=True)
+
+
+def pack_edges(edge_start, edge_vec, edge_inv_len2) -> torch.Tensor:
+    """Edge tables ``[a_x, a_y, d_x, d_y, 1/|d|^2]``, one contiguous (P, 4) plane each.
+
+    Field-major storage keeps every gathered block contiguous, so the arithmetic after the
+    gather runs on dense tensors (2x faster on the CPU than unbinding a packed row).
+
+    Returns:
+        Shape: (5, P, 4).
+    """
+    t = torch.cat([edge_start, edge_vec, edge_inv_len2[..., None]], dim=-1)
+    return t.permute(2, 0, 1).contiguous()
+
+
+def _project_candidates(q, cand, table):
+    """Nearest point over candidate polygons (B, K) of each point q (B, 2).
+
+    Args:
+        q: Points. Shape: (B, 2).
+        cand: Candidate polygon ids. Shape: (B, K).
+        table: Edge tables from :func:`pack_edges`. Shape: (5, P, 4).
+
+    Returns ``(xy (B, 2), dist2 (B,), inside (B,), poly_id (B,))``.
+    """
+    B, K = cand.shape
+    flat = cand.reshape(-1)
+    ax, ay, dx, dy, il = (table[i].index_select(0, flat).view(B, K, 4) for i in range(5))
+    rx = q[:, 0, None, None] - ax
+    ry = q[:, 1, None, None] - ay
+    t = ((rx * dx + ry * dy) * il).clamp(0.0, 1.0)
+    ex, ey = rx - t * dx, ry - t * dy  # q minus the nearest point of the edge
+    dist2 = ex * ex + ey * ey  # (B, K, 4)
+    cross = dx * ry - dy * rx  # >= 0 on the inner side of a counter-clockwise edge
+    outside = (cross.amin(dim=-1) < 0).to(q.dtype)  # (B, K)
+    key = (dist2 * outside[..., None]).reshape(B, K * 4)
+    d2, j = key.min(dim=-1)  # (B,)
+    k = torch.div(j, 4, rounding_mode="floor")
+    ex_b = ex.reshape(B, -1).gather(1, j[:, None])[:, 0]
+    ey_b = ey.reshape(B, -1).gather(1, j[:, None])[:, 0]
+    out_b = outside.gather(1, k[:, None])[:, 0]
+    xy = q - torch.stack([ex_b, ey_b], dim=-1) * out_b[:, None]
+    pid = cand.gather(1, k[:, None])[:, 0]
+    return xy, d2, out_b == 0, pid
+
+
+# --- build ------------------------------------------------------------------------------
+
+
+def _point_polygon_dist(px, py, ax, ay, dx, dy, il):
+    """Distance from points to convex polygons; arrays broadcast to (..., 4) edges."""
+    rx, ry = px[..., None] - ax, py[..., None] - ay
+    t = np.clip((rx * dx + ry * dy) * il, 0.0, 1.0)
+    ex, ey = rx - t * dx, ry - t * dy
+    d = np.sqrt(ex * ex + ey * ey).min(axis=-1)
+    inside = (dx * ry - dy * rx).min(axis=-1) >= 0
+    return np.where(inside, 0.0, d)
+
+
+def build_index(
+    footholds: Footholds, heightfield: HeightField, cfg: IndexConfig | None = None
+) -> FootholdIndex:
+    """Builds the grid index over the heightfield's rectangle (numpy, host).
+
+    Args:
+        footholds: The polygons.
+        heightfield: The terrain; its bounds define the map.
+        cfg: Index parameters.
+
+    Returns:
+        The index on the footholds' device and dtype.
+    """
+    cfg = cfg or IndexConfig()
+    c, reach = cfg.cell_m, cfg.reach_m
+    x0, y0, x1, y1 = heightfield.bounds
+    nx, ny = max(1, math.ceil((x1 - x0) / c - 1e-9)), max(1, math.ceil((y1 - y0) / c - 1e-9))
+    v = footholds.vertices_xy_w.detach().cpu().double().numpy()  # (P, 4, 2)
+    P = v.shape[0]
+    d = np.roll(v, -1, axis=1) - v
+    len2 = (d**2).sum(-1)
+    il = np.where(len2 > 1e-18, 1.0 / np.maximum(len2, 1e-18), 0.0)
+
+    # Cells each polygon's bbox (grown by reach) touches: all candidate pairs.
+    lo = v.min(axis=1)
+    hi = v.max(axis=1)
+    ix0 = np.clip(np.floor((lo[:, 0] - reach - x0) / c), 0, nx - 1).astype(np.int64)
+    ix1 = np.clip(np.floor((hi[:, 0] + reach - x0) / c), 0, nx - 1).astype(np.int64)
+    iy0 = np.clip(np.floor((lo[:, 1] - reach - y0) / c), 0, ny - 1).astype(np.int64)
+    iy1 = np.clip(np.floor((hi[:, 1] + reach - y0) / c), 0, ny - 1).astype(np.int64)
+    wx, wy = ix1 - ix0 + 1, iy1 - iy0 + 1
+    counts = wx * wy
+    pair_poly = np.repeat(np.arange(P), counts)
+    local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    pair_ix = ix0[pair_poly] + local % wx[pair_poly]
+    pair_iy = iy0[pair_poly] + local // wx[pair_poly]
+
+    n_pairs = len(pair_poly)
+    maxcorner = np.empty(n_pairs)
+    celldist = np.empty(n_pairs)
+    for s in range(0, n_pairs, cfg.pair_chunk):
+        sl = slice(s, s + cfg.pair_chunk)
+        p = pair_poly[sl]
+        cx0 = x0 + pair_ix[sl] * c
+        cy0 = y0 + pair_iy[sl] * c
+        ax, ay, dx, dy, ll = v[p, :, 0], v[p, :, 1], d[p, :, 0], d[p, :, 1], il[p]
+        corners = [(cx0, cy0), (cx0 + c, cy0), (cx0, cy0 + c), (cx0 + c, cy0 + c)]
+        cd = np.stack(
+            [_point_polygon_dist(px, py, ax, ay, dx, dy, ll) for px, py in corners], axis=1
+        )
+        maxcorner[sl] = cd.max(axis=1)
+        # Exact cell-polygon distance: 0 if they overlap (separating axes), else the nearest
+        # corner-to-polygon or vertex-to-cell distance (disjoint convex sets).
+        vx, vy = ax, ay
+        gx = np.maximum(np.maximum(cx0[:, None] - vx, vx - (cx0[:, None] + c)), 0.0)
+        gy = np.maximum(np.maximum(cy0[:, None] - vy, vy - (cy0[:, None] + c)), 0.0)
+        vd = np.sqrt(gx * gx + gy * gy).min(axis=1)
+        overlap = (lo[p, 0] <= cx0 + c) & (hi[p, 0] >= cx0) & (lo[p, 1] <= cy0 + c)
+        overlap &= hi[p, 1] >= cy0
+        nxe, nye = -dy, dx  # inward normals of the polygon edges
+        cxs = np.stack([k[0] for k in corners], 1)
+        cys = np.stack([k[1] for k in corners], 1)
+        proj_c = nxe[:, :, None] * cxs[:, None, :] + nye[:, :, None] * cys[:, None, :]
+        proj_v = nxe * ax + nye * ay  # each edge's own line offset
+        sep = (proj_c.max(axis=2) < proj_v - 1e-12) & (ll > 0)
+        overlap &= ~sep.any(axis=1)
+        celldist[sl] = np.where(overlap, 0.0, np.minimum(cd.min(axis=1), vd))
+
+    cell_id = pair_iy * nx + pair_ix
+    ncell = nx * ny
+    upper = np.full(ncell, np.inf)
+    np.minimum.at(upper, cell_id, maxcorner)
+    cap = np.minimum(upper, reach)
+    keep = celldist <= cap[cell_id] + 1e-9
+    kc, kp = cell_id[keep], pair_poly[keep]
+    order = np.lexsort((kp, kc))
+    kc, kp = kc[order], kp[order]
+    num = np.bincount(kc, minlength=ncell)
+    K = max(1, int(num.max()) if len(num) else 1)
+    start = np.cumsum(num) - num
+    slot = np.arange(len(kc)) - start[kc]
+    cand = np.zeros((ncell, K), dtype=np.int64)
+    cand[kc, slot] = kp
+    # Pad by repeating each cell's first candidate (a duplicate cannot change a minimum).
+    first = np.where(num > 0, cand[:, 0], 0)
+    pad = np.arange(K)[None, :] >= num[:, None]
+    cand = np.where(pad, first[:, None], cand)
+
+    dev, dt = footholds.vertices_xy_w.device, footholds.vertices_xy_w.dtype
+    f = {"device": dev, "dtype": dt}
+    return FootholdIndex(
+        footholds=footholds,
+        heightfield=heightfield.to(dev, dt),
+        origin_xy_w=torch.tensor([x0, y0], **f),
+        cell_m=c,
+        nx=nx,
+        ny=ny,
+        reach_m=reach,
+        candidates=torch.from_numpy(cand).to(dev),
+        num_candidates=torch.from_numpy(num.astype(np.int64)).to(dev),
+        cell_valid=torch.from_numpy((num > 0).astype(np.float64)).to(**f),
+        edge_start=torch.from_numpy(v).to(**f),
+        edge_vec=torch.from_numpy(d).to(**f),
+        edge_inv_len2=torch.from_numpy(il).to(**f),
+        edge_table=pack_edges(*(torch.from_numpy(a).to(**f) for a in (v, d, il))),
+    )
+
+
+def project_brute_force(footholds: Footholds, xy_w: torch.Tensor, chunk: int = 256):
+    """Nearest point over *all* polygons (reference for tests; chunks of ``chunk`` points).
+
+    Args:
+        footholds: The polygons.
+        xy_w: Points. Shape: (B, 2).
+
+    Returns:
+        ``(xy (B, 2), dist2 (B,), inside (B,), poly_id (B,))``.
+    """
+    v = footholds.vertices_xy_w.to(xy_w)
+    d = torch.roll(v, -1, dims=1) - v
+    len2 = (d * d).sum(-1)
+    il = torch.where(len2 > 1e-18, 1.0 / len2.clamp_min(1e-18), torch.zeros_like(len2))
+    ids = torch.arange(v.shape[0], device=xy_w.device)[None]
+    table = pack_edges(v, d, il)
+    parts = [
+        _project_candidates(q, ids.expand(q.shape[0], -1).contiguous(), table)
+        for q in xy_w.split(chunk)
+    ]
+    return tuple(torch.cat(p) for p in zip(*parts))
