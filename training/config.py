@@ -1,0 +1,405 @@
+"""Typed configuration of the environment, networks and PPO; variants as factory functions.
+
+Everything is a dataclass with a docstring per field. Dicts appear only at the rsl-rl
+boundary (:func:`rsl_rl_train_cfg`). The paper's three ablation variants:
+
+* :func:`ours` -- terrain-consistent references, MLP actor ``[1024, 512, 256, 128]``;
+* :func:`unmod_ref` -- flat (unmodified) references, MLP actor;
+* :func:`ours_attn` -- terrain-consistent references, the cross-attention actor of Table II.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from torchref.exceptions import ConfigError
+from torchref.reference import ReferenceConfig
+
+
+@dataclass
+class SimConfig:
+    """Physics."""
+
+    backend: str = "rollout"
+    """``"rollout"`` (C MuJoCo, CPU) or ``"warp"`` (MuJoCo Warp, GPU or warp's CPU device)."""
+    physics_dt: float = 0.005
+    """Physics step in seconds (200 Hz)."""
+    decimation: int = 4
+    """Physics steps per control step (0.02 s control period: 50 Hz)."""
+    nthread: int | None = None
+    """Rollout threads (None: ``os.cpu_count()``)."""
+    num_model_variants: int = 8
+    """Randomised model copies in the pool envs draw from at reset (1 disables model DR)."""
+    warp_device: str | None = None
+    """Warp device (None: CUDA when available)."""
+    warp_nconmax: int | None = 64
+    """Warp contacts allocated per world."""
+    warp_njmax: int | None = 256
+    """Warp constraint rows allocated per world."""
+
+
+@dataclass
+class TerrainSetup:
+    """Which terrain the envs walk on."""
+
+    kind: str = "curriculum"
+    """``"flat"`` (the scene's plane), ``"curriculum"`` (all types x levels) or one
+    :class:`~torchref.terrain.generator.TerrainType` name (``"stairs_up"``, ...)."""
+    num_levels: int = 10
+    """Difficulty levels (rows)."""
+    max_init_level: int = 3
+    """Envs start uniformly on levels ``0..max_init_level``."""
+    size_m: float = 8.0
+    """Sub-terrain side in metres."""
+    border_m: float = 2.0
+    """Flat border around the grid in metres."""
+    seed: int = 0
+    """Terrain seed."""
+
+
+@dataclass
+class CommandConfig:
+    """Commands (paper Sec. IV-C): sample-and-hold SE(2) velocities, PD to target positions."""
+
+    resample_s: tuple[float, float] = (3.0, 8.0)
+    """Hold time of a command, uniform in this range (s)."""
+    standing_fraction: float = 0.1
+    """Fraction of commands that are zero (standing)."""
+    position_fraction: float = 0.3
+    """Fraction of commands that are PD control to a sampled target position."""
+    vx: tuple[float, float] = (-0.5, 1.0)
+    """Forward velocity range (m/s)."""
+    vy: tuple[float, float] = (-0.3, 0.3)
+    """Lateral velocity range (m/s)."""
+    wz: tuple[float, float] = (-0.8, 0.8)
+    """Yaw rate range (rad/s)."""
+    target_distance_m: tuple[float, float] = (1.0, 3.5)
+    """Distance of sampled target positions from the robot (m)."""
+    position_kp: float = 0.8
+    """Gain (1/s) of the PD position command: v = kp * error, clipped to the ranges."""
+    heading_kp: float = 1.0
+    """Gain (1/s) on the bearing to the target for the yaw-rate command."""
+
+
+@dataclass
+class ObservationConfig:
+    """Observation scaling, noise and the depth camera."""
+
+    ang_vel_scale: float = 0.25
+    """Scale of the base angular velocity."""
+    joint_vel_scale: float = 0.05
+    """Scale of the joint velocities."""
+    noise: bool = True
+    """Add noise to the actor's observations."""
+    ang_vel_noise: float = 0.2
+    """Uniform noise half range on the angular velocity (rad/s, before scaling)."""
+    gravity_noise: float = 0.05
+    """Uniform noise half range on the projected gravity."""
+    joint_pos_noise: float = 0.01
+    """Uniform noise half range on the joint positions (rad)."""
+    joint_vel_noise: float = 1.5
+    """Uniform noise half range on the joint velocities (rad/s, before scaling)."""
+    depth: bool = True
+    """Render the 26x30 depth image (False: the depth group is absent, for benchmarks)."""
+    depth_every: int = 1
+    """Render every k-th control step (1: 50 Hz; 2 approximates a real 30-35 Hz camera)."""
+    height_scan_size: tuple[int, int] = (11, 11)
+    """Ground-truth height scan grid (x, y) around the base for the critic."""
+    height_scan_spacing: float = 0.1
+    """Height scan spacing in metres."""
+
+
+@dataclass
+class RewardConfig:
+    """Reward weights (per second; multiplied by the control period) and CLF parameters."""
+
+    clf_pelvis: tuple[float, float] = (1.0, 0.5)
+    """Weights (w1, w2) of the pelvis CLF terms r_V and r_Vdot."""
+    clf_swing: tuple[float, float] = (1.0, 0.5)
+    """Weights of the swing-foot CLF terms."""
+    clf_joints: tuple[float, float] = (0.5, 0.25)
+    """Weights of the joint CLF terms."""
+    clf_sigma: tuple[float, float, float] = (0.5, 0.4, 1.5)
+    """sigma_1 of (pelvis, swing, joints): r_V = exp(-V / sigma_1^2)."""
+    clf_sigma_dot: tuple[float, float, float] = (2.0, 2.0, 4.0)
+    """sigma_2 of (pelvis, swing, joints): r_Vdot = exp(-[Vdot + alpha V]_+ / sigma_2^2)."""
+    clf_alpha: tuple[float, float, float] = (5.0, 5.0, 5.0)
+    """Decay rates alpha of (pelvis, swing, joints) in the decrescent condition."""
+    action_rate: float = -0.01
+    """Weight of ||a_t - a_{t-1}||^2."""
+    torques: float = -1e-5
+    """Weight of ||tau||^2 (PD torques)."""
+    joint_limits: float = -5.0
+    """Weight of the joint-limit violation (rad beyond 95 % of the range)."""
+    self_collision: float = -1.0
+    """Weight of the number of self contacts."""
+    termination: float = -50.0
+    """One-off penalty at a fall (not at timeouts)."""
+
+
+@dataclass
+class DomainRandConfig:
+    """Domain randomisation (paper: gains, friction, mass distribution, pushes, offsets)."""
+
+    enabled: bool = True
+    """Master switch."""
+    friction: tuple[float, float] = (0.3, 1.2)
+    """Ground-contact friction coefficient range (set on the contact pairs)."""
+    kp_scale: tuple[float, float] = (0.85, 1.15)
+    """Actuator stiffness scale range."""
+    kd_scale: tuple[float, float] = (0.85, 1.15)
+    """Actuator damping scale range."""
+    mass_scale: tuple[float, float] = (0.9, 1.1)
+    """Link mass scale range."""
+    torso_com_offset_m: float = 0.025
+    """Torso CoM offset half range (m, per axis)."""
+    push_interval_s: tuple[float, float] = (1.0, 3.0)
+    """Time between pushes (s)."""
+    push_velocity: float = 0.5
+    """Push: base xy velocity change half range (m/s)."""
+    joint_offset: float = 0.015
+    """Encoder bias half range (rad), per env and joint, on the observed joint positions."""
+    intrinsics_scale: tuple[float, float] = (0.98, 1.02)
+    """Per-episode scale of the camera focal lengths and principal point."""
+
+
+@dataclass
+class CurriculumConfig:
+    """Terrain-level curriculum (legged_gym / Isaac Lab / mjlab rule)."""
+
+    enabled: bool = True
+    """Move envs between levels at reset."""
+    promote_fraction: float = 0.5
+    """Level up when the robot walked farther than this fraction of a sub-terrain side."""
+    demote_fraction: float = 0.5
+    """Level down when it walked less than this fraction of the commanded distance."""
+
+
+@dataclass
+class EnvConfig:
+    """The G1 environment."""
+
+    num_envs: int = 4096
+    """Parallel environments."""
+    device: str = "cpu"
+    """Torch device of observations, rewards and the renderer."""
+    episode_s: float = 20.0
+    """Episode length in seconds (timeout)."""
+    action_scale: float = 0.25
+    """Joint target = default + action_scale * action (rad)."""
+    action_clip: float = 10.0
+    """Actions are clipped to +/- this before scaling."""
+    consistent_reference: bool = True
+    """Terrain-consistent references (ours) or the flat reference (unMod-Ref)."""
+    fall_height_m: float = 0.35
+    """Fall: pelvis lower than this above the terrain under it."""
+    max_tilt_rad: float = 1.0
+    """Excessive tilt: angle between the base z axis and the world z axis."""
+    seed: int = 0
+    """Seed of the env's random streams."""
+    sim: SimConfig = field(default_factory=SimConfig)
+    """Physics."""
+    terrain: TerrainSetup = field(default_factory=TerrainSetup)
+    """Terrain."""
+    reference: ReferenceConfig = field(default_factory=ReferenceConfig)
+    """Gait / LIP reference parameters."""
+    commands: CommandConfig = field(default_factory=CommandConfig)
+    """Commands."""
+    observations: ObservationConfig = field(default_factory=ObservationConfig)
+    """Observations."""
+    rewards: RewardConfig = field(default_factory=RewardConfig)
+    """Rewards."""
+    randomization: DomainRandConfig = field(default_factory=DomainRandConfig)
+    """Domain randomisation."""
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+    """Curriculum."""
+
+    @property
+    def control_dt(self) -> float:
+        """Control period in seconds."""
+        return self.sim.physics_dt * self.sim.decimation
+
+    @property
+    def max_episode_length(self) -> int:
+        """Episode length in control steps."""
+        return int(round(self.episode_s / self.control_dt))
+
+    def __post_init__(self) -> None:
+        if self.num_envs < 1:
+            raise ConfigError(f"num_envs must be >= 1, got {self.num_envs}")
+        if self.sim.backend not in ("rollout", "warp"):
+            raise ConfigError(f"sim.backend must be 'rollout' or 'warp', got {self.sim.backend!r}")
+        if self.observations.depth_every < 1:
+            raise ConfigError("observations.depth_every must be >= 1")
+
+
+@dataclass
+class PolicyConfig:
+    """Actor and critic networks."""
+
+    actor: str = "mlp"
+    """``"mlp"`` (DepthMLPModel) or ``"attention"`` (CrossAttentionModel, Table II)."""
+    actor_hidden: tuple[int, ...] = (1024, 512, 256, 128)
+    """MLP actor hidden sizes (paper); for the attention actor, the head after the fusion."""
+    attention_head: tuple[int, ...] = (256, 128)
+    """Cross-attention actor head hidden sizes (Table II: 128 -> 256 -> 128 -> n_a)."""
+    conv_channels: tuple[int, ...] = (32, 64)
+    """Cross-attention CNN channels (Table II)."""
+    embed_dim: int = 64
+    """Cross-attention width d (Table II)."""
+    num_heads: int = 4
+    """Cross-attention heads h (Table II)."""
+    critic_hidden: tuple[int, ...] = (512, 256, 128)
+    """Critic MLP hidden sizes."""
+    activation: str = "elu"
+    """Activation (rsl-rl name)."""
+    init_std: float = 1.0
+    """Initial action standard deviation."""
+    obs_normalization: bool = True
+    """Running observation normalisation in actor and critic."""
+
+
+@dataclass
+class PPOConfig:
+    """rsl-rl PPO settings."""
+
+    num_steps_per_env: int = 24
+    """Rollout length per iteration."""
+    learning_rate: float = 1e-3
+    """Initial learning rate (adaptive schedule)."""
+    num_learning_epochs: int = 5
+    """Epochs per update."""
+    num_mini_batches: int = 4
+    """Mini-batches per epoch."""
+    clip_param: float = 0.2
+    """PPO clip."""
+    gamma: float = 0.99
+    """Discount."""
+    lam: float = 0.95
+    """GAE lambda."""
+    entropy_coef: float = 0.005
+    """Entropy bonus."""
+    value_loss_coef: float = 1.0
+    """Value loss weight."""
+    desired_kl: float = 0.01
+    """Target KL of the adaptive schedule."""
+    max_grad_norm: float = 1.0
+    """Gradient clipping."""
+    save_interval: int = 50
+    """Iterations between checkpoints."""
+
+
+@dataclass
+class TrainConfig:
+    """A training run: variant name, env, networks, PPO."""
+
+    variant: str = "ours"
+    """Variant name (``ours``, ``unmod_ref``, ``ours_attn``)."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """Environment."""
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    """Networks."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """PPO."""
+    max_iterations: int = 30000
+    """PPO iterations (paper: 30k)."""
+    seed: int = 0
+    """Torch seed."""
+
+
+def ours() -> TrainConfig:
+    """Terrain-consistent references, MLP actor (the paper's main policy)."""
+    return TrainConfig(variant="ours")
+
+
+def unmod_ref() -> TrainConfig:
+    """Ablation: flat (unmodified) LIP references, MLP actor."""
+    cfg = TrainConfig(variant="unmod_ref")
+    cfg.env.consistent_reference = False
+    return cfg
+
+
+def ours_attn() -> TrainConfig:
+    """Terrain-consistent references, cross-attention actor (paper Table II)."""
+    cfg = TrainConfig(variant="ours_attn")
+    cfg.policy.actor = "attention"
+    return cfg
+
+
+VARIANTS = {"ours": ours, "unmod_ref": unmod_ref, "ours_attn": ours_attn}
+"""Variant factories by name."""
+
+
+def variant(name: str) -> TrainConfig:
+    """The factory of a variant by name."""
+    if name not in VARIANTS:
+        raise ConfigError(f"unknown variant {name!r}; choose from {sorted(VARIANTS)}")
+    return VARIANTS[name]()
+
+
+ACTOR_GROUPS = ["policy", "depth"]
+"""Observation groups of the actor (1-D proprioception + command + phase, depth image)."""
+CRITIC_GROUPS = ["critic", "depth_clean"]
+"""Observation groups of the critic (privileged 1-D, noise-free depth image)."""
+
+
+def rsl_rl_train_cfg(cfg: TrainConfig, depth: bool = True) -> dict:
+    """The rsl-rl ``train_cfg`` dict of a run (the only place configs become dicts)."""
+    p, o = cfg.policy, cfg.ppo
+    dist = {"class_name": "GaussianDistribution", "init_std": p.init_std, "std_type": "scalar"}
+    if p.actor == "mlp":
+        actor = {
+            "class_name": "training.networks:DepthMLPModel",
+            "hidden_dims": list(p.actor_hidden),
+        }
+    elif p.actor == "attention":
+        actor = {
+            "class_name": "training.networks:CrossAttentionModel",
+            "hidden_dims": list(p.attention_head),
+            "conv_channels": list(p.conv_channels),
+            "embed_dim": p.embed_dim,
+            "num_heads": p.num_heads,
+        }
+    else:
+        raise ConfigError(f"policy.actor must be 'mlp' or 'attention', got {p.actor!r}")
+    actor.update(activation=p.activation, obs_normalization=p.obs_normalization)
+    actor["distribution_cfg"] = dist
+    critic = {
+        "class_name": "training.networks:DepthMLPModel",
+        "hidden_dims": list(p.critic_hidden),
+        "activation": p.activation,
+        "obs_normalization": p.obs_normalization,
+    }
+    groups = {
+        "actor": ACTOR_GROUPS if depth else ACTOR_GROUPS[:1],
+        "critic": CRITIC_GROUPS if depth else CRITIC_GROUPS[:1],
+    }
+    return {
+        "algorithm": {
+            "class_name": "PPO",
+            "num_learning_epochs": o.num_learning_epochs,
+            "num_mini_batches": o.num_mini_batches,
+            "clip_param": o.clip_param,
+            "gamma": o.gamma,
+            "lam": o.lam,
+            "value_loss_coef": o.value_loss_coef,
+            "entropy_coef": o.entropy_coef,
+            "learning_rate": o.learning_rate,
+            "max_grad_norm": o.max_grad_norm,
+            "desired_kl": o.desired_kl,
+            "schedule": "adaptive",
+        },
+        "actor": actor,
+        "critic": critic,
+        "obs_groups": groups,
+        "num_steps_per_env": o.num_steps_per_env,
+        "save_interval": o.save_interval,
+        "logger": "tensorboard",
+        "check_for_nan": True,
+    }
+
+
+def to_dict(cfg) -> dict:
+    """A plain nested dict of any config (for logging and checkpoints)."""
+    return dataclasses.asdict(cfg)

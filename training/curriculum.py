@@ -1,0 +1,45 @@
+"""Terrain-level curriculum (legged_gym, Isaac Lab and mjlab use the same rule).
+
+At reset an env moves one level up if it walked farther than half a sub-terrain side, one level
+down if it walked less than half the distance its commands asked for; envs past the top level
+go to a random level (so the hardest terrain keeps being revisited without saturating).
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def update_levels(
+    levels: torch.Tensor,
+    walked_m: torch.Tensor,
+    commanded_m: torch.Tensor,
+    mask: torch.Tensor,
+    sub_size_m: float,
+    num_levels: int,
+    gen: torch.Generator,
+    promote_fraction: float = 0.5,
+    demote_fraction: float = 0.5,
+) -> torch.Tensor:
+    """New terrain levels of the envs in ``mask`` (others unchanged).
+
+    Args:
+        levels: Current levels. Shape: (B,), long.
+        walked_m: Distance from the episode's spawn point (m). Shape: (B,).
+        commanded_m: Commanded distance over the episode, |v_cmd| integrated (m). Shape: (B,).
+        mask: Envs being reset. Shape: (B,), bool.
+        sub_size_m: Sub-terrain side (m).
+        num_levels: Number of levels.
+        gen: Random generator (for envs past the top level).
+        promote_fraction: Level up beyond ``promote_fraction * sub_size_m``.
+        demote_fraction: Level down below ``demote_fraction * commanded_m``.
+
+    Returns:
+        Levels. Shape: (B,), long.
+    """
+    up = mask & (walked_m > promote_fraction * sub_size_m)
+    down = mask & ~up & (walked_m < demote_fraction * commanded_m)
+    new = levels + up.long() - down.long()
+    rand = torch.randint(0, num_levels, levels.shape, generator=gen, device=levels.device)
+    new = torch.where(new >= num_levels, rand, new)
+    return new.clamp(min=0)

@@ -1,0 +1,97 @@
+"""Observation terms: free functions of the simulated state (world frame unless ``_b``)."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from torchref.rotations import quat_to_matrix
+
+
+def projected_gravity_b(quat_wxyz: torch.Tensor) -> torch.Tensor:
+    """World gravity direction ``(0, 0, -1)`` in the base frame.
+
+    Args:
+        quat_wxyz: Base orientation. Shape: (B, 4).
+
+    Returns:
+        Shape: (B, 3); ``(0, 0, -1)`` when upright.
+    """
+    R = quat_to_matrix(quat_wxyz)  # R_wb
+    return -R[:, 2, :]  # R_wb^T (0, 0, -1)
+
+
+def base_lin_vel_b(quat_wxyz: torch.Tensor, lin_vel_w: torch.Tensor) -> torch.Tensor:
+    """Base linear velocity in the base frame (MuJoCo's free-joint qvel[0:3] is world frame).
+
+    Args:
+        quat_wxyz: Shape: (B, 4).
+        lin_vel_w: Shape: (B, 3).
+    """
+    R = quat_to_matrix(quat_wxyz)
+    return (R.transpose(1, 2) @ lin_vel_w[..., None])[..., 0]
+
+
+def base_yaw(quat_wxyz: torch.Tensor) -> torch.Tensor:
+    """Yaw of the base x axis in the world (rad). Shape: (B,)."""
+    w, x, y, z = quat_wxyz.unbind(-1)
+    return torch.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def gait_phase(phase_time: torch.Tensor, stance_left: torch.Tensor, T: float) -> torch.Tensor:
+    """Phase of the two-step gait cycle as ``(sin, cos)``: one full turn per left+right step.
+
+    Args:
+        phase_time: Time since the stance switch in [0, T). Shape: (B,).
+        stance_left: Shape: (B,), bool.
+        T: Step period (s).
+
+    Returns:
+        Shape: (B, 2).
+    """
+    phi = (phase_time + T * stance_left.to(phase_time.dtype)) / (2.0 * T)
+    a = 2.0 * math.pi * phi
+    return torch.stack([a.sin(), a.cos()], dim=-1)
+
+
+def height_scan_points_b(size: tuple[int, int], spacing: float, device, dtype) -> torch.Tensor:
+    """Grid of scan points in the yaw-aligned base frame, centred on the base. Shape: (N, 2)."""
+    nx, ny = size
+    xs = (torch.arange(nx, device=device, dtype=dtype) - (nx - 1) / 2) * spacing
+    ys = (torch.arange(ny, device=device, dtype=dtype) - (ny - 1) / 2) * spacing
+    gx, gy = torch.meshgrid(xs, ys, indexing="ij")
+    return torch.stack([gx.reshape(-1), gy.reshape(-1)], dim=-1)
+
+
+def height_scan(
+    heightfield, base_pos_w: torch.Tensor, base_yaw_w: torch.Tensor, points_b: torch.Tensor
+) -> torch.Tensor:
+    """Ground-truth terrain heights around the base, relative to the base height.
+
+    Args:
+        heightfield: A :class:`~torchref.terrain.heightfield.HeightField` (or None: flat z = 0).
+        base_pos_w: Shape: (B, 3).
+        base_yaw_w: Shape: (B,).
+        points_b: Scan points in the yaw frame. Shape: (N, 2).
+
+    Returns:
+        ``base_z - terrain_z`` per point. Shape: (B, N).
+    """
+    B, N = base_pos_w.shape[0], points_b.shape[0]
+    c, s = base_yaw_w.cos()[:, None], base_yaw_w.sin()[:, None]
+    px, py = points_b[None, :, 0], points_b[None, :, 1]
+    xy = torch.stack([c * px - s * py, s * px + c * py], dim=-1) + base_pos_w[:, None, :2]
+    if heightfield is None:
+        h = torch.zeros(B, N, dtype=base_pos_w.dtype, device=base_pos_w.device)
+    else:
+        h = heightfield.height_at(xy.reshape(-1, 2)).reshape(B, N)
+    return base_pos_w[:, 2:3] - h
+
+
+def uniform_noise(x: torch.Tensor, half_range: float, gen: torch.Generator) -> torch.Tensor:
+    """``x`` plus uniform noise in ``[-half_range, half_range]``."""
+    if half_range == 0.0:
+        return x
+    u = torch.rand(x.shape, generator=gen, device=x.device, dtype=x.dtype)
+    return x + (2.0 * u - 1.0) * half_range
