@@ -6,7 +6,20 @@ import math
 
 import torch
 
-from torchref.rotations import quat_to_matrix
+
+def quat_rotate_inverse(quat_wxyz: torch.Tensor, v_w: torch.Tensor) -> torch.Tensor:
+    """Rotate world vectors into the frame of unit quaternions ``q`` (``R(q)^T v``).
+
+    Args:
+        quat_wxyz: Shape: (B, 4).
+        v_w: Shape: (B, 3).
+
+    Returns:
+        Shape: (B, 3).
+    """
+    w, u = quat_wxyz[:, :1], quat_wxyz[:, 1:]
+    t = 2.0 * torch.cross(u, v_w, dim=-1)
+    return v_w - w * t + torch.cross(u, t, dim=-1)
 
 
 def projected_gravity_b(quat_wxyz: torch.Tensor) -> torch.Tensor:
@@ -18,8 +31,9 @@ def projected_gravity_b(quat_wxyz: torch.Tensor) -> torch.Tensor:
     Returns:
         Shape: (B, 3); ``(0, 0, -1)`` when upright.
     """
-    R = quat_to_matrix(quat_wxyz)  # R_wb
-    return -R[:, 2, :]  # R_wb^T (0, 0, -1)
+    down = torch.zeros_like(quat_wxyz[:, 1:])
+    down[:, 2] = -1.0
+    return quat_rotate_inverse(quat_wxyz, down)
 
 
 def base_lin_vel_b(quat_wxyz: torch.Tensor, lin_vel_w: torch.Tensor) -> torch.Tensor:
@@ -29,8 +43,7 @@ def base_lin_vel_b(quat_wxyz: torch.Tensor, lin_vel_w: torch.Tensor) -> torch.Te
         quat_wxyz: Shape: (B, 4).
         lin_vel_w: Shape: (B, 3).
     """
-    R = quat_to_matrix(quat_wxyz)
-    return (R.transpose(1, 2) @ lin_vel_w[..., None])[..., 0]
+    return quat_rotate_inverse(quat_wxyz, lin_vel_w)
 
 
 def base_yaw(quat_wxyz: torch.Tensor) -> torch.Tensor:
