@@ -6,6 +6,7 @@ downloaded or copied into this repository.
 
 from __future__ import annotations
 
+import functools
 import importlib.resources
 from pathlib import Path
 
@@ -16,7 +17,7 @@ ASSET_SUBDIR = "mujoco/playground/assets/mujoco_menagerie/unitree_g1"
 
 
 def model_dir() -> Path:
-    """Folder holding ``g1.xml``, ``scene.xml``, ``g1_mjx.xml``, ``scene_mjx.xml`` and ``assets/``."""
+    """Folder holding ``g1.xml``, ``scene.xml``, ``g1_mjx.xml``, ``scene_mjx.xml``, ``assets/``."""
     try:
         root = importlib.resources.files(ASSET_PACKAGE) / ASSET_SUBDIR
     except ModuleNotFoundError as err:  # pragma: no cover - install problem
@@ -41,3 +42,166 @@ def mjcf_path(name: str = "g1.xml") -> Path:
 def mesh_dir() -> Path:
     """Folder of the G1's STL meshes."""
     return model_dir() / "assets"
+
+
+# --- model constants --------------------------------------------------------------------
+# Names are fixed by the MJCF; tests/test_kinematics.py checks every tuple below against the
+# compiled model, and the numeric data (limits, keyframe, masses) are read from it at run time.
+
+NQ = 36
+"""Length of MuJoCo ``qpos``: free joint ``[x, y, z, qw, qx, qy, qz]`` then 29 hinge angles."""
+
+NV = 35
+"""Length of MuJoCo ``qvel``: world linear (3), BODY-frame angular (3) base velocity, 29 rates."""
+
+NU = 29
+"""Number of actuated joints (one position actuator per hinge, in ``JOINT_NAMES`` order)."""
+
+FREE_JOINT_NAME = "floating_base_joint"
+"""The pelvis' free joint."""
+
+JOINT_NAMES: tuple[str, ...] = (
+    "left_hip_pitch_joint", "left_hip_roll_joint", "left_hip_yaw_joint",
+    "left_knee_joint", "left_ankle_pitch_joint", "left_ankle_roll_joint",
+    "right_hip_pitch_joint", "right_hip_roll_joint", "right_hip_yaw_joint",
+    "right_knee_joint", "right_ankle_pitch_joint", "right_ankle_roll_joint",
+    "waist_yaw_joint", "waist_roll_joint", "waist_pitch_joint",
+    "left_shoulder_pitch_joint", "left_shoulder_roll_joint", "left_shoulder_yaw_joint",
+    "left_elbow_joint", "left_wrist_roll_joint", "left_wrist_pitch_joint", "left_wrist_yaw_joint",
+    "right_shoulder_pitch_joint", "right_shoulder_roll_joint", "right_shoulder_yaw_joint",
+    "right_elbow_joint", "right_wrist_roll_joint", "right_wrist_pitch_joint",
+    "right_wrist_yaw_joint",
+)  # fmt: skip
+"""The 29 hinge joints in MuJoCo qpos order: joint ``i`` is ``qpos[7 + i]`` and ``qvel[6 + i]``."""
+
+BODY_NAMES: tuple[str, ...] = (
+    "pelvis",
+    "left_hip_pitch_link", "left_hip_roll_link", "left_hip_yaw_link", "left_knee_link",
+    "left_ankle_pitch_link", "left_ankle_roll_link",
+    "right_hip_pitch_link", "right_hip_roll_link", "right_hip_yaw_link", "right_knee_link",
+    "right_ankle_pitch_link", "right_ankle_roll_link",
+    "waist_yaw_link", "waist_roll_link", "torso_link",
+    "left_shoulder_pitch_link", "left_shoulder_roll_link", "left_shoulder_yaw_link",
+    "left_elbow_link", "left_wrist_roll_link", "left_wrist_pitch_link", "left_wrist_yaw_link",
+    "right_shoulder_pitch_link", "right_shoulder_roll_link", "right_shoulder_yaw_link",
+    "right_elbow_link", "right_wrist_roll_link", "right_wrist_pitch_link", "right_wrist_yaw_link",
+)  # fmt: skip
+"""MuJoCo bodies without ``world``, in MuJoCo body order (pelvis first, parents before children)."""
+
+PELVIS_BODY = "pelvis"
+"""The floating base."""
+
+TORSO_BODY = "torso_link"
+"""The chest, after the waist yaw, roll and pitch joints."""
+
+FOOT_BODIES: tuple[str, str] = ("left_ankle_roll_link", "right_ankle_roll_link")
+"""The foot links ``(left, right)``; the MJCF's foot sites sit at their origins."""
+
+FOOT_SITES: tuple[str, str] = ("left_foot", "right_foot")
+"""MuJoCo sites at the ankle-roll origins ``(left, right)``."""
+
+SOLE_OFFSET_B = (0.0, 0.0, -0.035)
+"""Sole point in the ankle-roll link frame (m): the four contact spheres have centres at z = -0.03
+and radius 0.005, so their lowest points lie 0.035 m below the ankle-roll origin."""
+
+SOLE_FRAMES: tuple[str, str] = ("left_sole", "right_sole")
+"""Sole frames ``(left, right)``: foot-link orientation, origin at ``SOLE_OFFSET_B``."""
+
+ARM_JOINTS: tuple[str, ...] = JOINT_NAMES[15:]
+"""The 14 arm joints (left then right)."""
+
+WAIST_JOINTS: tuple[str, ...] = JOINT_NAMES[12:15]
+"""Waist yaw, roll, pitch."""
+
+LEG_JOINTS: tuple[tuple[str, ...], tuple[str, ...]] = (JOINT_NAMES[0:6], JOINT_NAMES[6:12])
+"""Leg joints ``(left, right)``, hip pitch to ankle roll."""
+
+SHOULDER_PITCH_JOINTS: tuple[str, str] = ("left_shoulder_pitch_joint", "right_shoulder_pitch_joint")
+"""The arm joints the reference swings ``(left, right)``."""
+
+SELF_OCCLUSION_BODIES: tuple[str, ...] = (
+    "left_hip_roll_link", "left_hip_yaw_link", "left_knee_link", "left_ankle_roll_link",
+    "right_hip_roll_link", "right_hip_yaw_link", "right_knee_link", "right_ankle_roll_link",
+)  # fmt: skip
+"""Links the depth camera sees (self-scans): hip roll, hip yaw, knee, ankle roll, both legs."""
+
+CAMERA_PARENT_BODY = TORSO_BODY
+"""Body carrying the chest depth camera."""
+
+CAMERA_POS_TORSO = (0.085, 0.0, 0.063)
+"""Camera origin in the ``torso_link`` frame (m).
+
+The public anchor mounts the camera (0.153, 0, 0.107) m from a 21-DoF G1's ``waist_yaw_link``.
+In this 29-DoF model ``torso_link`` sits (-0.0039635, 0, 0.044) m from ``waist_yaw_link`` at zero
+waist angles, so that point is (0.157, 0, 0.063) in ``torso_link`` -- 8.6 cm in front of the torso
+mesh, whose front surface at that height (|y| < 3 cm) is at x = 0.0705 m. We keep the height and
+centre line and pull the camera back onto the chest: 0.0145 m in front of the surface, about half
+the depth of a ZED Mini (26.5 mm body), so the optical centre sits just outside the torso mesh
+and self-scans never start inside it. tests/test_kinematics.py checks this against the mesh."""
+
+CAMERA_PITCH_DOWN_RAD = 1.1344640137963142  # 65 deg
+"""Camera pitch below the torso's x axis (rad): the anchor's 65 deg downward tilt."""
+
+CAMERA_FRAME = "camera"
+"""Camera mount frame: x along the optical axis, y left, z up (robot convention)."""
+
+CAMERA_OPTICAL_FRAME = "camera_optical"
+"""Same origin, OpenCV optical convention: z along the optical axis, x right, y down."""
+
+
+def load_model():
+    """Compile ``g1.xml`` with MuJoCo (a fresh ``mujoco.MjModel`` per call).
+
+    The MJCF's ``meshdir`` is made absolute through ``mujoco.MjSpec`` so the compile does not
+    depend on the working directory.
+    """
+    import mujoco  # local import: keeps ``import torchref.robots.g1`` free of mujoco
+
+    try:
+        spec = mujoco.MjSpec.from_file(str(mjcf_path("g1.xml")))
+        spec.meshdir = str(mesh_dir())
+        return spec.compile()
+    except Exception as err:  # mujoco raises plain ValueError on parse errors
+        raise RobotModelError(f"cannot compile the G1 MJCF: {err}") from err
+
+
+@functools.lru_cache(maxsize=1)
+def _cached_model():
+    """One compiled model shared by the read-only constant getters below (never handed out)."""
+    return load_model()
+
+
+def absolute_mjcf_xml() -> str:
+    """The G1 MJCF as an XML string with an absolute ``meshdir`` (for ``from_xml_string`` users)."""
+    import mujoco
+
+    spec = mujoco.MjSpec.from_file(str(mjcf_path("g1.xml")))
+    spec.meshdir = str(mesh_dir())
+    spec.compile()
+    return spec.to_xml()
+
+
+def default_qpos() -> list[float]:
+    """Default standing ``qpos`` (length ``NQ``): the MJCF's ``stand`` keyframe.
+
+    Legs straight, pelvis at z = 0.79 m, elbows bent 1.28 rad and shoulders rolled +/-0.2 rad.
+    """
+    model = _cached_model()
+    return [float(v) for v in model.key("stand").qpos]
+
+
+def joint_limits() -> tuple[list[float], list[float]]:
+    """Position limits ``(lower, upper)`` of the 29 hinges in ``JOINT_NAMES`` order (rad)."""
+    model = _cached_model()
+    lo, hi = [], []
+    for name in JOINT_NAMES:
+        lo_i, hi_i = model.joint(name).range
+        lo.append(float(lo_i))
+        hi.append(float(hi_i))
+    return lo, hi
+
+
+def torque_limits() -> list[float]:
+    """Symmetric torque limits (N m, ``actuatorfrcrange``) of the hinges, ``JOINT_NAMES`` order."""
+    model = _cached_model()
+    return [float(model.jnt_actfrcrange[model.joint(name).id, 1]) for name in JOINT_NAMES]

@@ -1,0 +1,696 @@
+"""Batched, differentiable kinematics of the Unitree G1: FK, Jacobians, CoM and IK in torch.
+
+The kinematic tree is read from MuJoCo's compiled ``g1.xml`` (body offsets, hinge axes and
+anchors); the floating base is composed from ``qpos[0:7] = [x, y, z, qw, qx, qy, qz]``. Two
+forward-kinematics backends compute the same chain:
+
+* ``backend="torch"`` (default): our own level-by-level composition (all bodies of one tree
+  depth in a single batched product). Written because pytorch-kinematics walks the tree one
+  frame at a time with ``Transform3d`` objects: the benchmark measures it several times slower
+  than a loop of ``mujoco.mj_kinematics`` at B = 4096, while this backend is faster than that loop
+  (see docs/kinematics.md for the numbers).
+* ``backend="pytorch_kinematics"``: a ``pytorch_kinematics.Chain`` built from the same MJCF
+  (``build_chain_from_mjcf(body="pelvis")``); kept as an independent reference for parity tests
+  and the benchmark.
+
+Velocity conventions follow MuJoCo: ``qvel[0:3]`` is the pelvis' linear velocity in the world
+frame, ``qvel[3:6]`` its angular velocity in the pelvis (body) frame, ``qvel[6:35]`` the hinge
+rates. Jacobians map ``qvel`` to world-frame ``[linear; angular]`` velocities of a frame origin,
+so ``y_dot = J(q) qvel``.
+
+Entry points validate their inputs (shape, dtype, device, finiteness; this synchronises with the
+device) and call ``*_unchecked`` twins, which hot loops may use directly.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from torchref.exceptions import ConfigError, KinematicsError, UnknownLinkError
+from torchref.robots import g1
+from torchref.rotations import matrix_to_quat, quat_to_matrix, skew, so3_log
+from torchref.validation import check_finite, check_same_batch, check_tensor
+
+BACKENDS = ("torch", "pytorch_kinematics")
+
+
+def build_pk_chain(dtype: torch.dtype = torch.float64, device: str | torch.device = "cpu"):
+    """A ``pytorch_kinematics.Chain`` of the G1 rooted at ``pelvis`` (free joint excluded).
+
+    Works around two pitfalls of pytorch-kinematics 0.10.0 with mujoco 4.x: its joint-type map is
+    keyed by ``mjtJoint`` enums that no longer hash like the ``np.int32`` it is queried with
+    (swapped for an int-keyed copy for the duration of the build, then restored), and the free
+    joint at the world body is unsupported (we build from ``pelvis`` and compose the base).
+    The chain's root frame carries the pelvis' default offset (0, 0, 0.793).
+    """
+    import pytorch_kinematics.mjcf as pk_mjcf
+
+    xml = g1.absolute_mjcf_xml()
+    saved = pk_mjcf.JOINT_TYPE_MAP
+    pk_mjcf.JOINT_TYPE_MAP = {int(k): v for k, v in saved.items()}
+    try:
+        chain = pk_mjcf.build_chain_from_mjcf(xml, body=g1.PELVIS_BODY)
+    except Exception as err:  # pytorch-kinematics raises plain KeyError/ValueError
+        raise KinematicsError(f"pytorch-kinematics cannot build the G1 chain: {err}") from err
+    finally:
+        pk_mjcf.JOINT_TYPE_MAP = saved
+    return chain.to(dtype=dtype, device=device)
+
+
+@dataclass
+class IKTarget:
+    """Task-space target for :meth:`G1Kinematics.ik` (world frame).
+
+    Attributes:
+        pelvis_pos_w: Pelvis origin. Shape: (B, 3).
+        pelvis_rot_w: Pelvis orientation. Shape: (B, 3, 3).
+        sole_pos_w: Sole origins ``[left, right]``. Shape: (B, 2, 3).
+        sole_rot_w: Sole orientations ``[left, right]``. Shape: (B, 2, 3, 3).
+        upper_joints: Waist (3) then arm (14) joint angles, ``JOINT_NAMES[12:29]``. Shape: (B, 17).
+    """
+
+    pelvis_pos_w: torch.Tensor
+    pelvis_rot_w: torch.Tensor
+    sole_pos_w: torch.Tensor
+    sole_rot_w: torch.Tensor
+    upper_joints: torch.Tensor
+
+
+@dataclass
+class IKConfig:
+    """Settings of the batched Levenberg-Marquardt leg IK."""
+
+    iterations: int = 40
+    """Fixed number of LM iterations (one FK + Jacobian each); no early exit, no host sync."""
+    pos_tol: float = 1e-3
+    """Sole position error (m) at or below which an env counts as converged."""
+    rot_tol: float = 1e-3
+    """Sole orientation error (rad) at or below which an env counts as converged."""
+    rot_weight: float = 0.3
+    """Weight (m/rad) of orientation residuals against position residuals in the LM cost."""
+    damping: float = 1e-3
+    """Initial Levenberg damping lambda (added to J^T J as lambda * I)."""
+    damping_min: float = 1e-9
+    """Lower bound on lambda; keeps every normal-equation matrix positive definite."""
+    damping_max: float = 1e3
+    """Upper bound on lambda."""
+    max_step: float = 0.5
+    """Largest joint change per iteration (rad, infinity norm per leg)."""
+    seeds: int = 8
+    """Start configurations solved in parallel per env (best one kept per leg); >= 1."""
+
+
+@dataclass
+class IKResult:
+    """Output of :meth:`G1Kinematics.ik`.
+
+    Attributes:
+        qpos: Full configuration (MuJoCo order); legs solved, rest copied from the target.
+            Shape: (B, 36).
+        converged: Both soles within tolerance. Shape: (B,).
+        pos_err: Sole position error norms ``[left, right]`` (m). Shape: (B, 2).
+        rot_err: Sole orientation error angles ``[left, right]`` (rad). Shape: (B, 2).
+    """
+
+    qpos: torch.Tensor
+    converged: torch.Tensor
+    pos_err: torch.Tensor
+    rot_err: torch.Tensor
+
+
+class G1Kinematics:
+    """Forward kinematics, Jacobians, centre of mass and leg IK of the G1, batched in torch.
+
+    Example:
+        >>> kin = G1Kinematics(device="cpu", dtype=torch.float64)
+        >>> qpos = kin.default_qpos.expand(8, -1)             # (8, 36)
+        >>> poses = kin.forward(qpos)                          # name -> (8, 4, 4) world pose
+        >>> soles = kin.frame_poses(qpos, ["left_sole", "right_sole"])
+        >>> J = kin.jacobian(qpos, ["left_sole"])              # (8, 1, 6, 35), maps qvel
+    """
+
+    def __init__(
+        self,
+        device: str | torch.device = "cpu",
+        dtype: torch.dtype = torch.float32,
+        backend: str = "torch",
+    ) -> None:
+        """Read the tree from the MJCF and move the constants to ``device``/``dtype``.
+
+        Args:
+            device: Where every tensor lives.
+            dtype: Floating dtype of all inputs and outputs.
+            backend: ``"torch"`` (own batched FK) or ``"pytorch_kinematics"``.
+        """
+        if backend not in BACKENDS:
+            raise ConfigError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        if not dtype.is_floating_point:
+            raise ConfigError(f"dtype must be a floating dtype, got {dtype}")
+        self.device = torch.device(device)
+        self.dtype = dtype
+        self.backend = backend
+        model = g1.load_model()
+        self._read_tree(model)
+        self._pk_chain = build_pk_chain(dtype, self.device) if backend != "torch" else None
+        if self._pk_chain is not None:
+            names = tuple(self._pk_chain.get_joint_parameter_names())
+            if names != g1.JOINT_NAMES:
+                raise KinematicsError(f"pytorch-kinematics joint order {names} != MuJoCo order")
+
+    # --- construction -------------------------------------------------------------------
+
+    def _t(self, x) -> torch.Tensor:
+        return torch.as_tensor(np.asarray(x), dtype=self.dtype, device=self.device)
+
+    def _read_tree(self, model) -> None:
+        import mujoco
+
+        names = tuple(model.body(i).name for i in range(1, model.nbody))
+        if names != g1.BODY_NAMES:
+            raise KinematicsError(f"MJCF body order {names} differs from g1.BODY_NAMES")
+        jnames = tuple(model.joint(j).name for j in range(1, model.njnt))
+        if jnames != g1.JOINT_NAMES or model.nq != g1.NQ or model.nv != g1.NV:
+            raise KinematicsError("MJCF joints differ from g1.JOINT_NAMES / NQ / NV")
+        self.body_names: list[str] = list(names)
+        self.joint_names: list[str] = list(jnames)
+        n = len(names)
+        self.nbody = n
+        parent = [int(model.body_parentid[i + 1]) - 1 for i in range(n)]  # -1 for the pelvis
+        depth = [0] * n
+        for i in range(1, n):
+            depth[i] = depth[parent[i]] + 1
+            if model.body_jntnum[i + 1] != 1:
+                raise KinematicsError(f"body {names[i]} must have exactly one joint")
+            jid = int(model.body_jntadr[i + 1])
+            if model.jnt_type[jid] != int(mujoco.mjtJoint.mjJNT_HINGE) or jid != i:
+                raise KinematicsError(f"body {names[i]} must carry hinge {i} in qpos order")
+        self._parent = parent
+        # Local transform of body i (child of parent[i]) for hinge angle q about axis a anchored
+        # at c (body frame): R_loc = R_off Rot(a, q), t_loc = p_off + R_off (c - Rot(a, q) c)
+        # = p_off - sin q C1 c - (1 - cos q) C2 c.
+        # Rot(a, q) = I + sin q K + (1 - cos q) K^2, so R_loc = C0 + sin q C1 + (1 - cos q) C2
+        # with constant C0 = R_off, C1 = R_off K, C2 = R_off K^2 -- one fused expression.
+        R_off = np.stack([_quat_np(model.body_quat[i + 1]) for i in range(1, n)])
+        p_off = model.body_pos[2:].copy()
+        axis = model.jnt_axis[1:].copy()
+        anchor = model.jnt_pos[1:].copy()
+        K = np.stack([_skew_np(a) for a in axis])
+        self._C0 = self._t(R_off)
+        self._C1 = self._t(R_off @ K)
+        self._C2 = self._t(R_off @ K @ K)
+        self._p_off = self._t(p_off)
+        self._C1c = self._t(np.einsum("nij,nj->ni", R_off @ K, anchor))
+        self._C2c = self._t(np.einsum("nij,nj->ni", R_off @ K @ K, anchor))
+        self._axis_b = self._t(axis)
+        self._anchor_b = self._t(anchor)
+        self._root_R = self._t(_quat_np(model.body_quat[1]))
+        self._root_p = self._t(model.body_pos[1])
+        # Bodies grouped by tree depth: level d is composed from level d-1 in one batched op.
+        self._levels: list[tuple[torch.Tensor, torch.Tensor]] = []
+        order = [0]
+        pos_in_level = {0: 0}
+        prev_level = [0]
+        for d in range(1, max(depth) + 1):
+            level = [i for i in range(n) if depth[i] == d]
+            par_local = [prev_level.index(parent[i]) for i in level]
+            for k, i in enumerate(level):
+                pos_in_level[i] = k
+            self._levels.append(
+                (
+                    torch.tensor([i - 1 for i in level], device=self.device),  # joint index
+                    torch.tensor(par_local, device=self.device),
+                )
+            )
+            order += level
+            prev_level = level
+        self._perm = torch.tensor([order.index(i) for i in range(n)], device=self.device)
+        # Level-ordered, batch-last copies of the local-transform constants for forward().
+        jorder = [i - 1 for i in order[1:]]
+        self._order = torch.tensor(jorder, device=self.device)
+        self._C0L = self._C0[self._order].permute(1, 2, 0).unsqueeze(-1)  # (3, 3, 29, 1)
+        self._C1L = self._C1[self._order].permute(1, 2, 0).unsqueeze(-1)
+        self._C2L = self._C2[self._order].permute(1, 2, 0).unsqueeze(-1)
+        self._P0L = self._p_off[self._order].T.unsqueeze(-1)  # (3, 29, 1)
+        self._P1L = -self._C1c[self._order].T.unsqueeze(-1)
+        self._P2L = -self._C2c[self._order].T.unsqueeze(-1)
+        self._level_slices, self._level_parents = [], []
+        start, prev_size = 0, 1
+        for jidx, par in self._levels:
+            k = len(jidx)
+            self._level_slices.append((start, start + k))
+            same = prev_size == k and torch.equal(par.cpu(), torch.arange(k))
+            # a parent level of one body broadcasts; an identity map needs no gather
+            self._level_parents.append(None if (prev_size == 1 or same) else par)
+            start, prev_size = start + k, k
+        # Ancestor mask: hinge j (child body j + 1) moves body i.
+        anc = np.zeros((n, n - 1))
+        for i in range(n):
+            k = i
+            while k > 0:
+                anc[i, k - 1] = 1.0
+                k = parent[k]
+        self._anc_np = anc
+        # Fixed frames: every body, the MJCF sites, the soles and the camera.
+        frames: dict[str, tuple[int, np.ndarray, np.ndarray]] = {}
+        for i, name in enumerate(names):
+            frames[name] = (i, np.eye(3), np.zeros(3))
+        for s in range(model.nsite):
+            site = model.site(s)
+            frames[site.name] = (int(site.bodyid[0]) - 1, _quat_np(site.quat), site.pos.copy())
+        for side, sole in enumerate(g1.SOLE_FRAMES):
+            frames[sole] = (
+                names.index(g1.FOOT_BODIES[side]),
+                np.eye(3),
+                np.array(g1.SOLE_OFFSET_B),
+            )
+        pitch = g1.CAMERA_PITCH_DOWN_RAD
+        c, s_ = math.cos(pitch), math.sin(pitch)
+        R_cam = np.array([[c, 0.0, s_], [0.0, 1.0, 0.0], [-s_, 0.0, c]])  # Ry(+pitch): x tilts down
+        # optical (x right, y down, z forward) expressed in the mount frame (x fwd, y left, z up)
+        R_opt = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+        cam_body = names.index(g1.CAMERA_PARENT_BODY)
+        cam_pos = np.array(g1.CAMERA_POS_TORSO)
+        frames[g1.CAMERA_FRAME] = (cam_body, R_cam, cam_pos)
+        frames[g1.CAMERA_OPTICAL_FRAME] = (cam_body, R_cam @ R_opt, cam_pos)
+        self._frames = frames
+        self.frame_names: list[str] = list(frames)
+        # Mass properties for the centre of mass.
+        mass = model.body_mass[1:].copy()
+        self.total_mass = float(mass.sum())
+        self._mass = self._t(mass)
+        self._ipos = self._t(model.body_ipos[1:])
+        # subtree of hinge j = bodies it moves: anc[:, j]
+        self._sub_mass = self._t(anc.T @ mass)  # (29,)
+        self._anc = self._t(anc)
+        self._anc_w = self._t(anc.T * mass[None, :])  # (29, n): mass-weighted subtree selector
+        lo, hi = g1.joint_limits()
+        self.joint_lower = self._t(lo)
+        self.joint_upper = self._t(hi)
+        self.default_qpos = self._t(model.key("stand").qpos).unsqueeze(0)
+        self._leg_body = [names.index(b) for b in g1.FOOT_BODIES]
+
+    # --- validation ---------------------------------------------------------------------
+
+    def _check(self, name: str, x, shape: Sequence[int | None]) -> torch.Tensor:
+        check_tensor(name, x, shape, device=self.device, dtype=self.dtype)
+        return check_finite(name, x)
+
+    def _frame_spec(self, names: Sequence[str]):
+        if isinstance(names, str):
+            names = [names]
+        missing = [n for n in names if n not in self._frames]
+        if missing:
+            raise UnknownLinkError(
+                f"unknown frame name(s) {missing}; known: bodies, sites and "
+                f"{list(g1.SOLE_FRAMES) + [g1.CAMERA_FRAME, g1.CAMERA_OPTICAL_FRAME]}"
+            )
+        idx = torch.tensor([self._frames[n][0] for n in names], device=self.device)
+        R = self._t(np.stack([self._frames[n][1] for n in names]))
+        p = self._t(np.stack([self._frames[n][2] for n in names]))
+        anc = self._anc[idx]
+        return idx, R, p, anc
+
+    # --- forward kinematics -------------------------------------------------------------
+
+    def forward(self, qpos: torch.Tensor) -> dict[str, torch.Tensor]:
+        """World poses of every body (checked entry point).
+
+        Args:
+            qpos: MuJoCo configurations. Shape: (B, 36).
+
+        Returns:
+            Mapping body name (``body_names``, pelvis first) -> homogeneous world pose.
+            Shape of each: (B, 4, 4).
+        """
+        self._check("qpos", qpos, (None, g1.NQ))
+        R, p = self.forward_unchecked(qpos)
+        T = _homogeneous(R, p)
+        return {name: T[:, i] for i, name in enumerate(self.body_names)}
+
+    def forward_unchecked(self, qpos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """World rotations and positions of every body, no input checks.
+
+        Args:
+            qpos: Shape: (B, 36).
+
+        Returns:
+            ``(R_w, p_w)`` in ``body_names`` order. Shapes: (B, N, 3, 3), (B, N, 3).
+        """
+        if self.backend == "pytorch_kinematics":
+            return self._forward_pk(qpos)
+        # Batch-last layout (3, 3, n, B): each level is a handful of large elementwise ops.
+        # Batched 3x3/4x4 matmuls on (B, n) stacks run at a fraction of that speed on the CPU.
+        q = qpos[:, 7:].index_select(1, self._order).T  # (29, B), level order
+        s, vc = torch.sin(q), 1.0 - torch.cos(q)
+        R_loc = self._C0L + s * self._C1L + vc * self._C2L  # (3, 3, 29, B)
+        t_loc = self._P0L + s * self._P1L + vc * self._P2L  # (3, 29, B)
+        Rs = [quat_to_matrix(qpos[:, 3:7]).permute(1, 2, 0).unsqueeze(2)]  # (3, 3, 1, B)
+        ps = [qpos[:, 0:3].T.unsqueeze(1)]  # (3, 1, B)
+        for (lo, hi), par in zip(self._level_slices, self._level_parents):
+            Rp, pp = Rs[-1], ps[-1]
+            if par is not None:
+                Rp, pp = Rp.index_select(2, par), pp.index_select(1, par)
+            Rs.append((Rp.unsqueeze(2) * R_loc[:, :, lo:hi].unsqueeze(0)).sum(1))
+            ps.append(pp + (Rp * t_loc[:, lo:hi].unsqueeze(0)).sum(1))
+        R = torch.cat(Rs, dim=2).index_select(2, self._perm).permute(3, 2, 0, 1)
+        p = torch.cat(ps, dim=1).index_select(1, self._perm).permute(2, 1, 0)
+        return R, p
+
+    def _forward_pk(self, qpos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        fk = self._pk_chain.forward_kinematics(qpos[:, 7:])
+        T = torch.stack([fk[n].get_matrix() for n in self.body_names], dim=1)  # root-relative
+        # The chain root already holds the pelvis offset: strip it, then apply the free joint.
+        R_rel = self._root_R.T @ T[..., :3, :3]
+        p_rel = (self._root_R.T @ (T[..., :3, 3] - self._root_p).unsqueeze(-1)).squeeze(-1)
+        R0 = quat_to_matrix(qpos[:, 3:7]).unsqueeze(1)
+        R = R0 @ R_rel
+        p = qpos[:, None, 0:3] + (R0 @ p_rel.unsqueeze(-1)).squeeze(-1)
+        return R, p
+
+    def frame_poses(self, qpos: torch.Tensor, names: Sequence[str]) -> dict[str, torch.Tensor]:
+        """World poses of named frames: bodies, MJCF sites, ``left_sole``/``right_sole``,
+        ``camera`` and ``camera_optical`` (checked).
+
+        Args:
+            qpos: Shape: (B, 36).
+            names: Frame names (see ``frame_names``).
+
+        Returns:
+            Mapping name -> homogeneous world pose. Shape of each: (B, 4, 4).
+        """
+        self._check("qpos", qpos, (None, g1.NQ))
+        spec = self._frame_spec(names)
+        R, p = self.frames_unchecked(*self.forward_unchecked(qpos), spec)
+        T = _homogeneous(R, p)
+        return {n: T[:, k] for k, n in enumerate([names] if isinstance(names, str) else names)}
+
+    def frame_spec(self, names: Sequence[str]):
+        """Pre-resolved frame selection for the ``*_unchecked`` methods (raises on unknown names).
+
+        Returns an opaque tuple; resolve once, reuse in hot loops.
+        """
+        return self._frame_spec(names)
+
+    def frames_unchecked(
+        self, R_w: torch.Tensor, p_w: torch.Tensor, spec
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """World rotations/positions of the frames in ``spec`` from body poses.
+
+        Args:
+            R_w: Body rotations from :meth:`forward_unchecked`. Shape: (B, N, 3, 3).
+            p_w: Body positions. Shape: (B, N, 3).
+            spec: Result of :meth:`frame_spec`.
+
+        Returns:
+            ``(R_f, p_f)``. Shapes: (B, F, 3, 3), (B, F, 3).
+        """
+        idx, R_off, p_off, _ = spec
+        Rb = R_w[:, idx]
+        return Rb @ R_off, p_w[:, idx] + (Rb @ p_off.unsqueeze(-1)).squeeze(-1)
+
+    # --- Jacobians and velocities -------------------------------------------------------
+
+    def jacobian(self, qpos: torch.Tensor, names: Sequence[str]) -> torch.Tensor:
+        """World-frame Jacobians ``[linear; angular]`` of frame origins w.r.t. ``qvel`` (checked).
+
+        ``[v_w; omega_w] = J @ qvel`` with MuJoCo's qvel layout (world linear, body angular base
+        velocity), so ``J[..., :3, :]`` equals ``mj_jacBody``/``mj_jacSite``'s ``jacp`` and
+        ``J[..., 3:, :]`` their ``jacr``.
+
+        Args:
+            qpos: Shape: (B, 36).
+            names: Frame names.
+
+        Returns:
+            Jacobians. Shape: (B, F, 6, 35).
+        """
+        self._check("qpos", qpos, (None, g1.NQ))
+        spec = self._frame_spec(names)
+        return self.jacobian_unchecked(*self.forward_unchecked(qpos), spec)
+
+    def jacobian_unchecked(self, R_w: torch.Tensor, p_w: torch.Tensor, spec) -> torch.Tensor:
+        """Jacobians from precomputed body poses (see :meth:`jacobian`). Shape: (B, F, 6, 35)."""
+        _, p_f = self.frames_unchecked(R_w, p_w, spec)
+        anc = spec[3]  # (F, 29)
+        axis_w, anchor_w = self._joint_axes_w(R_w, p_w)
+        lin = torch.cross(axis_w[:, None], p_f[:, :, None] - anchor_w[:, None], dim=-1)
+        lin = lin * anc[..., None]  # (B, F, 29, 3)
+        ang = axis_w[:, None] * anc[..., None]
+        return self._assemble_jacobian(R_w[:, 0], p_w[:, 0], p_f, lin, ang)
+
+    def _joint_axes_w(self, R_w, p_w):
+        Rc = R_w[:, 1:]  # hinge j lives in body j + 1
+        axis_w = (Rc @ self._axis_b.unsqueeze(-1)).squeeze(-1)
+        anchor_w = p_w[:, 1:] + (Rc @ self._anchor_b.unsqueeze(-1)).squeeze(-1)
+        return axis_w, anchor_w
+
+    @staticmethod
+    def _assemble_jacobian(R0, p0, p_f, lin, ang) -> torch.Tensor:
+        B, F = p_f.shape[:2]
+        eye = torch.eye(3, dtype=p_f.dtype, device=p_f.device).expand(B, F, 3, 3)
+        # base rotation: v = omega_w x r = -[r]x R0 omega_b
+        lin_rot = -skew(p_f - p0[:, None]) @ R0[:, None]
+        top = torch.cat([eye, lin_rot, lin.transpose(-1, -2)], dim=-1)
+        bot = torch.cat(
+            [torch.zeros_like(eye), R0[:, None].expand(B, F, 3, 3), ang.transpose(-1, -2)], dim=-1
+        )
+        return torch.cat([top, bot], dim=-2)
+
+    def frame_velocities(
+        self, qpos: torch.Tensor, qvel: torch.Tensor, names: Sequence[str]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """World linear and angular velocities of frame origins, ``J(q) qvel`` (checked).
+
+        Args:
+            qpos: Shape: (B, 36).
+            qvel: MuJoCo velocities. Shape: (B, 35).
+            names: Frame names.
+
+        Returns:
+            ``(v_w, omega_w)``. Shapes: (B, F, 3), (B, F, 3).
+        """
+        self._check("qpos", qpos, (None, g1.NQ))
+        self._check("qvel", qvel, (None, g1.NV))
+        check_same_batch(qpos=qpos, qvel=qvel)
+        J = self.jacobian_unchecked(*self.forward_unchecked(qpos), self._frame_spec(names))
+        y = (J @ qvel[:, None, :, None]).squeeze(-1)
+        return y[..., :3], y[..., 3:]
+
+    # --- centre of mass -----------------------------------------------------------------
+
+    def com_unchecked(self, R_w: torch.Tensor, p_w: torch.Tensor) -> torch.Tensor:
+        """Whole-body centre of mass, world frame. Shape: (B, N, 3, 3), (B, N, 3) -> (B, 3)."""
+        c = p_w + (R_w @ self._ipos.unsqueeze(-1)).squeeze(-1)
+        return (c * self._mass[:, None]).sum(1) / self.total_mass
+
+    def com_jacobian_unchecked(self, R_w: torch.Tensor, p_w: torch.Tensor) -> torch.Tensor:
+        """Jacobian of the CoM w.r.t. ``qvel``. Shape: (B, 3, 35).
+
+        Hinge j moves the bodies of its subtree: its column is
+        ``a_j x (sum_i m_i c_i - M_j x_j) / M`` over that subtree (mass M_j, anchor x_j).
+        """
+        c = p_w + (R_w @ self._ipos.unsqueeze(-1)).squeeze(-1)  # (B, N, 3)
+        com = (c * self._mass[:, None]).sum(1) / self.total_mass
+        first_moment = self._anc_w @ c  # (B, 29, 3)
+        axis_w, anchor_w = self._joint_axes_w(R_w, p_w)
+        lin = torch.cross(axis_w, first_moment - self._sub_mass[:, None] * anchor_w, dim=-1)
+        lin = lin / self.total_mass
+        J = self._assemble_jacobian(
+            R_w[:, 0], p_w[:, 0], com[:, None], lin[:, None], torch.zeros_like(lin)[:, None]
+        )
+        return J[:, 0, :3]
+
+    def com(self, qpos: torch.Tensor) -> torch.Tensor:
+        """Whole-body centre of mass (checked). Shape: (B, 36) -> (B, 3)."""
+        self._check("qpos", qpos, (None, g1.NQ))
+        return self.com_unchecked(*self.forward_unchecked(qpos))
+
+    def com_velocity(self, qpos: torch.Tensor, qvel: torch.Tensor) -> torch.Tensor:
+        """World CoM velocity ``J_com(q) qvel`` (checked). Shape: (B, 36), (B, 35) -> (B, 3)."""
+        self._check("qpos", qpos, (None, g1.NQ))
+        self._check("qvel", qvel, (None, g1.NV))
+        check_same_batch(qpos=qpos, qvel=qvel)
+        J = self.com_jacobian_unchecked(*self.forward_unchecked(qpos))
+        return (J @ qvel.unsqueeze(-1)).squeeze(-1)
+
+    # --- inverse kinematics -------------------------------------------------------------
+
+    def ik(
+        self,
+        target: IKTarget,
+        cfg: IKConfig | None = None,
+        q_init: torch.Tensor | None = None,
+    ) -> IKResult:
+        """Leg IK: joint angles placing both soles at their targets (checked entry point).
+
+        The pelvis pose and the waist/arm joints are taken from ``target`` as they are (they do
+        not move the soles); the 12 leg joints are solved by a fixed number of projected
+        Levenberg-Marquardt iterations (joint limits enforced), batched over envs and legs, with
+        per-env accept/reject of steps and adaptive damping. No Python branch depends on tensor
+        values, so the call never synchronises with the device.
+
+        Args:
+            target: Task-space target, see :class:`IKTarget`.
+            cfg: Solver settings.
+            q_init: Initial leg joints ``[left 6, right 6]``; a slightly crouched pose if None.
+                Shape: (B, 12).
+
+        Returns:
+            :class:`IKResult`; ``converged`` is False where a target is out of reach.
+        """
+        cfg = cfg or IKConfig()
+        if cfg.iterations < 1 or cfg.seeds < 1 or cfg.damping_min <= 0 or cfg.max_step <= 0:
+            raise ConfigError(
+                "IKConfig needs iterations >= 1, seeds >= 1, damping_min > 0, max_step > 0"
+            )
+        self._check("target.pelvis_pos_w", target.pelvis_pos_w, (None, 3))
+        self._check("target.pelvis_rot_w", target.pelvis_rot_w, (None, 3, 3))
+        self._check("target.sole_pos_w", target.sole_pos_w, (None, 2, 3))
+        self._check("target.sole_rot_w", target.sole_rot_w, (None, 2, 3, 3))
+        self._check("target.upper_joints", target.upper_joints, (None, 17))
+        check_same_batch(
+            pelvis_pos_w=target.pelvis_pos_w,
+            pelvis_rot_w=target.pelvis_rot_w,
+            sole_pos_w=target.sole_pos_w,
+            sole_rot_w=target.sole_rot_w,
+            upper_joints=target.upper_joints,
+        )
+        if q_init is not None:
+            self._check("q_init", q_init, (target.pelvis_pos_w.shape[0], 12))
+        return self.ik_unchecked(target, cfg, q_init)
+
+    def ik_unchecked(
+        self, target: IKTarget, cfg: IKConfig, q_init: torch.Tensor | None = None
+    ) -> IKResult:
+        """:meth:`ik` without input checks."""
+        B = target.pelvis_pos_w.shape[0]
+        R_pel = target.pelvis_rot_w
+        # Sole targets in the pelvis frame: the legs hang from the pelvis only.
+        p_t = (
+            R_pel.transpose(-1, -2)[:, None]
+            @ (target.sole_pos_w - target.pelvis_pos_w[:, None]).unsqueeze(-1)
+        ).squeeze(-1)
+        R_t = R_pel.transpose(-1, -2)[:, None] @ target.sole_rot_w
+        seeds = self._ik_seeds(cfg.seeds)  # (S, 2, 6)
+        if q_init is not None:
+            seeds = torch.cat([q_init.reshape(B, 1, 2, 6), seeds.expand(B, -1, -1, -1)], dim=1)
+        else:
+            seeds = seeds.expand(B, -1, -1, -1)
+        S = seeds.shape[1]
+        lo, hi = self.joint_lower[:12].view(2, 6), self.joint_upper[:12].view(2, 6)
+        q_best = torch.minimum(torch.maximum(seeds.reshape(B * S, 2, 6), lo), hi)
+        p_t = p_t.repeat_interleave(S, 0)
+        R_t = R_t.repeat_interleave(S, 0)
+        w = torch.ones(6, dtype=self.dtype, device=self.device)
+        w[3:] = cfg.rot_weight
+        eye6 = torch.eye(6, dtype=self.dtype, device=self.device)
+
+        def evaluate(q_legs):
+            R_s, p_s, J = self._leg_chain(q_legs)
+            err = torch.cat([p_t - p_s, so3_log(R_t @ R_s.transpose(-1, -2))], dim=-1)
+            return err, J
+
+        err_best, J_best = evaluate(q_best)
+        cost_best = ((err_best * w) ** 2).sum(-1)  # (B S, 2): legs are solved independently
+        lam = torch.full_like(cost_best, cfg.damping)
+        for _ in range(cfg.iterations):
+            Jw = J_best * w[:, None]
+            A = Jw.transpose(-1, -2) @ Jw + lam[..., None, None] * eye6
+            g = (Jw.transpose(-1, -2) @ (err_best * w).unsqueeze(-1)).squeeze(-1)
+            dq = torch.nan_to_num(torch.linalg.solve_ex(A, g)[0], nan=0.0, posinf=0.0, neginf=0.0)
+            scale = (cfg.max_step / dq.abs().amax(-1, keepdim=True).clamp_min(1e-12)).clamp(max=1.0)
+            q_new = torch.minimum(torch.maximum(q_best + dq * scale, lo), hi)
+            err_new, J_new = evaluate(q_new)
+            cost_new = ((err_new * w) ** 2).sum(-1)
+            better = cost_new < cost_best  # per env, seed and leg; NaN never counts as better
+            q_best = torch.where(better[..., None], q_new, q_best)
+            err_best = torch.where(better[..., None], err_new, err_best)
+            J_best = torch.where(better[..., None, None], J_new, J_best)
+            cost_best = torch.where(better, cost_new, cost_best)
+            lam = torch.where(better, lam / 3.0, lam * 4.0).clamp(cfg.damping_min, cfg.damping_max)
+        # Best seed per env and leg.
+        cost_best = cost_best.view(B, S, 2)
+        pick = cost_best.argmin(dim=1)  # (B, 2)
+        q_legs = torch.gather(q_best.view(B, S, 2, 6), 1, pick[:, None, :, None].expand(B, 1, 2, 6))
+        err = torch.gather(err_best.view(B, S, 2, 6), 1, pick[:, None, :, None].expand(B, 1, 2, 6))
+        q_legs, err = q_legs[:, 0], err[:, 0]
+        quat = matrix_to_quat(R_pel)
+        qpos = torch.cat([target.pelvis_pos_w, quat, q_legs.reshape(B, 12), target.upper_joints], 1)
+        pos_err = err[..., :3].norm(dim=-1)
+        rot_err = err[..., 3:].norm(dim=-1)
+        converged = ((pos_err <= cfg.pos_tol) & (rot_err <= cfg.rot_tol)).all(-1)
+        return IKResult(qpos=qpos, converged=converged, pos_err=pos_err, rot_err=rot_err)
+
+    def _ik_seeds(self, n: int) -> torch.Tensor:
+        """``n`` deterministic leg start configurations ``(n, 2, 6)``, the first a slight crouch.
+
+        The others are spread over the joint box (a fixed-seed uniform draw, so results are
+        reproducible); several starts are what gets LM past joint-limit local minima.
+        """
+        lo, hi = self.joint_lower[:12].view(2, 6).cpu(), self.joint_upper[:12].view(2, 6).cpu()
+        crouch = torch.tensor([-0.2, 0.0, 0.0, 0.4, -0.2, 0.0], dtype=lo.dtype).expand(1, 2, 6)
+        gen = torch.Generator().manual_seed(0)
+        rand = lo + (hi - lo) * torch.rand(max(n - 1, 0), 2, 6, generator=gen, dtype=lo.dtype)
+        return torch.cat([crouch, rand], 0)[:n].to(self.device)
+
+    def _leg_chain(self, q_legs: torch.Tensor):
+        """Sole poses and Jacobians of both legs in the pelvis frame.
+
+        Args:
+            q_legs: Leg joints ``[left, right]``. Shape: (N, 2, 6).
+
+        Returns:
+            ``(R_sole, p_sole, J)`` with ``J = d[p; theta] / dq`` per leg.
+            Shapes: (N, 2, 3, 3), (N, 2, 3), (N, 2, 6, 6).
+        """
+        s, vc = torch.sin(q_legs)[..., None, None], (1.0 - torch.cos(q_legs))[..., None, None]
+        C0, C1, C2 = (c[:12].view(2, 6, 3, 3) for c in (self._C0, self._C1, self._C2))
+        P0 = self._p_off[:12].view(2, 6, 3)
+        P1, P2 = -self._C1c[:12].view(2, 6, 3), -self._C2c[:12].view(2, 6, 3)
+        R_loc = C0 + s * C1 + vc * C2  # (N, 2, 6, 3, 3)
+        t_loc = P0 + s[..., 0] * P1 + vc[..., 0] * P2
+        R = torch.eye(3, dtype=q_legs.dtype, device=q_legs.device).expand(*q_legs.shape[:2], 3, 3)
+        p = torch.zeros_like(t_loc[:, :, 0])
+        axes, anchors = [], []
+        axis_b = self._axis_b[:12].view(2, 6, 3)
+        anchor_b = self._anchor_b[:12].view(2, 6, 3)
+        for j in range(6):  # serial chain: 6 fixed steps, batched over envs and legs
+            # matrix-vector products as broadcast sums: faster than bmm on 3x3 stacks
+            p = p + (R * t_loc[:, :, j, None, :]).sum(-1)
+            R = R @ R_loc[:, :, j]
+            axes.append((R * axis_b[:, j, None, :]).sum(-1))
+            anchors.append(p + (R * anchor_b[:, j, None, :]).sum(-1))
+        sole_b = self._t(g1.SOLE_OFFSET_B)
+        p_s = p + (R * sole_b).sum(-1)
+        axis = torch.stack(axes, dim=-1)  # (N, 2, 3, 6)
+        anchor = torch.stack(anchors, dim=-1)
+        lin = torch.cross(axis, p_s.unsqueeze(-1) - anchor, dim=-2)
+        return R, p_s, torch.cat([lin, axis], dim=-2)
+
+
+def _homogeneous(R: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    T = torch.zeros(*R.shape[:-2], 4, 4, dtype=R.dtype, device=R.device)
+    T[..., :3, :3] = R
+    T[..., :3, 3] = p
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def _quat_np(q) -> np.ndarray:
+    w, x, y, z = (float(v) for v in q / np.linalg.norm(q))
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _skew_np(a) -> np.ndarray:
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
