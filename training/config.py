@@ -54,6 +54,8 @@ class TerrainSetup:
     """Sub-terrain side in metres."""
     border_m: float = 2.0
     """Flat border around the grid in metres."""
+    platform_m: float = 3.0
+    """Side of the flat central platform of stairs, slopes and stones (spawn area), metres."""
     seed: int = 0
     """Terrain seed."""
 

@@ -1,0 +1,103 @@
+"""The G1 environment: observation groups, stability on every terrain type, per-env resets of
+diverged physics, terminations and time-outs."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchref.terrain.generator import TerrainType
+from training.config import EnvConfig, TerrainSetup
+from training.env import G1Env
+
+
+def small_cfg(kind: str = "flat", num_envs: int = 3, **kw) -> EnvConfig:
+    cfg = EnvConfig(num_envs=num_envs, **kw)
+    cfg.terrain = TerrainSetup(
+        kind=kind, num_levels=2, size_m=4.0, platform_m=1.0, border_m=1.0, max_init_level=1
+    )
+    cfg.sim.num_model_variants = 2
+    cfg.sim.nthread = 2
+    cfg.observations.depth = False
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def flat_env():
+    env = G1Env(small_cfg())
+    yield env
+    env.close()
+
+
+def test_observation_groups_shapes_and_dtypes(flat_env):
+    env = flat_env
+    obs = env.get_observations()
+    # policy: ang vel 3 + gravity 3 + joint pos 29 + joint vel 29 + last action 29
+    #         + command 3 + phase 2 = 98
+    assert obs["policy"].shape == (3, 98)
+    # critic: 98 + lin vel 3 + height 1 + ref CoM 3 + ref swing 3 + swing 3 + yaw err 1
+    #         + arm ref 2 + arm 2 + desired contact 2 + contact 2 + scan 11 * 11 = 241
+    assert obs["critic"].shape == (3, 241)
+    for v in obs.values():
+        assert v.dtype == torch.float32 and v.device == env.device
+    obs2, rew, dones, extras = env.step(torch.zeros(3, 29))
+    assert rew.shape == (3,) and rew.dtype == torch.float32
+    assert dones.shape == (3,) and dones.dtype == torch.bool
+    assert extras["time_outs"].shape == (3,) and extras["time_outs"].dtype == torch.bool
+    assert set(obs2.keys()) == {"policy", "critic"}
+    # Upright at reset: projected gravity ~ (0, 0, -1); the phase is on the unit circle.
+    assert torch.allclose(obs2["critic"][:, 3:6], torch.tensor([0.0, 0.0, -1.0]), atol=0.05)
+    assert torch.allclose(obs2["critic"][:, 96:98].norm(dim=-1), torch.ones(3), atol=1e-5)
+
+
+@pytest.mark.parametrize("kind", [t.name.lower() for t in TerrainType])
+def test_no_nan_over_200_random_steps(kind):
+    env = G1Env(small_cfg(kind, num_envs=2))
+    g = torch.Generator().manual_seed(1)
+    resets = 0
+    for _ in range(200):
+        obs, rew, dones, extras = env.step(torch.randn(2, 29, generator=g))
+        assert torch.isfinite(rew).all()
+        assert all(torch.isfinite(v).all() for v in obs.values())
+        resets += int(dones.sum())
+    # Random actions make the robot fall: episodes end and restart on the terrain.
+    assert resets > 0
+    env.close()
+
+
+def test_diverging_env_resets_alone(flat_env):
+    env = flat_env
+    for _ in range(3):
+        env.step(torch.zeros(3, 29))
+    lengths = env.episode_length_buf.clone()
+    qpos = env.backend.qpos[1:2].clone()
+    qvel = env.backend.qvel[1:2].clone()
+    qvel[:, 6:] = 1e12
+    env.backend.set_state(torch.tensor([1]), qpos, qvel)
+    _, rew, dones, extras = env.step(torch.zeros(3, 29))
+    assert dones.tolist() == [False, True, False]
+    assert not extras["time_outs"][1]
+    assert rew[1] == 0.0
+    assert env.episode_length_buf.tolist() == [lengths[0] + 1, 0, lengths[2] + 1]
+    assert torch.isfinite(env.backend.qvel).all()
+
+
+def test_time_outs_and_falls():
+    cfg = small_cfg(num_envs=2, episode_s=0.1)  # 5 control steps of 0.02 s
+    cfg.randomization.enabled = False
+    env = G1Env(cfg)
+    for i in range(4):
+        _, _, dones, extras = env.step(torch.zeros(2, 29))
+        assert not dones.any(), i
+    _, _, dones, extras = env.step(torch.zeros(2, 29))
+    assert dones.all() and extras["time_outs"].all()
+    # A fallen robot (lying on its side, pelvis 0.15 m up) terminates with the penalty and is
+    # no time-out.
+    qpos = env.backend.qpos.clone()
+    qpos[0, 2] = 0.15
+    qpos[0, 3:7] = torch.tensor([0.7071068, 0.7071068, 0.0, 0.0], dtype=qpos.dtype)
+    env.backend.set_state(torch.tensor([0]), qpos[:1], env.backend.qvel[:1].clone())
+    _, rew, dones, extras = env.step(torch.zeros(2, 29))
+    assert dones.tolist() == [True, False] and not extras["time_outs"].any()
+    assert rew[0] < cfg.rewards.termination * 0.9
+    env.close()

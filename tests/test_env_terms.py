@@ -1,0 +1,100 @@
+"""Reward, termination, command, curriculum and observation terms on mock data (golden values)."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from training import commands as cmds
+from training import curriculum, observations, rewards, terminations
+from training.config import CommandConfig
+
+
+def test_action_rate_and_torques_golden():
+    a = torch.tensor([[1.0, 2.0], [0.0, 0.0]])
+    b = torch.tensor([[0.0, 0.0], [0.5, -0.5]])
+    # (1^2 + 2^2, 0.5^2 + 0.5^2) = (5, 0.5)
+    assert torch.allclose(rewards.action_rate(a, b), torch.tensor([5.0, 0.5]))
+    tau = rewards.pd_torques(
+        target=torch.tensor([[0.1, 0.0]]),
+        q=torch.tensor([[0.0, 0.0]]),
+        qd=torch.tensor([[0.0, 2.0]]),
+        kp=torch.tensor([75.0, 20.0]),
+        kd=torch.tensor([2.0, 2.0]),
+        limit=torch.tensor([5.0, 50.0]),
+    )
+    # 75 * 0.1 = 7.5 clipped to 5; 20 * 0 - 2 * 2 = -4.
+    assert torch.allclose(tau, torch.tensor([[5.0, -4.0]]))
+    assert torch.allclose(rewards.torques_sq(tau), torch.tensor([41.0]))  # 25 + 16
+
+
+def test_joint_limit_violation_golden():
+    lower, upper = torch.tensor([-1.0, 0.0]), torch.tensor([1.0, 2.0])
+    # soft 0.9: joint 0 free in [-0.9, 0.9], joint 1 in [0.1, 1.9].
+    q = torch.tensor([[0.95, 0.0], [0.0, 1.0], [-1.2, 2.2]])
+    v = rewards.joint_limit_violation(q, lower, upper, soft=0.9)
+    # rows: 0.05 + 0.1; 0; 0.3 + 0.3
+    assert torch.allclose(v, torch.tensor([0.15, 0.0, 0.6]), atol=1e-6)
+
+
+def test_terminations_golden():
+    assert terminations.fell(torch.tensor([0.5, 0.2]), 0.35).tolist() == [False, True]
+    g = torch.tensor([[0.0, 0.0, -1.0], [math.sin(1.2), 0.0, -math.cos(1.2)]])
+    assert terminations.tilted(g, 1.0).tolist() == [False, True]
+    assert terminations.timed_out(torch.tensor([999, 1000]), 1000).tolist() == [False, True]
+    x = torch.tensor([[0.0, float("nan")], [1.0, 2.0]])
+    assert terminations.non_finite(x).tolist() == [True, False]
+
+
+def test_position_command_golden():
+    cfg = CommandConfig(position_kp=0.5, heading_kp=1.0)
+    # Target 1 m ahead and 1 m to the left of a robot facing +y at the origin: in the base frame
+    # the error is (1, -1)... facing +y means base x = world y: world error (-1, 1) -> (1, 1).
+    cmd = cmds.position_command(
+        torch.zeros(1, 2), torch.tensor([math.pi / 2]), torch.tensor([[-1.0, 1.0]]), cfg
+    )
+    # v = 0.5 * (1, 1) = (0.5, 0.5) -> v_y clipped to 0.3; bearing 45 deg -> omega = 0.785 clipped
+    # to 0.8 (not reached).
+    assert torch.allclose(cmd, torch.tensor([[0.5, 0.3, math.pi / 4]]), atol=1e-6)
+
+
+def test_commands_resample_fractions():
+    cfg = CommandConfig(standing_fraction=0.2, position_fraction=0.3)
+    st = cmds.CommandState.zeros(4000, "cpu")
+    g = torch.Generator().manual_seed(0)
+    cmds.resample(st, torch.ones(4000, dtype=torch.bool), torch.zeros(4000, 2), cfg, g)
+    frac = torch.bincount(st.mode, minlength=3).float() / 4000
+    assert torch.allclose(frac, torch.tensor([0.5, 0.3, 0.2]), atol=0.03)
+    assert (st.velocity[st.mode != cmds.VELOCITY] == 0).all()
+    lo, hi = cfg.resample_s
+    assert ((st.time_left >= lo) & (st.time_left <= hi)).all()
+
+
+def test_curriculum_rule_golden():
+    g = torch.Generator().manual_seed(0)
+    levels = torch.tensor([0, 3, 3, 9, 5])
+    walked = torch.tensor([5.0, 1.0, 3.0, 6.0, 0.0])
+    commanded = torch.tensor([4.0, 4.0, 4.0, 4.0, 0.0])
+    mask = torch.tensor([True, True, True, True, False])
+    new = curriculum.update_levels(levels, walked, commanded, mask, 8.0, 10, g)
+    # env0 walked 5 > 4: up; env1 walked 1 < 0.5 * 4: down; env2 stays; env3 past the top:
+    # random level; env4 not reset.
+    assert new[:3].tolist() == [1, 2, 3] and new[4] == 5
+    assert 0 <= new[3] < 10
+
+
+def test_gravity_gait_phase_and_scan():
+    q = torch.tensor([[1.0, 0.0, 0.0, 0.0], [math.cos(0.25), math.sin(0.25), 0.0, 0.0]])
+    g = observations.projected_gravity_b(q)
+    # Rolled by 0.5 rad about x: gravity in the base frame is (0, -sin 0.5, -cos 0.5).
+    expect = torch.tensor([[0.0, 0.0, -1.0], [0.0, -math.sin(0.5), -math.cos(0.5)]])
+    assert torch.allclose(g, expect, atol=1e-6)
+    ph = observations.gait_phase(torch.tensor([0.1, 0.1]), torch.tensor([False, True]), 0.4)
+    # phi = 0.1 / 0.8 and (0.1 + 0.4) / 0.8 of a turn.
+    a = torch.tensor([0.125, 0.625]) * 2 * math.pi
+    assert torch.allclose(ph, torch.stack([a.sin(), a.cos()], -1), atol=1e-6)
+    pts = observations.height_scan_points_b((3, 1), 0.5, "cpu", torch.float32)
+    assert torch.allclose(pts, torch.tensor([[-0.5, 0.0], [0.0, 0.0], [0.5, 0.0]]))
+    scan = observations.height_scan(None, torch.tensor([[1.0, 2.0, 0.8]]), torch.zeros(1), pts)
+    assert torch.allclose(scan, torch.full((1, 3), 0.8))
