@@ -140,6 +140,8 @@ class G1Env(VecEnv):
         self.gait = GaitState.standing(B, cfg.reference, device=dev)
         self.ref: Reference | None = None
         self.episode_sums: dict[str, torch.Tensor] = {}
+        self._track_sum = torch.zeros(2, dtype=torch.float64, device=dev)
+        self._track_n = 0
         self._obs: TensorDict | None = None
         self.reset()
 
@@ -270,6 +272,9 @@ class G1Env(VecEnv):
         time_outs &= ~(failed | bad)
         dones = failed | bad | time_outs
 
+        err = self._tracking_errors(out, self.ref)
+        self._track_sum += err.mean(0).double()
+        self._track_n += 1
         rew, terms = self._rewards(out, targets, failed)
         rew = torch.where(bad, torch.zeros_like(rew), torch.nan_to_num(rew))
         for k, v in terms.items():
@@ -281,10 +286,28 @@ class G1Env(VecEnv):
             out = self.read_outputs()
             self.ref = self.reference(out)
         extras["log"]["/diverged"] = bad.float().mean()
+        extras["log"]["/tracking/swing_foot_m"] = err[:, 0].mean()
+        extras["log"]["/tracking/pelvis_m"] = err[:, 1].mean()
         self._obs = self._observations(out, self.ref)
         return self._obs, rew, dones, extras
 
     # --- internals ----------------------------------------------------------------------------
+
+    def _tracking_errors(self, out: SimOutputs, ref: Reference) -> torch.Tensor:
+        """Position errors (m) of the swing sole and the pelvis against the reference (the
+        paper's Table III metric). Shape: (B, 2)."""
+        ar = torch.arange(self.num_envs, device=self.device)
+        swing = out.sole_pos_w[ar, self.gait.stance_left.long()]
+        return torch.stack(
+            [(ref.swing_pos_w - swing).norm(dim=-1), (ref.com_pos_w - out.base_pos_w).norm(dim=-1)],
+            dim=-1,
+        )
+
+    def tracking_summary(self) -> dict:
+        """Mean tracking errors since construction (syncs; for summaries, not the hot path)."""
+        n = max(self._track_n, 1)
+        foot, pelvis = (self._track_sum / n).tolist()
+        return {"tracking_swing_foot_m": foot, "tracking_pelvis_m": pelvis}
 
     def _apply_pushes(self) -> None:
         r = self.cfg.randomization

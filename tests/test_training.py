@@ -1,0 +1,83 @@
+"""Smoke training of every variant: 2 PPO iterations on CPU, finite losses, checkpoint written,
+resume continues the iteration count. Network sizes are shrunk through the config for speed
+(the variants themselves keep the paper's sizes: checked separately)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+import torch
+
+from torchref.exceptions import CheckpointError, ConfigError
+from training import checkpoint
+from training.config import TerrainSetup, ours, ours_attn, rsl_rl_train_cfg, unmod_ref, variant
+from training.train import TrainArgs, configure, train
+
+
+def test_variants_keep_paper_sizes():
+    assert ours().policy.actor == "mlp" and ours().env.consistent_reference
+    assert list(ours().policy.actor_hidden) == [1024, 512, 256, 128]
+    assert not unmod_ref().env.consistent_reference and unmod_ref().policy.actor == "mlp"
+    a = ours_attn()
+    assert a.policy.actor == "attention" and a.env.consistent_reference
+    d = rsl_rl_train_cfg(a)
+    assert d["actor"]["class_name"] == "training.networks:CrossAttentionModel"
+    assert d["actor"]["hidden_dims"] == [256, 128] and d["actor"]["embed_dim"] == 64
+    assert d["obs_groups"]["actor"] == ["policy", "depth"]
+    with pytest.raises(ConfigError):
+        variant("nope")
+
+
+def _tiny(cfg):
+    cfg.env.num_envs = 2
+    cfg.env.terrain = TerrainSetup(kind="flat")
+    cfg.env.sim.num_model_variants = 2
+    cfg.env.sim.nthread = 2
+    cfg.env.observations.depth = cfg.policy.actor == "attention"
+    cfg.policy.actor_hidden = (32, 32)
+    cfg.policy.attention_head = (32, 32)
+    cfg.policy.critic_hidden = (32,)
+    cfg.ppo.num_steps_per_env = 4
+    cfg.ppo.num_mini_batches = 1
+    cfg.ppo.num_learning_epochs = 1
+    cfg.max_iterations = 2
+    return cfg
+
+
+@pytest.mark.parametrize("factory", [ours, unmod_ref, ours_attn])
+def test_smoke_train_and_resume(tmp_path, factory):
+    cfg = _tiny(factory())
+    if cfg.env.observations.depth:
+        pytest.importorskip("torchref.render.depth", reason="depth renderer not landed")
+    s1 = train(cfg, tmp_path, quiet=True, progress=False)
+    assert (s1["start_iteration"], s1["last_iteration"], s1["iterations"]) == (0, 1, 2)
+    assert s1["losses"] and all(math.isfinite(v) for v in s1["losses"].values())
+    ck = checkpoint.load(tmp_path / "model_1.pt")
+    assert ck["iter"] == 1 and ck["variant"] == cfg.variant
+    assert all(torch.isfinite(v).all() for v in ck["actor_state_dict"].values())
+    s2 = train(cfg, tmp_path, resume="latest", quiet=True, progress=False)
+    assert (s2["start_iteration"], s2["last_iteration"]) == (2, 3)
+    assert checkpoint.load(tmp_path / "model_3.pt")["iter"] == 3
+    assert json.loads((tmp_path / "summary.json").read_text())["last_iteration"] == 3
+    assert list(tmp_path.glob("events.out.tfevents.*"))
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_checkpoint_errors(tmp_path):
+    with pytest.raises(CheckpointError):
+        checkpoint.load(tmp_path / "missing.pt")
+    (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError):
+        checkpoint.load(tmp_path / "bad.pt")
+    with pytest.raises(CheckpointError):
+        checkpoint.latest(tmp_path)
+
+
+def test_cli_configure():
+    cfg = configure(TrainArgs(variant="unmod_ref", num_envs=8, device="cpu", terrain="flat"))
+    assert cfg.env.sim.backend == "rollout" and cfg.env.num_envs == 8
+    assert cfg.env.terrain.kind == "flat" and not cfg.env.consistent_reference
+    with pytest.raises(ConfigError):
+        configure(TrainArgs(variant="ours_attn", depth=False))

@@ -1,0 +1,240 @@
+"""``torchref-train``: PPO training of a variant with rsl-rl, tensorboard logs, atomic and
+resumable checkpoints, a progress bar and an optional wall-clock limit.
+
+Examples::
+
+    torchref-train --variant ours --num-envs 64 --device cpu --max-iterations 200
+    torchref-train --variant ours --num-envs 4096 --device cuda   # MuJoCo Warp backend
+    torchref-train --variant ours --resume logs/ours/model_150.pt --max-iterations 100
+    torchrun --nproc_per_node 4 -m training.train --variant ours --device cuda --num-envs 4096
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from rsl_rl.runners import OnPolicyRunner
+
+from torchref.exceptions import ConfigError
+from training import checkpoint
+from training.config import TrainConfig, rsl_rl_train_cfg, to_dict, variant
+from training.env import G1Env
+
+
+class TorchrefRunner(OnPolicyRunner):
+    """rsl-rl's on-policy runner with atomic checkpoints and iteration-exact resume."""
+
+    def __init__(self, env, train_cfg: dict, log_dir: str | None, device: str, run_cfg) -> None:
+        super().__init__(env, train_cfg, log_dir=log_dir, device=device)
+        self.run_cfg = run_cfg
+        self.completed_iterations = 0
+        self.last_losses: dict[str, float] = {}
+        self._writer_ready = False
+        init, log = self.logger.init_logging_writer, self.logger.log
+
+        def init_once():
+            if not self._writer_ready:
+                init()
+                self._writer_ready = True
+
+        def log_and_count(*args, **kw):
+            self.completed_iterations += 1
+            self.last_losses = dict(kw.get("loss_dict", {}))
+            out = log(*args, **kw)
+            if self.logger.writer is not None:
+                self.logger.writer.flush()
+            return out
+
+        self.logger.init_logging_writer = init_once
+        self.logger.stop_logging_writer = lambda: None  # the writer lives as long as the runner
+        self.logger.log = log_and_count
+
+    def save(self, path: str, infos: dict | None = None, force: bool = False) -> None:
+        # rsl-rl also saves at the end of every learn() call; train() calls learn() in chunks,
+        # so only save-interval iterations (and forced final saves) are written.
+        if not force and self.current_learning_iteration % self.cfg["save_interval"] != 0:
+            return
+        saved = self.alg.save()
+        saved["iter"] = self.current_learning_iteration
+        saved["infos"] = infos
+        saved["config"] = to_dict(self.run_cfg)
+        saved["variant"] = self.run_cfg.variant
+        if hasattr(self.env, "levels"):
+            saved["curriculum_levels"] = self.env.levels.cpu()
+        checkpoint.save_atomic(saved, path)
+
+    def load(self, path: str, load_cfg=None, strict: bool = True, map_location=None) -> dict:
+        ckpt = checkpoint.load(path, map_location=map_location or self.device)
+        self.alg.load(ckpt, load_cfg, strict)
+        # The checkpoint's iteration is finished: continue with the next one.
+        self.current_learning_iteration = int(ckpt["iter"]) + 1
+        levels = ckpt.get("curriculum_levels")
+        if levels is not None and levels.shape == self.env.levels.shape:
+            self.env.levels = levels.to(self.env.levels.device)
+        return ckpt.get("infos")
+
+
+@dataclass
+class TrainArgs:
+    """Command line of ``torchref-train``."""
+
+    variant: str = "ours"
+    """Variant: ours, unmod_ref or ours_attn."""
+    num_envs: int = 4096
+    """Parallel environments."""
+    device: str = "cpu"
+    """Torch device (cpu or cuda[:i])."""
+    backend: str | None = None
+    """Physics backend: rollout (C MuJoCo) or warp; default rollout on CPU, warp on CUDA."""
+    max_iterations: int = 1500
+    """PPO iterations to run (from the resumed iteration on)."""
+    log_dir: str = "logs"
+    """Root of the run folders; the run goes to <log_dir>/<variant>."""
+    resume: str | None = None
+    """Checkpoint to resume from, or 'latest' for the newest in the run folder."""
+    time_limit_s: float | None = None
+    """Stop after the iteration that crosses this wall-clock budget (seconds)."""
+    save_interval: int = 50
+    """Iterations between checkpoints."""
+    num_steps_per_env: int | None = None
+    """Rollout length per iteration (default: the variant's)."""
+    terrain: str | None = None
+    """Terrain kind override: flat, curriculum or a terrain type name."""
+    depth: bool = True
+    """Render the depth camera (the actors need it; False for MLP-only quick checks)."""
+    seed: int = 0
+    """Seed."""
+    quiet: bool = False
+    """Suppress rsl-rl's per-iteration console report (the progress bar remains)."""
+
+
+def configure(args: TrainArgs) -> TrainConfig:
+    """The run configuration of a command line."""
+    cfg = variant(args.variant)
+    cfg.env.num_envs = args.num_envs
+    cfg.env.device = args.device
+    cfg.env.seed = cfg.seed = args.seed
+    cfg.env.sim.backend = args.backend or ("warp" if args.device.startswith("cuda") else "rollout")
+    cfg.env.observations.depth = args.depth
+    if args.terrain is not None:
+        cfg.env.terrain.kind = args.terrain
+    cfg.ppo.save_interval = args.save_interval
+    if args.num_steps_per_env is not None:
+        cfg.ppo.num_steps_per_env = args.num_steps_per_env
+    cfg.max_iterations = args.max_iterations
+    if cfg.policy.actor == "attention" and not args.depth:
+        raise ConfigError("the attention actor needs the depth image (depth=True)")
+    return cfg
+
+
+def train(
+    cfg: TrainConfig,
+    run_dir: str | os.PathLike,
+    *,
+    resume: str | os.PathLike | None = None,
+    time_limit_s: float | None = None,
+    quiet: bool = False,
+    progress: bool = True,
+) -> dict:
+    """Train ``cfg.max_iterations`` PPO iterations (or until ``time_limit_s``).
+
+    Args:
+        cfg: Run configuration.
+        run_dir: Folder of checkpoints ``model_<it>.pt``, tensorboard events and summary.json.
+        resume: Checkpoint path, or ``"latest"`` for the newest one in ``run_dir``.
+        time_limit_s: Wall-clock budget; training stops after the iteration that crosses it.
+        quiet: Hide rsl-rl's per-iteration report.
+        progress: Show a tqdm progress bar.
+
+    Returns:
+        The summary (also written to ``run_dir/summary.json``).
+    """
+    torch.manual_seed(cfg.seed)
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    env = G1Env(cfg.env)
+    train_cfg = rsl_rl_train_cfg(cfg, depth=cfg.env.observations.depth)
+    sink = io.StringIO()
+    with contextlib.redirect_stdout(sink) if quiet else contextlib.nullcontext():
+        runner = TorchrefRunner(env, train_cfg, str(run_dir), cfg.env.device, cfg)
+    if resume is not None:
+        path = checkpoint.latest(run_dir) if str(resume) == "latest" else Path(resume)
+        runner.load(str(path))
+    start = runner.current_learning_iteration
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.max_iterations, desc=f"{cfg.variant}", unit="it")
+    chunk = max(1, min(cfg.ppo.save_interval, cfg.max_iterations))
+    done = 0
+    t_train = time.time()
+    while done < cfg.max_iterations:
+        n = min(chunk, cfg.max_iterations - done)
+        if time_limit_s is not None:
+            n = 1  # check the budget after every iteration
+        with contextlib.redirect_stdout(sink) if quiet else contextlib.nullcontext():
+            runner.learn(n)
+        runner.current_learning_iteration += 1  # learn() leaves it at its last iteration
+        done += n
+        if bar is not None:
+            bar.update(n)
+        if time_limit_s is not None and time.time() - t0 > time_limit_s:
+            break
+    elapsed = time.time() - t_train
+    if bar is not None:
+        bar.close()
+    last = runner.current_learning_iteration - 1
+    ckpt = run_dir / f"model_{last}.pt"
+    runner.current_learning_iteration = last
+    runner.save(str(ckpt), force=True)
+    runner.current_learning_iteration = last + 1
+    rew = list(runner.logger.rewbuffer)
+    steps = done * cfg.ppo.num_steps_per_env * cfg.env.num_envs
+    summary = {
+        "variant": cfg.variant,
+        "start_iteration": start,
+        "last_iteration": last,
+        "iterations": done,
+        "num_envs": cfg.env.num_envs,
+        "env_steps": steps,
+        "env_steps_per_s": steps / max(elapsed, 1e-9),
+        "wall_s": time.time() - t0,
+        "mean_episode_reward": sum(rew) / len(rew) if rew else None,
+        "losses": runner.last_losses,
+        "checkpoint": str(ckpt),
+        "device": cfg.env.device,
+        "backend": cfg.env.sim.backend,
+    }
+    summary.update(env.tracking_summary())
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    if runner.logger.writer is not None:
+        runner.logger.writer.flush()
+        runner.logger.writer.close()
+    env.close()
+    return summary
+
+
+def main() -> None:
+    """Console entry point."""
+    import tyro
+
+    args = tyro.cli(TrainArgs)
+    cfg = configure(args)
+    run_dir = Path(args.log_dir) / cfg.variant
+    summary = train(
+        cfg, run_dir, resume=args.resume, time_limit_s=args.time_limit_s, quiet=args.quiet
+    )
+    print(json.dumps(summary, indent=2))
+
+
+if __name__ == "__main__":
+    main()
