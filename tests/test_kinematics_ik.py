@@ -151,3 +151,17 @@ def test_ik_bad_inputs(kin):
                 target.upper_joints,
             )
         )
+
+
+def test_velocity_ik_reproduces_sole_twists(kin):
+    qpos = random_walking_qpos(kin, 50)
+    qpos[:, 10] = qpos[:, 10].clamp(min=0.3)  # left knee bent: away from the straight-leg
+    qpos[:, 16] = qpos[:, 16].clamp(min=0.3)  # singularity, where the twist is exact
+    base = torch.randn(50, 6, dtype=torch.float64)
+    twist = torch.randn(50, 2, 6, dtype=torch.float64) * 0.3
+    upper = torch.randn(50, 17, dtype=torch.float64)
+    qvel = kin.velocity_ik(qpos, base, twist, upper)
+    v, w = kin.frame_velocities(qpos, qvel, list(g1.SOLE_FRAMES))
+    torch.testing.assert_close(torch.cat([v, w], dim=-1), twist, atol=1e-6, rtol=0)
+    torch.testing.assert_close(qvel[:, :6], base)
+    torch.testing.assert_close(qvel[:, 18:], upper)

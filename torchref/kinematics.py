@@ -626,6 +626,46 @@ class G1Kinematics:
         converged = ((pos_err <= cfg.pos_tol) & (rot_err <= cfg.rot_tol)).all(-1)
         return IKResult(qpos=qpos, converged=converged, pos_err=pos_err, rot_err=rot_err)
 
+    def velocity_ik(
+        self,
+        qpos: torch.Tensor,
+        base_qvel: torch.Tensor,
+        sole_twist_w: torch.Tensor,
+        upper_qvel: torch.Tensor,
+        damping: float = 1e-10,
+    ) -> torch.Tensor:
+        """Leg joint rates giving both soles a desired world twist (checked entry point).
+
+        Solves ``J_leg qd_leg = twist - J_base base_qvel`` per leg by damped least squares
+        (exact away from singularities, finite at them).
+
+        Args:
+            qpos: Configuration. Shape: (B, 36).
+            base_qvel: ``qvel[0:6]``: world linear, BODY angular pelvis velocity. Shape: (B, 6).
+            sole_twist_w: Desired ``[v_w, omega_w]`` of ``[left, right]`` soles. Shape: (B, 2, 6).
+            upper_qvel: Waist and arm joint rates. Shape: (B, 17).
+            damping: Levenberg damping of the 6x6 solves.
+
+        Returns:
+            Full MuJoCo ``qvel``. Shape: (B, 35).
+        """
+        self._check("qpos", qpos, (None, g1.NQ))
+        self._check("base_qvel", base_qvel, (None, 6))
+        self._check("sole_twist_w", sole_twist_w, (None, 2, 6))
+        self._check("upper_qvel", upper_qvel, (None, 17))
+        check_same_batch(
+            qpos=qpos, base_qvel=base_qvel, sole_twist_w=sole_twist_w, upper_qvel=upper_qvel
+        )
+        R_w, p_w = self.forward_unchecked(qpos)
+        J = self.jacobian_unchecked(R_w, p_w, self._frame_spec(list(g1.SOLE_FRAMES)))
+        rhs = sole_twist_w - (J[..., :6] @ base_qvel[:, None, :, None]).squeeze(-1)
+        J_leg = torch.stack([J[:, 0, :, 6:12], J[:, 1, :, 12:18]], dim=1)  # (B, 2, 6, 6)
+        Jt = J_leg.transpose(-1, -2)
+        eye = torch.eye(6, dtype=self.dtype, device=self.device)
+        A = Jt @ J_leg + damping * eye
+        qd = torch.linalg.solve_ex(A, (Jt @ rhs.unsqueeze(-1)).squeeze(-1))[0]
+        return torch.cat([base_qvel, qd.reshape(-1, 12), upper_qvel], dim=1)
+
     def _ik_seeds(self, n: int) -> torch.Tensor:
         """``n`` deterministic leg start configurations ``(n, 2, 6)``, the first a slight crouch.
 

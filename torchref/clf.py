@@ -1,0 +1,567 @@
+"""CLF-RL rewards (paper Sec. IV-A): quadratic Lyapunov functions of tracking errors.
+
+Each tracking *objective* (pelvis, swing foot, joints) stacks outputs ``y`` with references
+``y_d``: Euclidean outputs (positions, joint angles) and SO(3) outputs (orientations). Its
+error is ``eta = [e, e_dot]`` with
+
+* Euclidean: ``e = y - y_d``, ``e_dot = y_dot - y_dot_d``;
+* SO(3): ``e = log(R R_d^T)`` (world-frame box-minus, correct across the +/-pi wrap) and
+  ``e_dot = omega_w - omega_d_w`` (the derivative of ``e`` to first order, exact at ``e = 0``).
+
+Every scalar error coordinate is modelled as a double integrator ``d/dt [e, e_dot] =
+[[0, 1], [0, 0]] [e, e_dot] + [0, 1] v`` whose LQR feedback ``v = -K eta`` with
+``K = R^-1 B^T P`` defines the desired error dynamics. ``P`` solves the continuous-time
+algebraic Riccati equation ``A^T P + P A - P B R^-1 B^T P + Q = 0`` (scipy, once, on the host,
+at construction) for the stacked system of the objective, with ``eta`` ordered
+``[e_1..e_n, e_dot_1..e_dot_n]``. Then ``V = eta^T P eta`` and
+
+    r_V = exp(-V / sigma_1^2),   r_Vdot = exp(-[V_dot + alpha V]_+ / sigma_2^2),
+    r = w_1 r_V + w_2 r_Vdot.
+
+**V_dot by backward difference.** ``V_dot_t = (V_t - V_{t-1}) / dt`` between control steps. The
+alternatives are worse for a reward: the analytic closed-loop rate ``-eta^T (Q + K^T R K) eta``
+assumes the error already follows the LQR dynamics, so it is negative whatever the policy does
+and would make ``r_Vdot`` uninformative; the exact rate ``2 eta^T P [e_dot, e_ddot]`` needs the
+error *accelerations*, which the simulator only provides as noisy contact-driven ``qacc``. The
+backward difference measures how V actually evolved over the last step, and for V decaying at
+a rate ``a >= alpha`` it gives ``V_dot + alpha V <= 0`` exactly (``(e^{a dt} - 1)/dt >= a``), so
+the decrescent condition is rewarded without discretisation penalty. Where there is no valid
+previous value (first step of an episode, a stance switch that makes the reference jump) the
+caller passes ``has_prev = False`` and V_dot is taken as 0.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+import torch
+
+from torchref.exceptions import ConfigError, ShapeError
+from torchref.robots import g1
+from torchref.rotations import box_minus, rpy_rate_to_omega_w, rpy_to_matrix, yaw_to_matrix
+
+_EXP_CAP = 80.0  # exp(-80) ~ 1.8e-35 > 0 in float32: rewards stay strictly inside (0, 1]
+
+
+# --- outputs and errors -----------------------------------------------------------------
+
+
+@dataclass
+class EuclideanOutput:
+    """Vector-valued output with its reference.
+
+    Attributes:
+        y: Actual output. Shape: (B, k).
+        y_d: Desired output. Shape: (B, k).
+        y_dot: Actual rate. Shape: (B, k).
+        y_dot_d: Desired rate. Shape: (B, k).
+    """
+
+    y: torch.Tensor
+    y_d: torch.Tensor
+    y_dot: torch.Tensor
+    y_dot_d: torch.Tensor
+
+    @property
+    def dim(self) -> int:
+        return self.y.shape[-1]
+
+
+@dataclass
+class RotationOutput:
+    """Orientation output with its reference (3 error coordinates).
+
+    Attributes:
+        R_w: Actual orientation. Shape: (B, 3, 3).
+        R_d_w: Desired orientation. Shape: (B, 3, 3).
+        omega_w: Actual angular velocity in the world frame. Shape: (B, 3).
+        omega_d_w: Desired angular velocity in the world frame. Shape: (B, 3).
+    """
+
+    R_w: torch.Tensor
+    R_d_w: torch.Tensor
+    omega_w: torch.Tensor
+    omega_d_w: torch.Tensor
+
+    @property
+    def dim(self) -> int:
+        return 3
+
+
+Output = EuclideanOutput | RotationOutput
+
+
+def output_errors(outputs: Sequence[Output]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Stacked errors ``e`` and ``e_dot`` of an objective's outputs.
+
+    Args:
+        outputs: Euclidean and rotation outputs, all with batch B.
+
+    Returns:
+        ``(e, e_dot)``. Shapes: (B, n), (B, n) with n the summed output dimensions.
+    """
+    es, eds = [], []
+    for out in outputs:
+        if isinstance(out, RotationOutput):
+            es.append(box_minus(out.R_w, out.R_d_w))
+            eds.append(out.omega_w - out.omega_d_w)
+        else:
+            es.append(out.y - out.y_d)
+            eds.append(out.y_dot - out.y_dot_d)
+    return torch.cat(es, dim=-1), torch.cat(eds, dim=-1)
+
+
+# --- configuration ----------------------------------------------------------------------
+
+
+@dataclass
+class ObjectiveConfig:
+    """CLF and reward settings of one tracking objective (paper Sec. IV-A)."""
+
+    dim: int
+    """Number of scalar error coordinates n (a rotation output counts 3)."""
+    q_pos: float | tuple[float, ...] = 1.0
+    """CARE state weight on each position error e_i (a float, or one per coordinate)."""
+    q_vel: float | tuple[float, ...] = 1.0
+    """CARE state weight on each rate error e_dot_i."""
+    r: float | tuple[float, ...] = 1.0
+    """CARE input weight on each coordinate's virtual input (error acceleration); > 0."""
+    sigma1: float = 1.0
+    """Scale of r_V = exp(-V / sigma1^2); > 0."""
+    sigma2: float = 1.0
+    """Scale of r_Vdot = exp(-[V_dot + alpha V]_+ / sigma2^2); > 0."""
+    alpha: float = 1.0
+    """Required exponential decay rate of V (1/s); >= 0."""
+    w1: float = 1.0
+    """Weight of r_V in the objective's reward; > 0."""
+    w2: float = 1.0
+    """Weight of r_Vdot; > 0."""
+
+    def __post_init__(self) -> None:
+        if self.dim < 1:
+            raise ConfigError(f"dim must be >= 1, got {self.dim}")
+        for name in ("q_pos", "q_vel", "r"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape not in ((), (self.dim,)) or not np.all(np.isfinite(v)):
+                raise ConfigError(f"{name} must be a float or {self.dim} finite values")
+            if name == "r" and not np.all(v > 0):
+                raise ConfigError(f"r must be > 0, got {getattr(self, name)}")
+            if name != "r" and not np.all(v >= 0):
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("sigma1", "sigma2", "w1", "w2"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not self.alpha >= 0:
+            raise ConfigError(f"alpha must be >= 0, got {self.alpha}")
+
+
+def _weights(tol_pos: Sequence[float], tol_vel: Sequence[float]) -> dict:
+    """CARE weights making an error at its tolerance cost ~1 (Bryson's rule)."""
+    return {
+        "q_pos": tuple(1.0 / t**2 for t in tol_pos),
+        "q_vel": tuple(1.0 / t**2 for t in tol_vel),
+    }
+
+
+def pelvis_objective_config() -> ObjectiveConfig:
+    """Pelvis position (3) and orientation (3): 5 cm / 0.25 m/s and 0.1 rad / 0.5 rad/s scales.
+
+    sigma1^2 ~ V at every coordinate at its tolerance (~1.3 per coordinate at r = 1).
+    """
+    return ObjectiveConfig(
+        dim=6,
+        **_weights([0.05] * 3 + [0.1] * 3, [0.25] * 3 + [0.5] * 3),
+        sigma1=2.8,
+        sigma2=4.0,
+        alpha=2.0,
+    )
+
+
+def swing_objective_config() -> ObjectiveConfig:
+    """Swing sole position (3) and orientation (3): 3 cm / 0.3 m/s and 0.1 rad / 1 rad/s."""
+    return ObjectiveConfig(
+        dim=6,
+        **_weights([0.03] * 3 + [0.1] * 3, [0.3] * 3 + [1.0] * 3),
+        sigma1=2.8,
+        sigma2=4.0,
+        alpha=2.0,
+    )
+
+
+def joint_objective_config() -> ObjectiveConfig:
+    """Waist (3) and arm (14) joints: 0.1 rad / 1 rad/s."""
+    return ObjectiveConfig(
+        dim=17, **_weights([0.1] * 17, [1.0] * 17), sigma1=4.5, sigma2=6.5, alpha=2.0
+    )
+
+
+@dataclass
+class CLFConfig:
+    """The three G1 objectives and the control step used by the backward difference."""
+
+    pelvis: ObjectiveConfig = field(default_factory=pelvis_objective_config)
+    """Pelvis position and orientation (6)."""
+    swing_foot: ObjectiveConfig = field(default_factory=swing_objective_config)
+    """Swing sole position and orientation (6)."""
+    joints: ObjectiveConfig = field(default_factory=joint_objective_config)
+    """Waist and arm joints (17)."""
+    dt: float = 0.02
+    """Control step in seconds (50 Hz), the backward-difference interval of V_dot; > 0."""
+
+    def __post_init__(self) -> None:
+        if not self.dt > 0:
+            raise ConfigError(f"dt must be > 0, got {self.dt}")
+
+    def objectives(self) -> dict[str, ObjectiveConfig]:
+        return {"pelvis": self.pelvis, "swing_foot": self.swing_foot, "joints": self.joints}
+
+
+# --- Lyapunov function ------------------------------------------------------------------
+
+
+def care_system(cfg: ObjectiveConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Stacked double-integrator error system ``(A, B, Q, R)`` of an objective (float64, host).
+
+    State ``eta = [e_1..e_n, e_dot_1..e_dot_n]``; ``A = [[0, I], [0, 0]]``, ``B = [[0], [I]]``.
+    """
+    n = cfg.dim
+    A = np.zeros((2 * n, 2 * n))
+    A[:n, n:] = np.eye(n)
+    B = np.zeros((2 * n, n))
+    B[n:] = np.eye(n)
+    qp = np.broadcast_to(np.asarray(cfg.q_pos, dtype=float), (n,))
+    qv = np.broadcast_to(np.asarray(cfg.q_vel, dtype=float), (n,))
+    Q = np.diag(np.concatenate([qp, qv]))
+    R = np.diag(np.broadcast_to(np.asarray(cfg.r, dtype=float), (n,)).copy())
+    return A, B, Q, R
+
+
+class CLFObjective:
+    """One objective's Lyapunov function ``V = eta^T P eta`` and its CLF-RL rewards.
+
+    ``P`` comes from ``scipy.linalg.solve_continuous_are`` on the stacked system (host,
+    float64, once). With diagonal ``Q`` and ``R`` it is block-diagonal per coordinate, so the
+    device evaluates ``V = sum_i p11_i e_i^2 + 2 p12_i e_i e_dot_i + p22_i e_dot_i^2`` (a few
+    elementwise ops instead of a (2n x 2n) quadratic form per env).
+    """
+
+    def __init__(
+        self,
+        cfg: ObjectiveConfig,
+        device: str | torch.device = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        """Solve the CARE and keep ``P``'s per-coordinate blocks on ``device``."""
+        self.cfg = cfg
+        A, B, Q, R = care_system(cfg)
+        P = scipy.linalg.solve_continuous_are(A, B, Q, R)
+        self.P = 0.5 * (P + P.T)
+        """The CARE solution (2n, 2n), float64 on the host."""
+        self.K = np.linalg.solve(R, B.T @ self.P)
+        """LQR gain (n, 2n) of the desired error dynamics ``eta_dot = (A - B K) eta``."""
+        n = cfg.dim
+        blocks = np.stack(
+            [np.diag(self.P[:n, :n]), np.diag(self.P[:n, n:]), np.diag(self.P[n:, n:])]
+        )
+        rebuilt = np.zeros_like(self.P)
+        rebuilt[:n, :n], rebuilt[:n, n:] = np.diag(blocks[0]), np.diag(blocks[1])
+        rebuilt[n:, :n], rebuilt[n:, n:] = np.diag(blocks[1]), np.diag(blocks[2])
+        if not np.allclose(rebuilt, self.P, atol=1e-9 * np.abs(self.P).max()):
+            raise ConfigError("P is not block-diagonal per coordinate")  # diagonal Q, R ensure it
+        self.p11, self.p12, self.p22 = (
+            torch.as_tensor(b, dtype=dtype, device=device) for b in blocks
+        )
+
+    def value(self, e: torch.Tensor, e_dot: torch.Tensor) -> torch.Tensor:
+        """``V = eta^T P eta``. Shapes: (B, n), (B, n) -> (B,)."""
+        if e.shape[-1] != self.cfg.dim or e_dot.shape != e.shape:
+            raise ShapeError(
+                f"errors must have shape (B, {self.cfg.dim}), got {tuple(e.shape)} "
+                f"and {tuple(e_dot.shape)}"
+            )
+        return lyapunov_value(e, e_dot, self.p11, self.p12, self.p22)
+
+    def terms(
+        self,
+        outputs: Sequence[Output],
+        V_prev: torch.Tensor,
+        has_prev: torch.Tensor,
+        dt: float,
+    ) -> CLFTerms:
+        """V, V_dot and the rewards of this objective.
+
+        Args:
+            outputs: The objective's outputs.
+            V_prev: V at the previous control step. Shape: (B,).
+            has_prev: Whether ``V_prev`` is valid (False after a reset). Shape: (B,), bool.
+            dt: Control step (s).
+
+        Returns:
+            :class:`CLFTerms`, each (B,).
+        """
+        e, e_dot = output_errors(outputs)
+        V = self.value(e, e_dot)
+        V_dot = lyapunov_rate(V, V_prev, has_prev, dt)
+        c = self.cfg
+        r_v = reward_v(V, c.sigma1)
+        r_vdot = reward_vdot(V_dot, V, c.alpha, c.sigma2)
+        return CLFTerms(
+            V=V, V_dot=V_dot, r_v=r_v, r_vdot=r_vdot, r=clf_reward(r_v, r_vdot, c.w1, c.w2)
+        )
+
+
+@dataclass
+class CLFTerms:
+    """Per-env values of one objective. Each Shape: (B,).
+
+    Attributes:
+        V: Lyapunov function value.
+        V_dot: Its backward-difference rate.
+        r_v: exp(-V / sigma1^2).
+        r_vdot: exp(-[V_dot + alpha V]_+ / sigma2^2).
+        r: w1 r_v + w2 r_vdot.
+    """
+
+    V: torch.Tensor
+    V_dot: torch.Tensor
+    r_v: torch.Tensor
+    r_vdot: torch.Tensor
+    r: torch.Tensor
+
+
+# --- reward terms (free functions, (num_envs,)) -----------------------------------------
+
+
+def lyapunov_value(
+    e: torch.Tensor, e_dot: torch.Tensor, p11: torch.Tensor, p12: torch.Tensor, p22: torch.Tensor
+) -> torch.Tensor:
+    """``V = sum_i p11_i e_i^2 + 2 p12_i e_i e_dot_i + p22_i e_dot_i^2`` (block-diagonal P).
+
+    Args:
+        e: Errors. Shape: (B, n).
+        e_dot: Error rates. Shape: (B, n).
+        p11, p12, p22: Per-coordinate blocks of P. Shape: (n,).
+
+    Returns:
+        V >= 0 (P is positive definite). Shape: (B,).
+    """
+    return (p11 * e * e + 2.0 * p12 * e * e_dot + p22 * e_dot * e_dot).sum(-1)
+
+
+def lyapunov_rate(
+    V: torch.Tensor, V_prev: torch.Tensor, has_prev: torch.Tensor, dt: float
+) -> torch.Tensor:
+    """Backward difference ``(V - V_prev) / dt``, 0 where ``has_prev`` is False. Shape: (B,)."""
+    return torch.where(has_prev, (V - V_prev) / dt, torch.zeros_like(V))
+
+
+def lyapunov_rate_exact(
+    e: torch.Tensor,
+    e_dot: torch.Tensor,
+    e_ddot: torch.Tensor,
+    p11: torch.Tensor,
+    p12: torch.Tensor,
+    p22: torch.Tensor,
+) -> torch.Tensor:
+    """``dV/dt = 2 eta^T P [e_dot, e_ddot]`` given error accelerations (reference for tests and
+    for analysis; the reward uses :func:`lyapunov_rate`). Shapes: (B, n) x3 -> (B,)."""
+    return 2.0 * (p11 * e * e_dot + p12 * (e_dot * e_dot + e * e_ddot) + p22 * e_dot * e_ddot).sum(
+        -1
+    )
+
+
+def reward_v(V: torch.Tensor, sigma1: float) -> torch.Tensor:
+    """``r_V = exp(-V / sigma1^2)`` in (0, 1]. Shape: (B,) -> (B,)."""
+    return torch.exp(-(V / sigma1**2).clamp(min=0.0, max=_EXP_CAP))
+
+
+def reward_vdot(V_dot: torch.Tensor, V: torch.Tensor, alpha: float, sigma2: float) -> torch.Tensor:
+    """``r_Vdot = exp(-[V_dot + alpha V]_+ / sigma2^2)`` in (0, 1]; 1 when V decays at >= alpha.
+
+    Shapes: (B,), (B,) -> (B,).
+    """
+    return torch.exp(-((V_dot + alpha * V) / sigma2**2).clamp(min=0.0, max=_EXP_CAP))
+
+
+def clf_reward(r_v: torch.Tensor, r_vdot: torch.Tensor, w1: float, w2: float) -> torch.Tensor:
+    """``r = w1 r_V + w2 r_Vdot``. Shape: (B,) -> (B,)."""
+    return w1 * r_v + w2 * r_vdot
+
+
+# --- the G1 objectives from a reference ------------------------------------------------
+
+_UPPER = g1.JOINT_NAMES[12:]  # waist (3) then arms (14): the tracked joints
+_ARM_PITCH_IDX = [_UPPER.index(j) for j in g1.SHOULDER_PITCH_JOINTS]
+
+
+def g1_objective_outputs(
+    ref,
+    kin,
+    qpos: torch.Tensor,
+    qvel: torch.Tensor,
+    *,
+    pelvis_position: str = "pelvis",
+) -> dict[str, list[Output]]:
+    """Outputs of the pelvis, swing-foot and joint objectives from a MuJoCo state.
+
+    Args:
+        ref: A :class:`torchref.reference.Reference` (world frame). Pelvis roll/pitch, the waist
+            and the arm joints other than shoulder pitch are referenced to zero (paper III-A).
+        kin: A :class:`torchref.kinematics.G1Kinematics` of the state's device and dtype.
+        qpos: MuJoCo positions. Shape: (B, 36).
+        qvel: MuJoCo velocities (world linear, body angular base velocity). Shape: (B, 35).
+        pelvis_position: ``"pelvis"`` tracks ``ref.com_pos_w`` with the pelvis origin (the
+            reference generator's convention: "CoM (pelvis)", z0 = pelvis height above the
+            stance sole); ``"com"`` tracks it with the whole-body centre of mass.
+
+    Returns:
+        ``{"pelvis": [pos, rot], "swing_foot": [pos, rot], "joints": [angles]}``; the swing
+        foot is the right sole where ``ref.stance_left``, else the left sole.
+    """
+    if pelvis_position not in ("pelvis", "com"):
+        raise ConfigError(f"pelvis_position must be 'pelvis' or 'com', got {pelvis_position!r}")
+    R_w, p_w = kin.forward_unchecked(qpos)
+    spec = kin.frame_spec(list(g1.SOLE_FRAMES))
+    R_s, p_s = kin.frames_unchecked(R_w, p_w, spec)
+    J_s = kin.jacobian_unchecked(R_w, p_w, spec)  # (B, 2, 6, 35)
+    twist_s = (J_s @ qvel[:, None, :, None]).squeeze(-1)  # (B, 2, 6)
+    R_pel = R_w[:, 0]
+    if pelvis_position == "com":
+        y_pel = kin.com_unchecked(R_w, p_w)
+        y_pel_dot = (kin.com_jacobian_unchecked(R_w, p_w) @ qvel.unsqueeze(-1)).squeeze(-1)
+    else:
+        y_pel, y_pel_dot = p_w[:, 0], qvel[:, 0:3]
+    omega_pel_w = (R_pel @ qvel[:, 3:6].unsqueeze(-1)).squeeze(-1)
+    zero = torch.zeros_like(ref.pelvis_yaw_rate)
+    pelvis = [
+        EuclideanOutput(y_pel, ref.com_pos_w, y_pel_dot, ref.com_vel_w),
+        RotationOutput(
+            R_pel,
+            yaw_to_matrix(ref.pelvis_yaw_w),
+            omega_pel_w,
+            torch.stack([zero, zero, ref.pelvis_yaw_rate], dim=-1),
+        ),
+    ]
+    swing_right = ref.stance_left[:, None]
+    p_sw = torch.where(swing_right, p_s[:, 1], p_s[:, 0])
+    tw_sw = torch.where(swing_right, twist_s[:, 1], twist_s[:, 0])
+    R_sw = torch.where(swing_right[..., None], R_s[:, 1], R_s[:, 0])
+    swing = [
+        EuclideanOutput(p_sw, ref.swing_pos_w, tw_sw[:, :3], ref.swing_vel_w),
+        RotationOutput(
+            R_sw,
+            rpy_to_matrix(ref.swing_rpy_w),
+            tw_sw[:, 3:],
+            rpy_rate_to_omega_w(ref.swing_rpy_w, ref.swing_rpy_rate),
+        ),
+    ]
+    q_d = torch.zeros_like(qpos[:, 19:])
+    qd_d = torch.zeros_like(qpos[:, 19:])
+    q_d = q_d.index_copy(1, _idx(_ARM_PITCH_IDX, q_d), ref.arm_pitch)
+    qd_d = qd_d.index_copy(1, _idx(_ARM_PITCH_IDX, qd_d), ref.arm_pitch_rate)
+    joints = [EuclideanOutput(qpos[:, 19:], q_d, qvel[:, 18:], qd_d)]
+    return {"pelvis": pelvis, "swing_foot": swing, "joints": joints}
+
+
+def _idx(idx: list[int], like: torch.Tensor) -> torch.Tensor:
+    return torch.tensor(idx, device=like.device)
+
+
+class G1CLFReward:
+    """The three CLF objectives of the G1 with their P matrices (built once).
+
+    Example:
+        >>> clf = G1CLFReward(CLFConfig(), device="cpu", dtype=torch.float32)
+        >>> outs = g1_objective_outputs(ref, kin, qpos, qvel)
+        >>> terms = clf.terms(outs, V_prev, has_prev)        # name -> CLFTerms
+        >>> reward = sum(t.r for t in terms.values())        # (num_envs,)
+        >>> V_prev = {k: t.V for k, t in terms.items()}      # keep for the next step
+    """
+
+    def __init__(
+        self,
+        cfg: CLFConfig | None = None,
+        device: str | torch.device = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        self.cfg = cfg or CLFConfig()
+        self.objectives = {
+            name: CLFObjective(c, device, dtype) for name, c in self.cfg.objectives().items()
+        }
+
+    def terms(
+        self,
+        outputs: dict[str, Sequence[Output]],
+        V_prev: dict[str, torch.Tensor],
+        has_prev: torch.Tensor,
+    ) -> dict[str, CLFTerms]:
+        """CLF terms of every objective.
+
+        Args:
+            outputs: From :func:`g1_objective_outputs`.
+            V_prev: Previous V per objective name. Each Shape: (B,).
+            has_prev: Where ``V_prev`` is valid. Shape: (B,), bool.
+
+        Returns:
+            Objective name -> :class:`CLFTerms`.
+        """
+        return {
+            name: obj.terms(outputs[name], V_prev[name], has_prev, self.cfg.dt)
+            for name, obj in self.objectives.items()
+        }
+
+
+def reference_state(kin, ref, ik_cfg=None):
+    """A G1 state that tracks ``ref`` exactly: for episode initialisation and dashboards.
+
+    Pelvis at ``ref.com_pos_w`` with the reference yaw (zero roll and pitch), the stance sole at
+    ``ref.stance_pos_w``/``stance_yaw_w``, the swing sole at the swing pose, waist and arms at
+    their references; legs by :meth:`G1Kinematics.ik`, leg rates by
+    :meth:`G1Kinematics.velocity_ik` so that output rates match too (stance sole at rest).
+    Uses the ``pelvis_position="pelvis"`` convention of :func:`g1_objective_outputs`.
+
+    Args:
+        kin: :class:`torchref.kinematics.G1Kinematics` in the reference's dtype and device.
+        ref: :class:`torchref.reference.Reference`.
+        ik_cfg: :class:`torchref.kinematics.IKConfig` or None for the defaults.
+
+    Returns:
+        ``(qpos (B, 36), qvel (B, 35), converged (B,) bool)``.
+    """
+    from torchref.kinematics import IKConfig, IKTarget  # deferred: clf stays importable alone
+
+    R_pel = yaw_to_matrix(ref.pelvis_yaw_w)
+    R_st, R_sw = yaw_to_matrix(ref.stance_yaw_w), rpy_to_matrix(ref.swing_rpy_w)
+    left_st = ref.stance_left[:, None]
+    p_left = torch.where(left_st, ref.stance_pos_w, ref.swing_pos_w)
+    p_right = torch.where(left_st, ref.swing_pos_w, ref.stance_pos_w)
+    R_left = torch.where(left_st[..., None], R_st, R_sw)
+    R_right = torch.where(left_st[..., None], R_sw, R_st)
+    upper = torch.zeros(
+        ref.com_pos_w.shape[0], 17, dtype=ref.com_pos_w.dtype, device=ref.com_pos_w.device
+    )
+    upper_rate = upper.index_copy(1, _idx(_ARM_PITCH_IDX, upper), ref.arm_pitch_rate)
+    upper = upper.index_copy(1, _idx(_ARM_PITCH_IDX, upper), ref.arm_pitch)
+    target = IKTarget(
+        pelvis_pos_w=ref.com_pos_w,
+        pelvis_rot_w=R_pel,
+        sole_pos_w=torch.stack([p_left, p_right], dim=1),
+        sole_rot_w=torch.stack([R_left, R_right], dim=1),
+        upper_joints=upper,
+    )
+    res = kin.ik(target, ik_cfg or IKConfig())
+    zero3 = torch.zeros_like(ref.com_pos_w)
+    yaw_rate_w = torch.stack([zero3[:, 0], zero3[:, 0], ref.pelvis_yaw_rate], dim=-1)
+    omega_pel_b = (R_pel.transpose(-1, -2) @ yaw_rate_w.unsqueeze(-1)).squeeze(-1)
+    base = torch.cat([ref.com_vel_w, omega_pel_b], dim=-1)
+    tw_sw = torch.cat(
+        [ref.swing_vel_w, rpy_rate_to_omega_w(ref.swing_rpy_w, ref.swing_rpy_rate)], -1
+    )
+    tw_st = torch.zeros_like(tw_sw)
+    tw_left = torch.where(left_st, tw_st, tw_sw)
+    tw_right = torch.where(left_st, tw_sw, tw_st)
+    qvel = kin.velocity_ik(res.qpos, base, torch.stack([tw_left, tw_right], dim=1), upper_rate)
+    return res.qpos, qvel, res.converged
