@@ -74,9 +74,10 @@ def default_course(robot_radius: float = 0.35) -> Course:
 
 
 def random_scene(
-    rng: np.random.Generator, num_ellipses: int = 8, robot_radius: float = 0.3
+    rng: np.random.Generator, num_ellipses: int = 6, robot_radius: float = 0.3
 ) -> Course:
-    """A random scene: ellipses between start and goal plus one wall, start/goal outside all.
+    """A random scene: ellipses between start and goal plus one wall, start/goal outside all,
+    with passable gaps between the ellipses.
 
     Args:
         rng: Random generator (deterministic under its seed).
@@ -91,15 +92,22 @@ def random_scene(
     bearing = rng.uniform(-0.4, 0.4)
     goal = np.array([dist * np.cos(bearing), dist * np.sin(bearing), rng.uniform(-np.pi, np.pi)])
     side = rng.choice([-1.0, 1.0])
-    wall = HalfPlane((0.0, -side), -rng.uniform(3.0, 4.0))  # a fence on one side
+    wall = HalfPlane((0.0, -side), -rng.uniform(3.5, 4.5))  # a fence on one side
     raw: list[Obstacle] = [wall]
     tries = 0
     while len(raw) < num_ellipses + 1 and tries < 500:
         tries += 1
-        c = np.array([rng.uniform(1.5, dist - 1.0), rng.uniform(-2.5, 2.5)])
+        c = np.array([rng.uniform(1.5, dist - 1.0), rng.uniform(-3.0, 3.0)])
         ell = Ellipse(tuple(c), tuple(rng.uniform(0.25, 0.7, 2)), rng.uniform(0, np.pi))
         inf = ell.inflate(robot_radius + 0.3)
-        if inf.h(start[:2]) > 0.5 and inf.h(goal[:2]) > 0.5 and wall.h(c) > 1.0:
+        # Keep a passable gap (>= 2 r + 1.5 m between bounding circles) so a scene has a
+        # collision-free route; overlapping clusters would make it a dead end.
+        gap_ok = all(
+            np.hypot(*(c - np.asarray(o.center))) > max(ell.semi_axes) + max(o.semi_axes)
+            + 2 * robot_radius + 1.5
+            for o in raw[1:]
+        )  # fmt: skip
+        if gap_ok and inf.h(start[:2]) > 0.5 and inf.h(goal[:2]) > 0.5 and wall.h(c) > 1.0:
             raw.append(ell)
     inflated = tuple(ob.inflate(robot_radius) for ob in raw)
     return Course(tuple(raw), inflated, start, goal[None], robot_radius)

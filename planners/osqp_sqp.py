@@ -37,14 +37,20 @@ class OsqpSqpSettings:
     """SQP iteration cap when there is no previous plan to start from (>= 1)."""
     step_tol: float = 1e-3
     """Stop when the largest accepted input change is below this."""
-    merit_rtol: float = 1e-4
-    """Stop when the merit decreases by less than this (relative)."""
+    merit_rtol: float = 1e-6
+    """Stop when a full step decreases the merit by less than this (relative)."""
     line_search_steps: int = 4
     """Backtracking halvings tried on the merit (step 1, 1/2, 1/4, ...)."""
-    prox_theta: float = 0.1
+    prox_theta: float = 0.0
     """Proximal weight on heading changes per SQP iteration (>= 0)."""
-    prox_v: float = 0.1
+    prox_v: float = 0.0
     """Proximal weight on input changes per SQP iteration (>= 0)."""
+    merit_rho_min: float = 10.0
+    """Smallest penalty weight of the line-search merit (raised to 1.5x the multipliers)."""
+    trust_theta: float = 0.5
+    """Initial trust-region radius on each heading change per iteration [rad]."""
+    trust_v: float = 0.3
+    """Initial trust-region radius on each input change per iteration."""
     deadline_s: float | None = None
     """Optional wall-clock budget per solve [s]; at least one iteration always runs."""
     eps_abs: float = 1e-4
@@ -157,14 +163,27 @@ class OsqpSqpSolver:
         cap = st.max_iter if warm else st.max_iter_cold
         v_bar = np.clip(v_guess, cfg.v_min, cfg.v_max)
         z_bar = rollout(z0, v_bar, cfg.dt)
-        phi = self.merit(z_bar, v_bar, goal, quad)
+        # Exact-penalty weight of the merit: just above the DCBF multipliers (Han's rule), not
+        # the problem's slack weight. With rho_merit = slack_weight every O(tau^2) violation of
+        # an active, curved DCBF outweighs the cost decrease and good steps are rejected
+        # (the Maratos effect, measured: warm solves stalled 1-2 % above IPOPT's cost).
+        rho_m = st.merit_rho_min
+        phi = self.merit(z_bar, v_bar, goal, quad, rho_m)
         s_bar = np.zeros(cfg.horizon)
+        tr_th, tr_v = st.trust_theta, st.trust_v
         y = y_guess
         self.admm_iterations: list[int] = []  # per QP of the last solve (diagnostics)
         converged = inaccurate = failed = False
         it = 0
         for it in range(1, cap + 1):  # noqa: B007 (it is reported)
             data = pb.linearise(z_bar, v_bar, z0, goal, *quad)
+            # Trust region: the linearised heading coupling is only good for small turns, so
+            # steps are boxed (rows that exist in the pattern anyway; only bounds change).
+            rb = pb.rows
+            data.l[rb["heading"]] = z_bar[1:, 2] - tr_th
+            data.u[rb["heading"]] = z_bar[1:, 2] + tr_th
+            data.l[rb["input"]] = np.maximum(data.l[rb["input"]], v_bar.ravel() - tr_v)
+            data.u[rb["input"]] = np.minimum(data.u[rb["input"]], v_bar.ravel() + tr_v)
             x_bar = pb.join(z_bar, v_bar, s_bar)
             q = data.q - self._prox * x_bar
             if self._solver is None:
@@ -187,6 +206,13 @@ class OsqpSqpSolver:
             inaccurate = status != "solved"
             _, v_qp, s_qp = pb.split(res.x)
             y = res.y.copy()
+            if pb.num_slots:
+                lam = np.abs(y[pb.rows["dcbf"]]).reshape(data.dcbf_scale.shape) * data.dcbf_scale
+                need = 1.5 * float(np.max(np.sum(lam, axis=1)))
+                cap = cfg.slack_weight if cfg.slack_weight is not None else np.inf
+                if need > rho_m:
+                    rho_m = min(max(need, 2.0 * rho_m), cap) if np.isfinite(cap) else need
+                    phi = self.merit(z_bar, v_bar, goal, quad, rho_m)
             dv = np.clip(v_qp, cfg.v_min, cfg.v_max) - v_bar
             if float(np.max(np.abs(dv))) < st.step_tol:
                 converged = True  # the QP confirms the iterate: no line search needed
@@ -198,18 +224,29 @@ class OsqpSqpSolver:
             for _ in range(st.line_search_steps):
                 v_try = v_bar + tau * dv
                 z_try = rollout(z0, v_try, cfg.dt)
-                phi_try = self.merit(z_try, v_try, goal, quad)
+                phi_try = self.merit(z_try, v_try, goal, quad, rho_m)
                 if phi_try < phi:
                     accepted = True
                     break
                 tau *= 0.5
             step = tau * float(np.max(np.abs(dv)))
             if not accepted:
-                converged = True  # no descent along the QP direction: a stationary point
-                break
+                # No descent inside the trust region: shrink it, or stop once it is tiny.
+                tr_th, tr_v = 0.25 * tr_th, 0.25 * tr_v
+                if tr_v < st.step_tol:
+                    converged = True
+                    break
+                continue
+            if tau == 1.0:
+                tr_th, tr_v = min(2.0 * tr_th, np.pi), min(2.0 * tr_v, 2.0)
+            else:
+                tr_th, tr_v = max(tau, 0.25) * tr_th, max(tau, 0.25) * tr_v
             decrease = phi - phi_try
             z_bar, v_bar, s_bar, phi = z_try, v_try, s_qp.copy(), phi_try
-            if step < st.step_tol or decrease < st.merit_rtol * max(1.0, abs(phi)):
+            # A small decrease only means convergence on a full, unrestricted step: a step cut
+            # by the line search or the trust region can decrease little far from the optimum.
+            small = tau == 1.0 and decrease < st.merit_rtol * max(1.0, abs(phi))
+            if step < st.step_tol or small:
                 converged = True
                 break
             if st.deadline_s is not None and time.perf_counter() - t0 > st.deadline_s:
@@ -226,10 +263,9 @@ class OsqpSqpSolver:
             iterations=it,
         )
 
-    def merit(self, z, v, goal, quad) -> float:
-        """Exact L1 merit: cost plus ``rho`` (or 1e3 for hard DCBFs) times per-step violation."""
+    def merit(self, z, v, goal, quad, rho: float) -> float:
+        """Exact L1 merit: cost plus ``rho`` times the per-step worst DCBF violation."""
         pb = self.problem
-        rho = pb.config.slack_weight if pb.config.slack_weight is not None else 1e3
         viol = np.maximum(-np.min(pb.dcbf(z, *quad), axis=1, initial=0.0), 0.0)
         return pb.cost(z, v, goal) + rho * float(np.sum(viol))
 

@@ -193,6 +193,9 @@ class QPData:
     """Lower bounds. Shape: ``(m,)``."""
     u: np.ndarray
     """Upper bounds. Shape: ``(m,)``."""
+    dcbf_scale: np.ndarray
+    """Factor each DCBF row was multiplied by (its multiplier times this is the multiplier
+    of the unscaled constraint). Shape: ``(N, K)``."""
 
 
 @dataclass
@@ -234,11 +237,11 @@ class NavProblem:
     def m(self) -> int:
         """Number of QP constraint rows."""
         N, K = self.config.horizon, self.num_slots
-        return 3 + 3 * N + N * K + 3 * N + N
+        return 3 + 3 * N + N * K + 3 * N + N + N
 
     @property
     def rows(self) -> dict[str, slice]:
-        """Row blocks: init, dynamics, dcbf, input, slack."""
+        """Row blocks: init, dynamics, dcbf, input, slack, heading (trust region on theta_1..N)."""
         N, K = self.config.horizon, self.num_slots
         r0 = 3
         r1 = r0 + 3 * N
@@ -250,6 +253,7 @@ class NavProblem:
             "dcbf": slice(r1, r2),
             "input": slice(r2, r3),
             "slack": slice(r3, r3 + N),
+            "heading": slice(r3 + N, r3 + 2 * N),
         }
 
     def split(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -307,6 +311,8 @@ class NavProblem:
                 add(rb["input"].start + 3 * k + j, vi(k, j))
         for k in range(N):
             add(rb["slack"].start + k, si(k))
+        for k in range(N):
+            add(rb["heading"].start + k, zi(k + 1, 2))
         rows_a, cols_a = np.asarray(rows), np.asarray(cols)
         nnz = rows_a.size
         tag = sp.coo_matrix(
@@ -444,7 +450,7 @@ class NavProblem:
         dcbf_lb = dcbf_lb * scale
 
         coo = np.concatenate(
-            [np.ones(3), dyn_vals.ravel(), dcbf_vals.ravel(), np.ones(3 * N), np.ones(N)]
+            [np.ones(3), dyn_vals.ravel(), dcbf_vals.ravel(), np.ones(3 * N), np.ones(2 * N)]
         )
         A_data = coo[self._perm]
 
@@ -459,6 +465,8 @@ class NavProblem:
         u[rb["input"]] = np.tile(cfg.v_max, N)
         l[rb["slack"]] = 0.0
         u[rb["slack"]] = np.inf if cfg.slack_weight is not None else 0.0
+        l[rb["heading"]] = -np.inf  # the SQP sets a trust region here; the OCP has none
+        u[rb["heading"]] = np.inf
 
         q = np.zeros(self.n)
         qz = q[: self.n_z].reshape(N + 1, 3)
@@ -467,7 +475,7 @@ class NavProblem:
         e = z_bar[:, 2] - goal[2]
         qz[:, 2] = 2.0 * cfg.q_theta * (np.sin(e) - z_bar[:, 2])
         q[self.n_z + self.n_v :] = cfg.slack_weight if cfg.slack_weight is not None else 0.0
-        return QPData(q=q, A_data=A_data, l=l, u=u)
+        return QPData(q=q, A_data=A_data, l=l, u=u, dcbf_scale=scale)
 
     def A_matrix(self, data: QPData) -> sp.csc_matrix:
         """The constraint matrix with ``data``'s values (explicit zeros kept)."""
