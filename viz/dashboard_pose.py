@@ -1,0 +1,144 @@
+"""Poses the G1 on a reference rollout: leg IK for every env and frame in one batch, then FK.
+
+Targets per frame (world frame): the pelvis at the reference CoM with the reference yaw, the
+stance sole on the stance foothold, the swing sole on the swing curve (yaw only: the flat and
+consistent swing references give the sole's heading), the arms at the standing pose with the
+reference's shoulder-pitch sinusoids added, the waist straight. All B x N frames go through
+:meth:`torchref.kinematics.G1Kinematics.ik` as one batch (fixed iteration count, no per-frame
+Python work), warm-started from a crouch.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from torchref.robots import g1
+from viz.dashboard_robot import matrices_to_wxyz_xyz
+from viz.dashboard_rollout import ReferenceMode, ReferenceRollout
+
+
+@dataclass(frozen=True)
+class RobotTrajectory:
+    """World poses of the G1's bodies along a rollout.
+
+    Attributes:
+        stride: Frame ``k`` here is rollout frame ``k * stride``.
+        bodies: Body names, in the order of the pose arrays.
+        wxyz: Body orientations. Shape: (B, N, nb, 4).
+        xyz: Body positions. Shape: (B, N, nb, 3).
+        converged: IK reached both soles. Shape: (B, N), bool.
+        camera_pose_w: Depth-camera optical frame poses (OpenCV axes). Shape: (B, N, 4, 4).
+        link_pose_w: Poses of the self-occlusion links ``g1.SELF_OCCLUSION_BODIES``.
+            Shape: (B, N, 8, 4, 4).
+    """
+
+    stride: int
+    bodies: tuple[str, ...]
+    wxyz: np.ndarray
+    xyz: np.ndarray
+    converged: np.ndarray
+    camera_pose_w: np.ndarray
+    link_pose_w: np.ndarray
+
+    def index(self, frame: int) -> int:
+        """Posed frame nearest to rollout frame ``frame``."""
+        return min(self.wxyz.shape[1] - 1, max(0, int(round(frame / self.stride))))
+
+    def frame(self, env: int, frame: int) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """Body name to (wxyz, xyz) dictionaries of one env at rollout frame ``frame``."""
+        k = self.index(frame)
+        q, p = self.wxyz[env, k], self.xyz[env, k]
+        return (
+            {b: q[i] for i, b in enumerate(self.bodies)},
+            {b: p[i] for i, b in enumerate(self.bodies)},
+        )
+
+
+@functools.lru_cache(maxsize=1)
+def _kinematics():
+    from torchref.kinematics import G1Kinematics
+
+    return G1Kinematics(device="cpu", dtype=torch.float32)
+
+
+def _yaw_matrix(yaw: torch.Tensor) -> torch.Tensor:
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    z, o = torch.zeros_like(yaw), torch.ones_like(yaw)
+    return torch.stack([c, -s, z, s, c, z, z, z, o], dim=-1).reshape(*yaw.shape, 3, 3)
+
+
+IK_ITERATIONS = 20
+"""LM iterations per IK solve: reference poses are reachable and smooth, so fewer than the
+library default suffice (``RobotTrajectory.converged`` reports the frames that did not)."""
+
+
+def pose_rollout(
+    rollout: ReferenceRollout, mode: ReferenceMode, stride: int = 1
+) -> RobotTrajectory:
+    """IK + FK of every env and every ``stride``-th frame of ``rollout`` for ``mode``.
+
+    Args:
+        rollout: The reference rollout.
+        mode: Which reference the robot follows (BOTH: the consistent one).
+        stride: Pose every ``stride``-th frame (frame ``k`` of the result is rollout frame
+            ``k * stride``); playback shows the nearest posed frame.
+
+    Returns:
+        The :class:`RobotTrajectory`.
+    """
+    from torchref.kinematics import IKConfig, IKTarget
+
+    kin = _kinematics()
+    dt = kin.dtype
+    B = rollout.num_envs
+    frames = np.arange(0, rollout.num_frames, max(1, int(stride)))
+    N = len(frames)
+
+    def flat(a: np.ndarray) -> torch.Tensor:
+        a = a[:, frames]
+        return torch.as_tensor(a.reshape(B * N, *a.shape[2:]), dtype=dt)
+
+    com = flat(rollout.com_w(mode))
+    swing = flat(rollout.swing_w(mode))
+    stance = flat(rollout.stance_pos_w)
+    left = flat(rollout.stance_left.astype(np.float32))[:, None] > 0.5
+    sole_left = torch.where(left, stance, swing)
+    sole_right = torch.where(left, swing, stance)
+    yaw_st = flat(rollout.stance_yaw_w)
+    yaw_sw = flat(rollout.swing_yaw_w)
+    rot_left = _yaw_matrix(torch.where(left[:, 0], yaw_st, yaw_sw))
+    rot_right = _yaw_matrix(torch.where(left[:, 0], yaw_sw, yaw_st))
+    upper = torch.as_tensor(g1.default_qpos()[7 + 12 :], dtype=dt).expand(B * N, 17).clone()
+    arm = flat(rollout.arm_pitch)
+    i_l = g1.JOINT_NAMES.index(g1.SHOULDER_PITCH_JOINTS[0]) - 12
+    i_r = g1.JOINT_NAMES.index(g1.SHOULDER_PITCH_JOINTS[1]) - 12
+    upper[:, i_l] += arm[:, 0]
+    upper[:, i_r] += arm[:, 1]
+    target = IKTarget(
+        pelvis_pos_w=com,
+        pelvis_rot_w=_yaw_matrix(flat(rollout.pelvis_yaw_w)),
+        sole_pos_w=torch.stack([sole_left, sole_right], dim=1),
+        sole_rot_w=torch.stack([rot_left, rot_right], dim=1),
+        upper_joints=upper,
+    )
+    with torch.no_grad():
+        res = kin.ik(target, IKConfig(iterations=IK_ITERATIONS))
+        poses = kin.forward(res.qpos)
+    bodies = tuple(b for b in g1.BODY_NAMES if b in poses)
+    T = torch.stack([poses[b] for b in bodies], dim=1).reshape(B, N, len(bodies), 4, 4)
+    wxyz, xyz = matrices_to_wxyz_xyz(T.double().numpy())
+    T_wc = kin.frame_poses(res.qpos, [g1.CAMERA_OPTICAL_FRAME])[g1.CAMERA_OPTICAL_FRAME]
+    links = torch.stack([poses[b] for b in g1.SELF_OCCLUSION_BODIES], dim=1)
+    return RobotTrajectory(
+        stride=max(1, int(stride)),
+        bodies=bodies,
+        wxyz=wxyz,
+        xyz=xyz,
+        converged=res.converged.reshape(B, N).numpy(),
+        camera_pose_w=T_wc.double().reshape(B, N, 4, 4).numpy(),
+        link_pose_w=links.double().reshape(B, N, -1, 4, 4).numpy(),
+    )

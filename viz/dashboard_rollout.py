@@ -1,0 +1,260 @@
+"""Batched preview of references on a terrain: every env's gait rolled forward in one torch batch.
+
+The dashboards never compute references inside a GUI callback frame by frame: a command, terrain
+or start change calls :func:`roll_out` once (all envs, all frames, the nominal and the
+terrain-consistent reference together), and playback only indexes the resulting numpy arrays.
+
+Two references per env and frame:
+
+* **nominal** (the paper's unMod-Ref): :func:`torchref.reference.flat_reference`, blind to the
+  terrain (swing and CoM heights relative to the stance sole);
+* **terrain-consistent**: :mod:`torchref.consistency` applied to that nominal reference (projected
+  footstep, swing over the upper hull of the terrain, CoM raised by the stance-to-step line),
+  when that module is available; otherwise the nominal one (``ReferenceRollout.consistent`` is
+  then False and the dashboard says so).
+
+The gait advances on the reference selected by ``mode``. A foot of the nominal reference lands at
+the nominal x, y on the terrain surface (the robot cannot stand inside a step), which is exactly
+where an unMod-Ref swing curve and the terrain disagree.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from torchref.exceptions import ConfigError
+from torchref.gait import GaitState
+from torchref.reference import Reference, ReferenceConfig, clip_command, flat_reference
+
+_consistency = None
+
+
+class ReferenceMode(str, enum.Enum):
+    """Which reference the gait follows (and which the scene shows)."""
+
+    CONSISTENT = "terrain-consistent"
+    UNMOD = "unMod-Ref"
+    BOTH = "both"
+
+
+MAX_FRAMES = 2000
+"""Upper bound on frames per rollout (duration / dt), keeping GUI input from exhausting memory."""
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    """Sizes of a preview rollout."""
+
+    duration: float = 3.2
+    """Previewed time in seconds (8 steps of T = 0.4 s)."""
+    steps_per_period: int = 20
+    """Frames per step period T; dt = T / steps_per_period."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.duration) and self.duration > 0):
+            raise ConfigError(f"duration must be finite and > 0, got {self.duration}")
+        if self.steps_per_period < 2:
+            raise ConfigError(f"steps_per_period must be >= 2, got {self.steps_per_period}")
+
+
+@dataclass(frozen=True)
+class ReferenceRollout:
+    """Per-frame references of B envs over N frames (world frame, numpy float64).
+
+    Attributes:
+        t: Frame times in seconds. Shape: (N,).
+        command: Clipped commands [v_x, v_y, omega_z]. Shape: (B, 3).
+        consistent: Whether the terrain-consistent reference was available.
+        stance_left: Left foot is the stance foot. Shape: (B, N), bool.
+        step_index: Number of stance switches before each frame. Shape: (B, N), int.
+        stance_pos_w: Stance sole. Shape: (B, N, 3).
+        stance_yaw_w: Stance foot yaw. Shape: (B, N).
+        com_nominal_w: Nominal CoM (pelvis) path. Shape: (B, N, 3).
+        com_consistent_w: Terrain-consistent CoM path. Shape: (B, N, 3).
+        swing_nominal_w: Nominal swing sole. Shape: (B, N, 3).
+        swing_consistent_w: Terrain-consistent swing sole. Shape: (B, N, 3).
+        swing_yaw_w: Swing foot yaw. Shape: (B, N).
+        hull_w: Swing x, y with the upper-hull height of the terrain under the swing path
+            (NaN without the consistency module). Shape: (B, N, 3).
+        pelvis_yaw_w: Pelvis yaw. Shape: (B, N).
+        arm_pitch: Shoulder pitch [left, right]. Shape: (B, N, 2).
+        target_nominal_w: Nominal footstep u^d of the current step. Shape: (B, N, 3).
+        target_projected_w: Projected footstep u^d_* of the current step. Shape: (B, N, 3).
+    """
+
+    t: np.ndarray
+    command: np.ndarray
+    consistent: bool
+    stance_left: np.ndarray
+    step_index: np.ndarray
+    stance_pos_w: np.ndarray
+    stance_yaw_w: np.ndarray
+    com_nominal_w: np.ndarray
+    com_consistent_w: np.ndarray
+    swing_nominal_w: np.ndarray
+    swing_consistent_w: np.ndarray
+    swing_yaw_w: np.ndarray
+    hull_w: np.ndarray
+    pelvis_yaw_w: np.ndarray
+    arm_pitch: np.ndarray
+    target_nominal_w: np.ndarray
+    target_projected_w: np.ndarray
+
+    @property
+    def num_envs(self) -> int:
+        return int(self.command.shape[0])
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.t.shape[0])
+
+    def step_starts(self) -> np.ndarray:
+        """Frames where a new step begins (a stance switch), per env. Shape: (B, N), bool."""
+        starts = np.zeros_like(self.stance_left)
+        starts[:, 0] = True
+        starts[:, 1:] = self.step_index[:, 1:] != self.step_index[:, :-1]
+        return starts
+
+    def com_w(self, mode: ReferenceMode) -> np.ndarray:
+        """CoM path of the reference ``mode`` (BOTH gives the consistent one). Shape: (B, N, 3)."""
+        return self.com_nominal_w if mode == ReferenceMode.UNMOD else self.com_consistent_w
+
+    def swing_w(self, mode: ReferenceMode) -> np.ndarray:
+        """Swing sole of the reference ``mode`` (BOTH gives the consistent one)."""
+        return self.swing_nominal_w if mode == ReferenceMode.UNMOD else self.swing_consistent_w
+
+
+def sanitize_command(cmd: object, cfg: ReferenceConfig) -> torch.Tensor:
+    """A GUI command as a clipped float64 tensor: non-finite entries become 0.
+
+    Args:
+        cmd: Sequence of [v_x, v_y, omega_z], or (B, 3).
+        cfg: Gives the command limits.
+
+    Returns:
+        Commands. Shape: (B, 3).
+    """
+    c = torch.as_tensor(np.asarray(cmd, dtype=np.float64)).reshape(-1, 3)
+    c = torch.nan_to_num(c, nan=0.0, posinf=0.0, neginf=0.0)
+    return clip_command(c, cfg)
+
+
+@dataclass(frozen=True)
+class _Frame:
+    ref: Reference
+    com_c: torch.Tensor
+    swing_c: torch.Tensor
+    hull: torch.Tensor
+    target_p: torch.Tensor
+    land_pos: torch.Tensor
+    land_yaw: torch.Tensor
+
+
+def _step(cmd, gait, cfg, hf, mode: ReferenceMode) -> _Frame:
+    ref = flat_reference(cmd, gait, cfg)
+    nominal_land = _on_ground(ref.step_target_pos_w, hf)
+    com_c, swing_c, target_p = ref.com_pos_w, ref.swing_pos_w, nominal_land
+    hull = torch.full_like(ref.swing_pos_w, float("nan"))
+    land = nominal_land if mode == ReferenceMode.UNMOD else target_p
+    return _Frame(ref, com_c, swing_c, hull, target_p, land, ref.step_target_yaw_w)
+
+
+def roll_out(
+    cmd: torch.Tensor,
+    start_xy_w: torch.Tensor,
+    start_yaw_w: torch.Tensor,
+    terrain,
+    cfg: ReferenceConfig,
+    rollout: RolloutConfig | None = None,
+    mode: ReferenceMode = ReferenceMode.CONSISTENT,
+) -> ReferenceRollout:
+    """Roll B envs forward from standing at their starts and record both references per frame.
+
+    Args:
+        cmd: Commands [v_x, v_y, omega_z] (clipped to ``cfg``'s limits). Shape: (B, 3).
+        start_xy_w: Midpoint between the feet at the start. Shape: (B, 2).
+        start_yaw_w: Heading at the start. Shape: (B,).
+        terrain: A :class:`viz.dashboard_terrain.DashboardTerrain` (its heightfield and
+            footholds are queried).
+        cfg: Gait parameters.
+        rollout: Duration and frame rate.
+        mode: The reference the gait follows (BOTH follows the consistent one).
+
+    Returns:
+        The :class:`ReferenceRollout`.
+    """
+    rollout = rollout or RolloutConfig()
+    dtype = torch.float64
+    cmd = clip_command(cmd.to(dtype), cfg)
+    B = cmd.shape[0]
+    n_frames = int(round(rollout.duration / cfg.T * rollout.steps_per_period))
+    if not 1 <= n_frames <= MAX_FRAMES:
+        raise ConfigError(f"a rollout needs 1..{MAX_FRAMES} frames, got {n_frames}")
+    dt = cfg.T / rollout.steps_per_period
+    xy = start_xy_w.to(dtype)
+    hf = terrain.heightfield.to(dtype=dtype)
+    gait = GaitState.standing(B, cfg, base_xy_w=xy, base_yaw_w=start_yaw_w.to(dtype), dtype=dtype)
+    # Each foot starts on the ground under it.
+    gait = GaitState(
+        phase_time=gait.phase_time,
+        stance_left=gait.stance_left,
+        stance_pos_w=_on_ground(gait.stance_pos_w, hf),
+        stance_yaw_w=gait.stance_yaw_w,
+        swing_start_pos_w=_on_ground(gait.swing_start_pos_w, hf),
+        swing_start_yaw_w=gait.swing_start_yaw_w,
+    )
+    keys = (
+        "stance_left", "stance_pos_w", "stance_yaw_w", "com_nominal_w", "com_consistent_w",
+        "swing_nominal_w", "swing_consistent_w", "swing_yaw_w", "hull_w", "pelvis_yaw_w",
+        "arm_pitch", "target_nominal_w", "target_projected_w", "phase_time",
+    )  # fmt: skip
+    hist: dict[str, list[torch.Tensor]] = {k: [] for k in keys}
+    for _ in range(n_frames):
+        f = _step(cmd, gait, cfg, hf, mode)
+        r = f.ref
+        values = (
+            gait.stance_left, gait.stance_pos_w, gait.stance_yaw_w, r.com_pos_w, f.com_c,
+            r.swing_pos_w, f.swing_c, r.swing_rpy_w[:, 2], f.hull, r.pelvis_yaw_w,
+            r.arm_pitch, r.step_target_pos_w, f.target_p, gait.phase_time,
+        )  # fmt: skip
+        for k, v in zip(keys, values):
+            hist[k].append(v)
+        gait = gait.advance(dt, cfg, f.land_pos, f.land_yaw)
+    out = {k: torch.stack(v, dim=1).numpy() for k, v in hist.items()}
+    phase = out.pop("phase_time")
+    # A stance switch resets the phase: count them for the step index.
+    switches = np.zeros(phase.shape, dtype=np.int64)
+    switches[:, 1:] = (phase[:, 1:] < phase[:, :-1]).astype(np.int64)
+    return ReferenceRollout(
+        t=np.arange(n_frames) * dt,
+        command=cmd.numpy(),
+        consistent=_consistency is not None,
+        step_index=np.cumsum(switches, axis=1),
+        **out,
+    )
+
+
+def _on_ground(pos_w: torch.Tensor, hf) -> torch.Tensor:
+    return torch.cat([pos_w[:, :2], hf.height_at(pos_w[:, :2])[:, None]], dim=-1)
+
+
+def polyline_segments(points: np.ndarray, breaks: np.ndarray | None = None) -> np.ndarray:
+    """Consecutive-point segments of polylines, skipping segments across ``breaks``.
+
+    Args:
+        points: Polyline vertices. Shape: (B, N, 3).
+        breaks: True at a frame that starts a new polyline (no segment into it). Shape: (B, N).
+
+    Returns:
+        Segments. Shape: (M, 2, 3).
+    """
+    seg = np.stack([points[:, :-1], points[:, 1:]], axis=2)  # (B, N-1, 2, 3)
+    keep = np.isfinite(seg).all(axis=(-1, -2))
+    if breaks is not None:
+        keep &= ~breaks[:, 1:]
+    return seg[keep].reshape(-1, 2, 3)
