@@ -7,12 +7,16 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 import torch
 
 from torchref.exceptions import CheckpointError, ConfigError
 from training import checkpoint
 from training.config import TerrainSetup, ours, ours_attn, rsl_rl_train_cfg, unmod_ref, variant
+from training.export import onnx_actions
+from training.export_cli import export_checkpoint
+from training.policy_io import load_actor
 from training.train import TrainArgs, configure, train
 
 
@@ -63,6 +67,18 @@ def test_smoke_train_and_resume(tmp_path, factory):
     assert json.loads((tmp_path / "summary.json").read_text())["last_iteration"] == 3
     assert list(tmp_path.glob("events.out.tfevents.*"))
     assert not list(tmp_path.glob("*.tmp"))
+    # torchref-export of the resumed checkpoint: ONNX matches the actor on env observations.
+    onnx_path = export_checkpoint(str(tmp_path / "model_3.pt"), str(tmp_path / "p.onnx"))
+    actor, env, _ = load_actor(tmp_path / "model_3.pt")
+    obs = env.get_observations()
+    depth = obs["depth"].numpy() if "depth" in obs else None
+    got = onnx_actions(onnx_path, obs["policy"].numpy(), depth)
+    with torch.no_grad():
+        np.testing.assert_allclose(got, actor(obs).numpy(), atol=1e-5, rtol=0)
+    side = json.loads(onnx_path.with_suffix(".json").read_text())
+    assert len(side["joint_names"]) == 29 and side["control_dt"] == pytest.approx(0.02)
+    assert sum(t["size"] for t in side["observation_layout"]) == obs["policy"].shape[1]
+    env.close()
 
 
 def test_checkpoint_errors(tmp_path):

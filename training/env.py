@@ -486,6 +486,20 @@ class G1Env(VecEnv):
         groups = {"policy": torch.cat(noisy, -1), "critic": torch.cat(critic, -1)}
         return TensorDict(groups, batch_size=[self.num_envs], device=self.device)
 
+    def policy_layout(self) -> list[dict]:
+        """The ``policy`` observation terms in order: name, size and scale (for deployment)."""
+        oc = self.cfg.observations
+        n = self.num_actions
+        return [
+            {"name": "base_ang_vel_b", "size": 3, "scale": oc.ang_vel_scale},
+            {"name": "projected_gravity_b", "size": 3, "scale": 1.0},
+            {"name": "joint_pos_minus_default", "size": n, "scale": 1.0},
+            {"name": "joint_vel", "size": n, "scale": oc.joint_vel_scale},
+            {"name": "last_action", "size": n, "scale": 1.0},
+            {"name": "command_vx_vy_wz", "size": 3, "scale": 1.0},
+            {"name": "gait_phase_sin_cos", "size": 2, "scale": 1.0},
+        ]
+
     def close(self) -> None:
         """Release the backend."""
         self.backend.close()

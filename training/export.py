@@ -38,12 +38,18 @@ class OnnxPolicy(nn.Module):
         self.proprio_dim = int(actor.proprio_dim)
         self.depth_shape = tuple(actor.image_shapes[0]) if actor.image_shapes else None
 
-    def forward(self, proprio: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
-        return self.actor.forward_tensors(proprio, depth)
+    def forward(self, proprio: torch.Tensor, *depth: torch.Tensor) -> torch.Tensor:
+        return self.actor.forward_tensors(proprio, *depth)
 
-    def dummy_inputs(self, batch: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+    @property
+    def input_names(self) -> list[str]:
+        """``["proprio", "depth"]``, or ``["proprio"]`` for an actor without the image."""
+        return ["proprio", "depth"] if self.depth_shape else ["proprio"]
+
+    def dummy_inputs(self, batch: int = 1) -> tuple[torch.Tensor, ...]:
         """Zero inputs of the exported shapes."""
-        return torch.zeros(batch, self.proprio_dim), torch.zeros(batch, *self.depth_shape)
+        p = torch.zeros(batch, self.proprio_dim)
+        return (p, torch.zeros(batch, *self.depth_shape)) if self.depth_shape else (p,)
 
 
 @dataclass
@@ -96,9 +102,9 @@ def export_onnx(
             wrapper,
             wrapper.dummy_inputs(),
             tmp,
-            input_names=["proprio", "depth"],
+            input_names=wrapper.input_names,
             output_names=["actions"],
-            dynamic_axes={"proprio": {0: "batch"}, "depth": {0: "batch"}, "actions": {0: "batch"}},
+            dynamic_axes={n: {0: "batch"} for n in [*wrapper.input_names, "actions"]},
             opset_version=18,
             dynamo=False,
         )
@@ -119,13 +125,15 @@ def write_json_atomic(path: Path, obj: dict) -> None:
     os.replace(tmp, path)
 
 
-def onnx_actions(path: str | os.PathLike, proprio: np.ndarray, depth: np.ndarray) -> np.ndarray:
+def onnx_actions(
+    path: str | os.PathLike, proprio: np.ndarray, depth: np.ndarray | None = None
+) -> np.ndarray:
     """Run an exported policy with onnxruntime (CPU).
 
     Args:
         path: The ``.onnx`` file.
         proprio: Shape: (B, n_prop), float32.
-        depth: Shape: (B, 1, H, W), float32.
+        depth: Shape: (B, 1, H, W), float32 (None for an actor without the image).
 
     Returns:
         Actions. Shape: (B, n_a).
@@ -135,7 +143,9 @@ def onnx_actions(path: str | os.PathLike, proprio: np.ndarray, depth: np.ndarray
     if not Path(path).is_file():
         raise CheckpointError(f"no ONNX file at {path}")
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    feeds = {"proprio": proprio.astype(np.float32), "depth": depth.astype(np.float32)}
+    feeds = {"proprio": proprio.astype(np.float32)}
+    if depth is not None:
+        feeds["depth"] = depth.astype(np.float32)
     return sess.run(["actions"], feeds)[0]
 
 

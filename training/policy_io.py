@@ -1,0 +1,51 @@
+"""Rebuild a trained actor from a checkpoint (for export and play)."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+from rsl_rl.utils import resolve_class
+
+from training import checkpoint
+from training.config import TrainConfig, rsl_rl_train_cfg, variant
+from training.env import G1Env
+
+
+def config_from_checkpoint(ckpt: dict) -> TrainConfig:
+    """The run configuration stored in a checkpoint, onto the variant's typed defaults."""
+    cfg = variant(ckpt.get("variant", "ours"))
+    stored = ckpt.get("config") or {}
+    _update(cfg, stored)
+    return cfg
+
+
+def _update(obj, d: dict) -> None:
+    for f in dataclasses.fields(obj):
+        if f.name not in d:
+            continue
+        cur, new = getattr(obj, f.name), d[f.name]
+        if dataclasses.is_dataclass(cur) and isinstance(new, dict):
+            _update(cur, new)
+        elif isinstance(cur, tuple) and isinstance(new, list):
+            setattr(obj, f.name, tuple(new))
+        elif not dataclasses.is_dataclass(cur):
+            setattr(obj, f.name, new)
+
+
+def load_actor(path: str | os.PathLike, num_envs: int = 1, device: str = "cpu"):
+    """``(actor, env, cfg)``: the checkpoint's actor (eval mode) and a small env of its config.
+
+    The env provides the observation shapes the actor was built with (and can run it).
+    """
+    ckpt = checkpoint.load(path, map_location=device)
+    cfg = config_from_checkpoint(ckpt)
+    cfg.env.num_envs = num_envs
+    cfg.env.device = device
+    cfg.env.sim.backend = "rollout" if device == "cpu" else cfg.env.sim.backend
+    env = G1Env(cfg.env)
+    train_cfg = rsl_rl_train_cfg(cfg, depth=cfg.env.observations.depth)
+    cls, kw = resolve_class(train_cfg["actor"])
+    actor = cls(env.get_observations(), train_cfg["obs_groups"], "actor", env.num_actions, **kw)
+    actor.load_state_dict(ckpt["actor_state_dict"])
+    return actor.to(device).eval(), env, cfg
