@@ -204,7 +204,9 @@ class NavMPC:
         # Otherwise the primal warm start stays.
 
     def reset(self) -> None:
-        """Forget the previous plan (the next solve is a cold start)."""
+        """Forget the previous plan (the next solve is a cold start, bit-identical to the
+        first solve: the solver object, with OSQP's adapted step size, is rebuilt too)."""
+        self._solver = None
         self._prev: Plan | None = None
         self._prev_y: np.ndarray | None = None
         self._prev_xd: np.ndarray | None = None

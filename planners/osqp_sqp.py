@@ -190,10 +190,9 @@ class OsqpSqpSolver:
                 self._setup(data, q)
             else:
                 self._solver.update(q=q, l=data.l, u=data.u, Ax=data.A_data)
-            if y is not None and y.shape == (pb.m,):
-                self._solver.warm_start(x=x_bar, y=y)
-            else:
-                self._solver.warm_start(x=x_bar)
+            if y is None or y.shape != (pb.m,):
+                y = np.zeros(pb.m)  # else OSQP would reuse the last solve's duals silently
+            self._solver.warm_start(x=x_bar, y=y)
             res = self._solver.solve(raise_error=False)
             self.admm_iterations.append(int(res.info.iter))
             status = res.info.status

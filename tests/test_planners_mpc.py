@@ -1,0 +1,205 @@
+"""NavMPC behaviour: API, warm starts, OSQP vs IPOPT, safety, heading wrap, recovery, errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planners import Ellipse, HalfPlane, NavMPC, OsqpSqpSettings, rollout, wrap_angle
+from planners.course import Course, random_scene
+from planners.simulation import SimConfig, run_closed_loop
+from torchref.exceptions import ConfigError, NonFiniteError, ShapeError
+
+PAPER = dict(
+    horizon=25, dt=0.4, q_xy=1.0, q_theta=0.5, r=(0.1, 0.1, 0.05), alpha=0.2, delta=0.05,
+    v_min=(-0.3, -0.2, -0.8), v_max=(0.8, 0.2, 0.8),
+)  # fmt: skip
+OBS = [Ellipse((2.0, 0.3), (0.6, 0.4), 0.3), Ellipse((4.0, -1.0), (0.5, 0.5)),
+       HalfPlane((0.0, -1.0), -2.0)]  # fmt: skip
+
+
+def _dense_h_min(obstacles, z, num=10):
+    """Smallest h along the piecewise-linear path through the plan states (not just knots)."""
+    t = np.linspace(0.0, 1.0, num, endpoint=False)
+    pts = (z[:-1, None, :2] * (1 - t)[None, :, None] + z[1:, None, :2] * t[None, :, None]).reshape(
+        -1, 2
+    )
+    pts = np.vstack([pts, z[-1:, :2]])
+    return min(float(np.min(ob.h(pts))) for ob in obstacles)
+
+
+@pytest.mark.parametrize("solver", ["osqp", "ipopt"])
+def test_api_and_plan_consistency(solver):
+    mpc = NavMPC(OBS, solver=solver, **PAPER)
+    z0, goal = np.array([0.0, 0.0, 0.3]), np.array([6.0, 0.0, 0.0])
+    plan = mpc.solve(z0, goal)
+    assert plan.z.shape == (26, 3) and plan.v.shape == (25, 3)
+    np.testing.assert_array_equal(plan.z[0], z0)
+    np.testing.assert_allclose(plan.z, rollout(z0, plan.v, 0.4), atol=1e-12)
+    assert np.all(plan.v >= np.array(PAPER["v_min"]) - 1e-9)
+    assert np.all(plan.v <= np.array(PAPER["v_max"]) + 1e-9)
+    assert plan.status in ("solved", "max_iter")
+    assert np.isfinite(plan.cost) and plan.solve_time_s > 0.0
+    assert _dense_h_min(OBS, plan.z) >= 0.0
+    # the plan heads for the goal: its end is much closer than the start (6 m away)
+    assert np.hypot(*(plan.z[-1, :2] - goal[:2])) < 0.5
+
+
+def test_warm_start_reset_and_set_obstacles():
+    mpc = NavMPC(OBS, **PAPER)
+    z0, goal = np.zeros(3), np.array([6.0, 0.0, 0.0])
+    cold = mpc.solve(z0, goal)
+    warm = mpc.solve(z0, goal)  # same state: the previous plan is already optimal
+    assert warm.iterations <= 2 < cold.iterations
+    np.testing.assert_allclose(warm.cost, cold.cost, rtol=2e-3)
+    mpc.reset()
+    again = mpc.solve(z0, goal)
+    assert again.iterations == cold.iterations
+    np.testing.assert_allclose(again.cost, cold.cost, rtol=1e-9)
+    # replacing the obstacles: a block straight ahead is avoided
+    block = Ellipse((3.0, 0.05), (0.7, 0.7))
+    mpc.set_obstacles([block])
+    plan = mpc.solve(z0, goal)
+    assert len(mpc.obstacles) == 1
+    assert _dense_h_min([block], plan.z) >= 0.0
+    # empty obstacle list is allowed: straight to the goal
+    mpc.set_obstacles([])
+    free = mpc.solve(z0, goal)
+    assert free.status == "solved" and np.max(np.abs(free.z[:, 1])) < 1e-3
+
+
+def test_osqp_cost_matches_ipopt_on_random_scenes():
+    """20 scenes, short receding-horizon runs; at each re-plan both solvers start from the
+    same state and the same warm start (the previous OSQP plan)."""
+    ratios, h_mins = [], []
+    for seed in range(20):
+        sc = random_scene(np.random.default_rng(seed))
+        goal = sc.waypoints[0]
+        osqp_mpc = NavMPC(list(sc.obstacles), sqp=OsqpSqpSettings(max_iter=15), **PAPER)
+        ipopt_mpc = NavMPC(list(sc.obstacles), solver="ipopt", **PAPER)
+        z = sc.start.copy()
+        prev = osqp_mpc.solve(z, goal)
+        executed = [prev.z[:3]]
+        for _ in range(2):
+            z = prev.z[2]  # execute two steps (the 0.8 s re-plan period) exactly
+            plan = osqp_mpc.solve(z, goal)
+            ref = ipopt_mpc.solve(z, goal, guess=prev)
+            assert ref.status == "solved" and plan.status in ("solved", "max_iter")
+            ratios.append(plan.cost / ref.cost)
+            executed.append(plan.z[:3])
+            prev = plan
+        path = np.vstack(executed + [prev.z])
+        h_mins.append(_dense_h_min(sc.obstacles, path))
+    ratios = np.array(ratios)
+    assert ratios.size == 40
+    assert np.all(ratios <= 1.01), ratios
+    assert np.all(ratios >= 0.95)  # IPOPT is not much worse either (same local problem)
+    assert min(h_mins) >= 0.0
+
+
+def test_closed_loop_with_plant_noise_is_safe():
+    for seed in range(3):
+        sc = random_scene(np.random.default_rng(100 + seed))
+        res = run_closed_loop(NavMPC(list(sc.obstacles), **PAPER), sc,
+                              sim=SimConfig(max_time_s=40.0, seed=seed))  # fmt: skip
+        assert res.reached_goal
+        assert res.min_h >= 0.0 and res.min_clearance_m >= 0.0
+
+
+def _turn_in_place(z0, goal, solver="osqp", solves=6):
+    mpc = NavMPC([], solver=solver, **PAPER)
+    z = np.asarray(z0, float)
+    total = 0.0
+    for _ in range(solves):
+        plan = mpc.solve(z, goal)
+        total += float(np.sum(np.abs(np.diff(plan.z[:3, 2]))))
+        z = plan.z[2].copy()
+        z[2] = wrap_angle(z[2])
+    return z, total
+
+
+@pytest.mark.parametrize("solver", ["osqp", "ipopt"])
+def test_heading_wrap(solver):
+    # across the +-pi seam: start at pi - 0.2, goal at -pi + 0.1: the short way is +0.3 rad
+    z, turned = _turn_in_place([0.0, 0.0, np.pi - 0.2], np.array([0.0, 0.0, -np.pi + 0.1]), solver)
+    assert abs(wrap_angle(z[2] - (-np.pi + 0.1))) < 0.02
+    assert turned < 0.3 + 0.05
+    # facing away: goal heading +pi and -pi are the same pose, turning pi at most
+    for goal_th in (np.pi, -np.pi):
+        z, turned = _turn_in_place([0.0, 0.0, 0.0], np.array([0.0, 0.0, goal_th]), solver, 8)
+        assert abs(wrap_angle(z[2] - np.pi)) < 0.05
+        assert turned < np.pi + 0.1
+    a = NavMPC([], **PAPER).solve(np.array([1.0, 0.0, 0.5]), np.array([-2.0, 1.0, np.pi]))
+    b = NavMPC([], **PAPER).solve(np.array([1.0, 0.0, 0.5]), np.array([-2.0, 1.0, -np.pi]))
+    np.testing.assert_allclose(a.cost, b.cost, rtol=1e-9)
+
+
+@pytest.mark.parametrize("solver", ["osqp", "ipopt"])
+def test_start_inside_obstacle_recovers(solver):
+    ell = Ellipse((0.3, 0.0), (1.0, 0.8))
+    z0 = np.array([0.0, 0.1, 0.0])
+    assert ell.h(z0[:2]) < 0
+    plan = NavMPC([ell], solver=solver, **PAPER).solve(z0, np.array([5.0, 0.0, 0.0]))
+    assert plan.status == "infeasible_recovered"
+    assert np.all(np.isfinite(plan.v)) and np.max(plan.slack) > 0.0
+    assert ell.h(plan.z[-1, :2]) > 0.0  # the recovery plan ends outside
+    if solver == "osqp":
+        course = Course((ell,), (ell,), z0, np.array([[5.0, 0.0, 0.0]]), 0.0)
+        res = run_closed_loop(NavMPC([ell], **PAPER), course, sim=SimConfig(max_time_s=30.0))
+        h = ell.h(res.z[:, :2])
+        first_out = int(np.argmax(h >= 0.0))
+        assert h[first_out] >= 0.0 and res.t[first_out] < 5.0
+        assert np.all(h[first_out:] >= 0.0)  # once out, it stays out
+        assert res.reached_goal
+
+
+def test_unreachable_goal_stops_safely():
+    wall = HalfPlane((-1.0, 0.0), -3.0)  # x <= 3 is safe; the goal at x = 5 lies behind it
+    ell = Ellipse((1.5, 1.0), (0.4, 0.4))
+    course = Course((wall, ell), (wall, ell), np.zeros(3), np.array([[5.0, 0.0, 0.0]]), 0.0)
+    res = run_closed_loop(NavMPC([wall, ell], **PAPER), course,
+                          sim=SimConfig(max_time_s=30.0))  # fmt: skip
+    assert not res.reached_goal
+    assert res.min_h >= 0.0
+    last = res.t > res.t[-1] - 5.0
+    assert np.max(np.abs(res.z[last, 0] - res.z[-1, 0])) < 0.05  # at rest in the last 5 s
+    assert np.all(np.isfinite(res.cmd)) and np.abs(res.cmd[-1, 0]) < 0.1
+    # it waits just in front of the wall: the DCBF's steady state is h >= delta / alpha
+    assert 2.0 < res.z[-1, 0] < 3.0 - 0.05 / 0.2 + 0.05
+
+
+def test_bad_input_typed_errors():
+    mpc = NavMPC(OBS, **PAPER)
+    goal = np.array([1.0, 0.0, 0.0])
+    with pytest.raises(NonFiniteError, match="z0"):
+        mpc.solve(np.array([np.nan, 0.0, 0.0]), goal)
+    with pytest.raises(NonFiniteError, match="goal"):
+        mpc.solve(np.zeros(3), np.array([1.0, np.inf, 0.0]))
+    with pytest.raises(ShapeError, match="z0"):
+        mpc.solve(np.zeros(2), goal)
+    with pytest.raises(ConfigError, match="horizon"):
+        NavMPC(OBS, horizon=0)
+    with pytest.raises(ConfigError, match="solver"):
+        NavMPC(OBS, solver="qpoases")
+    with pytest.raises(ShapeError, match="obstacles"):
+        NavMPC([(1.0, 2.0)])
+    # the failed calls left the planner usable and it never returns NaN
+    plan = mpc.solve(np.zeros(3), goal)
+    assert np.all(np.isfinite(plan.v)) and np.all(np.isfinite(plan.z))
+
+
+def test_hard_dcbf_inside_obstacle_stops_instead_of_nan():
+    ell = Ellipse((0.0, 0.0), (1.0, 1.0))
+    mpc = NavMPC([ell], slack_weight=None, **PAPER)
+    plan = mpc.solve(np.array([0.05, 0.0, 0.0]), np.array([4.0, 0.0, 0.0]))
+    assert plan.status in ("failed", "infeasible_recovered")
+    assert np.all(np.isfinite(plan.v))
+
+
+def test_ipopt_warm_start_uses_fewer_iterations():
+    mpc = NavMPC(OBS, solver="ipopt", **PAPER)
+    z0, goal = np.zeros(3), np.array([6.0, 0.0, 0.0])
+    cold = mpc.solve(z0, goal)
+    warm = mpc.solve(cold.z[2], goal)
+    assert warm.status == "solved"
+    assert warm.iterations < cold.iterations
