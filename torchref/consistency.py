@@ -1,0 +1,169 @@
+"""Terrain-consistent references: the paper's three modifications of the flat LIP reference.
+
+Paper Sec. III-B ("Adjustment for Terrain Consistency"), on top of
+:func:`torchref.reference.flat_reference`:
+
+(a) footstep projection ``u*_d = G^-1(proj(G(u_d, x_st)), x_st)``: the flat target (already
+    ``G(u_d, x_st)`` in the world) is projected onto the nearest foothold polygon; the projected
+    point carries the foothold's height and the terrain roll and pitch there;
+(b) the swing x, y, yaw, roll, pitch connect the lift-off pose to the projected pose with the same
+    Bezier blend ``b(t)``; the swing z is ``z_sw(t)`` plus the upper convex hull of the terrain
+    heights scanned along the swing x-y path, evaluated at the current path parameter ``b(t)``
+    (its rate by the chain rule, ``z_sw' + H'(b) b'``);
+(c) the CoM z is ``z^d(t)`` plus the height of the line joining the stance foot to the projected
+    step, as a function of phase: ``z_st + (t / T) (z*_target - z_st)``.
+
+``ConsistencyConfig(modify=False)`` is the paper's ``unMod-Ref`` ablation: the same entry point
+returns the flat reference unchanged. The training env feeds ``ref.step_target_pos_w`` /
+``ref.step_target_yaw_w`` (projected) to :meth:`~torchref.gait.GaitState.advance` as the landing
+pose, so the next stance starts on the foothold.
+
+Roll and pitch frame: the projection reports terrain roll and pitch in the frame yawed by the
+touchdown yaw ``step_target_yaw_w`` (= stance yaw + omega T), so ``Rz(yaw) Ry(pitch) Rx(roll)``
+of the landing foot aligns its sole exactly with the foothold plane; the lift-off roll and pitch
+are those of the terrain under the lift-off point in the lift-off yaw frame.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import torch
+
+from torchref.angles import rotate_xy
+from torchref.exceptions import ConfigError
+from torchref.gait import GaitState
+from torchref.reference import Reference, ReferenceConfig, flat_reference
+from torchref.terrain.hull import segment_hull_at
+from torchref.terrain.index import FootholdIndex, Projection, terrain_roll_pitch
+
+
+@dataclass(frozen=True)
+class ConsistencyConfig:
+    """Switches and sizes of the terrain-consistency modification."""
+
+    modify: bool = True
+    """True: the paper's terrain-consistent reference. False: unMod-Ref (flat reference)."""
+    max_swing_length_m: float = 1.0
+    """Longest swing path whose terrain scan is exact (sets the padded sample count, 72 at
+    5 cm cells); longer paths drop the crossings beyond it."""
+    hull_iters: int = 3
+    """Newton steps of the hull evaluation (5 converge on 40 random points; the returned value
+    is an upper bound of the hull whatever the count)."""
+
+    def __post_init__(self) -> None:
+        if not self.max_swing_length_m > 0 or self.hull_iters < 1:
+            raise ConfigError("max_swing_length_m must be > 0 and hull_iters >= 1")
+
+
+@dataclass(frozen=True)
+class ConsistencyInfo:
+    """Diagnostics of one consistent-reference evaluation.
+
+    Attributes:
+        projection: The footstep projection (validity flags, polygon id, distance).
+        hull_height: Hull of the terrain along the swing path at b(t). Shape: (B,).
+        hull_slope: dH/db at b(t). Shape: (B,).
+        hull_residual: Upper bound of the hull over-estimate (0 when converged). Shape: (B,).
+    """
+
+    projection: Projection
+    hull_height: torch.Tensor
+    hull_slope: torch.Tensor
+    hull_residual: torch.Tensor
+
+
+def make_consistent(
+    ref: Reference,
+    index: FootholdIndex,
+    T: float,
+    ccfg: ConsistencyConfig | None = None,
+) -> tuple[Reference, ConsistencyInfo | None]:
+    """Applies modifications (a)-(c) to a flat reference (returns it unchanged if not modify).
+
+    Args:
+        ref: The flat reference (from :func:`~torchref.reference.flat_reference`).
+        index: Foothold index of the terrain (holds the heightfield too), on ref's device.
+        T: Step period in seconds.
+        ccfg: Consistency configuration.
+
+    Returns:
+        ``(reference, info)``; ``info`` is None for unMod-Ref.
+    """
+    ccfg = ccfg or ConsistencyConfig()
+    if not ccfg.modify:
+        return ref, None
+    hf = index.heightfield
+    st_xy, st_z = ref.stance_pos_w[:, :2], ref.stance_pos_w[:, 2]
+    yaw_st = ref.stance_yaw_w
+
+    # (a) Project the world footstep G(u_d, x_st) and map it back to the stance frame.
+    proj = index.project(ref.step_target_pos_w[:, :2], ref.step_target_yaw_w)
+    target = proj.pos_w
+    step_b = rotate_xy(-yaw_st, target[:, :2] - st_xy)
+
+    # (b) Swing: same Bezier to the projected pose; z lifted over the terrain's upper hull.
+    b, b_dot = ref.bezier, ref.bezier_rate
+    start = ref.swing_start_pos_w
+    delta = target - start
+    n0 = hf.normal_at(start[:, :2])
+    roll0, pitch0 = terrain_roll_pitch(n0, ref.swing_start_yaw_w)
+    d_roll, d_pitch = proj.roll - roll0, proj.pitch - pitch0
+    H, dH, resid = segment_hull_at(
+        hf, start, target, b, max_length_m=ccfg.max_swing_length_m, iters=ccfg.hull_iters
+    )
+    xy = start[:, :2] + b[:, None] * delta[:, :2]
+    z = ref.swing_lift + H
+    vxy = b_dot[:, None] * delta[:, :2]
+    vz = ref.swing_lift_rate + dH * b_dot
+    yaw, yaw_rate = ref.swing_rpy_w[:, 2], ref.swing_rpy_rate[:, 2]
+    rpy = torch.stack([roll0 + b * d_roll, pitch0 + b * d_pitch, yaw], dim=-1)
+    rpy_rate = torch.stack([b_dot * d_roll, b_dot * d_pitch, yaw_rate], dim=-1)
+
+    # (c) CoM z: z^d(t) above the line from the stance foot to the projected step.
+    rise = target[:, 2] - st_z
+    line = st_z + (ref.phase_time / T) * rise
+    com_pos = torch.cat([ref.com_pos_w[:, :2], (line + ref.com_height)[:, None]], dim=-1)
+    com_vel = torch.cat([ref.com_vel_w[:, :2], (ref.com_height_rate + rise / T)[:, None]], dim=-1)
+
+    out = dataclasses.replace(
+        ref,
+        step_target_pos_w=target,
+        step_target_b=step_b,
+        swing_pos_w=torch.cat([xy, z[:, None]], dim=-1),
+        swing_vel_w=torch.cat([vxy, vz[:, None]], dim=-1),
+        swing_rpy_w=rpy,
+        swing_rpy_rate=rpy_rate,
+        com_pos_w=com_pos,
+        com_vel_w=com_vel,
+    )
+    return out, ConsistencyInfo(proj, H, dH, resid)
+
+
+def consistent_reference(
+    cmd: torch.Tensor,
+    gait: GaitState,
+    cfg: ReferenceConfig,
+    index: FootholdIndex,
+    ccfg: ConsistencyConfig | None = None,
+    *,
+    check: bool = False,
+) -> Reference:
+    """Flat reference followed by :func:`make_consistent` (or not, for unMod-Ref).
+
+    Args:
+        cmd: SE(2) commands [v_x, v_y, omega_z]. Shape: (B, 3).
+        gait: Gait state (world frame).
+        cfg: Gait parameters.
+        index: Foothold index (with the heightfield) on the gait's device.
+        ccfg: Consistency switches; ``ConsistencyConfig(modify=False)`` is unMod-Ref.
+        check: Validate the inputs first (synchronises).
+
+    Returns:
+        The (terrain-consistent) :class:`~torchref.reference.Reference`.
+    """
+    ref = flat_reference(cmd, gait, cfg, check=check)
+    if check:
+        index.project_checked(ref.step_target_pos_w[:, :2], ref.step_target_yaw_w)
+    return make_consistent(ref, index, cfg.T, ccfg)[0]
