@@ -1,0 +1,125 @@
+"""Tracking controller, closed-loop simulation and the default course."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planners import NavMPC, Plan
+from planners.course import default_course
+from planners.simulation import (
+    PlantConfig,
+    SE2Plant,
+    SimConfig,
+    clearance,
+    densify_route,
+    run_closed_loop,
+)
+from planners.tracking import PlanTrajectory, TrackingConfig, tracking_command
+from torchref.exceptions import ConfigError, NonFiniteError
+
+
+def _plan(z, v, dt=0.4):
+    z, v = np.asarray(z, float), np.asarray(v, float)
+    return Plan(z, v, "solved", 0.0, 0.0, dt, np.zeros(len(v)), 1, "osqp")
+
+
+def test_plan_trajectory_interpolation():
+    z = [[0.0, 0.0, 0.0], [0.4, 0.0, 0.2], [0.8, 0.4, 0.4]]
+    v = [[1.0, 0.0, 0.5], [0.5, 0.5, 0.5]]
+    traj = PlanTrajectory(_plan(z, v), t0=10.0)
+    # t = 10.2 is halfway through step 0: z = (z0 + z1) / 2, v = v0 (sample and hold)
+    np.testing.assert_allclose(traj.state(10.2), [0.2, 0.0, 0.1])
+    np.testing.assert_allclose(traj.input(10.2), v[0])
+    # t = 10.7: 0.75 through step 1
+    np.testing.assert_allclose(traj.state(10.7), [0.7, 0.3, 0.35])
+    np.testing.assert_allclose(traj.input(10.7), v[1])
+    # before the start and past the horizon: clamp states, zero inputs at the end
+    np.testing.assert_allclose(traj.state(9.0), z[0])
+    np.testing.assert_allclose(traj.state(11.0), z[-1])
+    np.testing.assert_allclose(traj.input(11.0), 0.0)
+
+
+def test_tracking_command_feedforward_and_feedback():
+    cfg = TrackingConfig(k_xy=2.0, k_theta=1.5)
+    z = [[0.0, 0.0, math.pi / 2], [0.0, 0.2, math.pi / 2]]
+    traj = PlanTrajectory(_plan(z, [[0.5, 0.1, 0.0]]), 0.0)
+    # on the plan: the command is the plan's body velocity
+    np.testing.assert_allclose(tracking_command(traj, 0.0, z[0], cfg), [0.5, 0.1, 0.0], atol=1e-12)
+    # robot at (0.1, 0) facing +x while the plan is at (0, 0) facing +y:
+    # ff world = R(pi/2) [0.5, 0.1] = [-0.1, 0.5]; error = [-0.1, 0, pi/2]
+    # world cmd = [-0.1 - 0.2, 0.5, 1.5 * pi/2] = [-0.3, 0.5, 2.356]; body (theta = 0) = same,
+    # then clipped: v_par -0.3 (limit -0.3), v_perp 0.5 -> 0.2, omega 2.356 -> 0.8
+    cmd = tracking_command(traj, 0.0, [0.1, 0.0, 0.0], cfg)
+    np.testing.assert_allclose(cmd, [-0.3, 0.2, 0.8], atol=1e-12)
+    unclipped = TrackingConfig(k_xy=2.0, k_theta=1.5, v_min=(-9,) * 3, v_max=(9,) * 3)
+    cmd = tracking_command(traj, 0.0, [0.1, 0.0, 0.0], unclipped)
+    np.testing.assert_allclose(cmd, [-0.3, 0.5, 1.5 * math.pi / 2], atol=1e-12)
+
+
+def test_tracking_heading_error_is_wrapped():
+    z = [[0.0, 0.0, math.pi - 0.05], [0.0, 0.0, math.pi - 0.05]]
+    traj = PlanTrajectory(_plan(z, [[0.0, 0.0, 0.0]]), 0.0)
+    # robot at -pi + 0.05: the reference is 0.1 rad clockwise, not 2 pi - 0.1 the other way
+    cmd = tracking_command(traj, 0.0, [0.0, 0.0, -math.pi + 0.05], TrackingConfig(k_theta=1.0))
+    np.testing.assert_allclose(cmd[2], -0.1, atol=1e-12)
+    with pytest.raises(NonFiniteError, match="z_w"):
+        tracking_command(traj, 0.0, [np.nan, 0.0, 0.0])
+    with pytest.raises(ConfigError):
+        TrackingConfig(rate_hz=0.0)
+
+
+def test_plant_lag_and_noise():
+    rng = np.random.default_rng(0)
+    plant = SE2Plant(np.zeros(3), PlantConfig(tau_s=0.2, noise_std=(0, 0, 0)), rng)
+    for _ in range(10):  # 0.2 s = one time constant: v = 1 - (1 - 0.1)^10 = 0.6513
+        plant.step(np.array([1.0, 0.0, 0.0]))
+    np.testing.assert_allclose(plant.v_b[0], 1 - 0.9**10, rtol=1e-12)
+    # position is the sum of the lagged speeds times dt
+    np.testing.assert_allclose(plant.z[0], 0.02 * sum(1 - 0.9**k for k in range(1, 11)))
+
+
+def test_densify_and_clearance():
+    route = densify_route(np.zeros(3), np.array([[10.0, 0.0, 1.0]]), 4.0)
+    np.testing.assert_allclose(route[:, 0], [10 / 3, 20 / 3, 10.0])
+    np.testing.assert_allclose(route[:, 2], [0.0, 0.0, 1.0])
+    course = default_course()
+    h, d = clearance(list(course.obstacles), np.array([[0.0, 0.0]]))
+    assert h[0] > 0 and d[0] > 0
+    ell = course.obstacles[0]
+    h, d = clearance([ell], np.array([ell.center]))
+    assert d[0] < 0  # inside
+
+
+def test_default_course_is_long_and_valid():
+    course = default_course()
+    assert course.route_length_m >= 70.0
+    for p in np.vstack([course.start[None], course.waypoints]):
+        assert min(float(ob.h(p[:2])) for ob in course.obstacles) > 0.5
+
+
+def test_closed_loop_deterministic_under_seed():
+    course = default_course()
+    sim = SimConfig(max_time_s=8.0, seed=3)
+    a = run_closed_loop(NavMPC(list(course.obstacles), max_obstacles=8), course, sim=sim)
+    b = run_closed_loop(NavMPC(list(course.obstacles), max_obstacles=8), course, sim=sim)
+    np.testing.assert_array_equal(a.z, b.z)
+    np.testing.assert_array_equal(a.cmd, b.cmd)
+    c = run_closed_loop(
+        NavMPC(list(course.obstacles), max_obstacles=8), course, sim=SimConfig(max_time_s=8.0)
+    )
+    assert np.max(np.abs(a.z - c.z)) > 1e-3
+
+
+def test_full_course_closed_loop():
+    course = default_course()
+    mpc = NavMPC(list(course.obstacles), max_obstacles=8)
+    res = run_closed_loop(mpc, course, sim=SimConfig(max_time_s=200.0))
+    assert res.reached_goal
+    assert res.path_length_m >= 70.0
+    assert res.min_h >= 0.0 and res.min_clearance_m >= 0.0
+    assert len(res.solve_times_s) == len(res.statuses) > 100
+    # re-planned every 0.8 s
+    assert abs(len(res.statuses) - math.ceil(res.time_s / 0.8)) <= 1
