@@ -411,7 +411,7 @@ def generate(cfg: TerrainConfig) -> TerrainGrid:
             # Shared edge samples are 0 on both sides (flat ring, rough edge): overwriting is exact.
             heights[r0 : r0 + n + 1, c0 : c0 + n + 1] = h
             cx, cy = sub.centre_xy_w
-            origins[r, c] = (cx, cy, sub.platform_height)
+            origins[r, c] = (cx, cy, h[n // 2, n // 2])  # the centre sample (rough: random)
     hf = HeightField.from_tensor(
         torch.from_numpy(heights).to(torch.float32), (-cfg.border_m, -cfg.border_m), s
     )
