@@ -162,8 +162,12 @@ class FootholdIndex:
     ) -> FootholdIndex:
         """Copy on ``device`` with floating tensors in ``dtype``."""
         f = {"device": device, "dtype": dtype}
+        footholds = self.footholds.to(device, dtype)
+        # Edge data are recomputed from the vertices in the new dtype (a float32 -> float64
+        # cast of 1/|d|^2 would keep float32 rounding).
+        start, vec, inv = _edge_data(footholds.vertices_xy_w)
         return FootholdIndex(
-            footholds=self.footholds.to(device, dtype),
+            footholds=footholds,
             heightfield=self.heightfield.to(device, dtype),
             origin_xy_w=self.origin_xy_w.to(**f),
             cell_m=self.cell_m,
@@ -173,10 +177,10 @@ class FootholdIndex:
             candidates=self.candidates.to(device=device),
             num_candidates=self.num_candidates.to(device=device),
             cell_valid=self.cell_valid.to(**f),
-            edge_start=self.edge_start.to(**f),
-            edge_vec=self.edge_vec.to(**f),
-            edge_inv_len2=self.edge_inv_len2.to(**f),
-            edge_table=self.edge_table.to(**f),
+            edge_start=start,
+            edge_vec=vec,
+            edge_inv_len2=inv,
+            edge_table=pack_edges(start, vec, inv),
         )
 
     # --- queries -------------------------------------------------------------------------
@@ -271,6 +275,14 @@ class FootholdIndex:
         lo = self.origin_xy_w
         size = torch.tensor([self.nx, self.ny], dtype=q.dtype, device=q.device) * self.cell_m
         return torch.minimum(torch.maximum(q, lo), lo + size * (1 - 1e-6))
+
+
+def _edge_data(v: torch.Tensor):
+    """Edge starts, vectors and inverse squared lengths (0 for padded edges) of (P, 4, 2)."""
+    d = torch.roll(v, -1, dims=1) - v
+    len2 = (d * d).sum(-1)
+    inv = torch.where(len2 > 1e-18, 1.0 / len2.clamp_min(1e-18), torch.zeros_like(len2))
+    return v, d, inv
 
 
 def _plane_normal(plane: torch.Tensor) -> torch.Tensor:
@@ -426,6 +438,7 @@ def build_index(
 
     dev, dt = footholds.vertices_xy_w.device, footholds.vertices_xy_w.dtype
     f = {"device": dev, "dtype": dt}
+    start, vec, inv = _edge_data(footholds.vertices_xy_w)
     return FootholdIndex(
         footholds=footholds,
         heightfield=heightfield.to(dev, dt),
@@ -437,10 +450,10 @@ def build_index(
         candidates=torch.from_numpy(cand).to(dev),
         num_candidates=torch.from_numpy(num.astype(np.int64)).to(dev),
         cell_valid=torch.from_numpy((num > 0).astype(np.float64)).to(**f),
-        edge_start=torch.from_numpy(v).to(**f),
-        edge_vec=torch.from_numpy(d).to(**f),
-        edge_inv_len2=torch.from_numpy(il).to(**f),
-        edge_table=pack_edges(*(torch.from_numpy(a).to(**f) for a in (v, d, il))),
+        edge_start=start,
+        edge_vec=vec,
+        edge_inv_len2=inv,
+        edge_table=pack_edges(start, vec, inv),
     )
 
 
@@ -454,10 +467,7 @@ def project_brute_force(footholds: Footholds, xy_w: torch.Tensor, chunk: int = 2
     Returns:
         ``(xy (B, 2), dist2 (B,), inside (B,), poly_id (B,))``.
     """
-    v = footholds.vertices_xy_w.to(xy_w)
-    d = torch.roll(v, -1, dims=1) - v
-    len2 = (d * d).sum(-1)
-    il = torch.where(len2 > 1e-18, 1.0 / len2.clamp_min(1e-18), torch.zeros_like(len2))
+    v, d, il = _edge_data(footholds.vertices_xy_w.to(xy_w))
     ids = torch.arange(v.shape[0], device=xy_w.device)[None]
     table = pack_edges(v, d, il)
     parts = [
