@@ -196,3 +196,42 @@ def test_robot_and_depth_follow_the_reference():
         d.close()
     finally:
         stop_server(server)
+
+
+def test_consistent_footsteps_lie_on_footholds_and_swings_clear_the_terrain():
+    """Projected footsteps are on a foothold polygon (checked with shapely) at its plane height;
+    the consistent swing and the upper hull never dip below the terrain; the nominal ones do."""
+    import torch
+    from shapely.geometry import Point
+
+    server = start_server(0)
+    try:
+        cfg = DashboardConfig(
+            num_envs=2, terrain="stairs_up", difficulty=1.0, robot=False, depth=False
+        )
+        d = ReferenceDashboard(server, cfg)
+        r = d.rollout
+        polys = d.terrain.footholds.shapely_polygons()
+        fh = d.terrain.footholds
+        proj = d.footsteps("projected")
+        for p in proj:
+            dist = [poly.distance(Point(p[0], p[1])) for poly in polys]
+            i = int(np.argmin(dist))
+            assert dist[i] < 1e-5
+            z = fh.plane_height(torch.tensor([i]), torch.tensor(p[None, :2], dtype=fh.plane.dtype))
+            np.testing.assert_allclose(p[2], float(z[0]), atol=1e-4)
+        hf = d.terrain.heightfield
+
+        def ground(xyz):
+            xy = torch.as_tensor(xyz.reshape(-1, 3)[:, :2], dtype=hf.dtype)
+            return hf.height_at(xy).double().numpy().reshape(xyz.shape[:-1])
+
+        assert (r.swing_consistent_w[..., 2] >= ground(r.swing_consistent_w) - 1e-4).all()
+        assert (r.hull_w[..., 2] >= ground(r.hull_w) - 1e-4).all()
+        # The flat (unMod) swing cuts through the 0.23 m risers somewhere on the way up.
+        assert (r.swing_nominal_w[..., 2] < ground(r.swing_nominal_w) - 0.05).any()
+        hull = np.asarray(d.nodes["env0/hull"].points)
+        assert hull.shape[0] > 10 and d.nodes["env0/hull"].visible
+        d.close()
+    finally:
+        stop_server(server)

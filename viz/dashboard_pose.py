@@ -1,11 +1,12 @@
 """Poses the G1 on a reference rollout: leg IK for every env and frame in one batch, then FK.
 
 Targets per frame (world frame): the pelvis at the reference CoM with the reference yaw, the
-stance sole on the stance foothold, the swing sole on the swing curve (yaw only: the flat and
-consistent swing references give the sole's heading), the arms at the standing pose with the
-reference's shoulder-pitch sinusoids added, the waist straight. All B x N frames go through
-:meth:`torchref.kinematics.G1Kinematics.ik` as one batch (fixed iteration count, no per-frame
-Python work), warm-started from a crouch.
+stance sole on the stance foothold, the swing sole on the swing curve, the arms at the standing
+pose with the reference's shoulder-pitch sinusoids added, the waist straight. Sole orientations:
+yaw only for unMod-Ref (its reference is flat); for the consistent reference the swing sole
+takes the reference's roll, pitch, yaw and the stance sole its foothold's roll and pitch.
+All B x N frames go through :meth:`torchref.kinematics.G1Kinematics.ik` as one batch (fixed
+iteration count, no per-frame Python work), warm-started from a crouch.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 import torch
 
 from torchref.robots import g1
+from torchref.rotations import rpy_to_matrix, yaw_to_matrix
 from viz.dashboard_robot import matrices_to_wxyz_xyz
 from viz.dashboard_rollout import ReferenceMode, ReferenceRollout
 
@@ -65,12 +67,6 @@ def _kinematics():
     return G1Kinematics(device="cpu", dtype=torch.float32)
 
 
-def _yaw_matrix(yaw: torch.Tensor) -> torch.Tensor:
-    c, s = torch.cos(yaw), torch.sin(yaw)
-    z, o = torch.zeros_like(yaw), torch.ones_like(yaw)
-    return torch.stack([c, -s, z, s, c, z, z, z, o], dim=-1).reshape(*yaw.shape, 3, 3)
-
-
 IK_ITERATIONS = 20
 """LM iterations per IK solve: reference poses are reachable and smooth, so fewer than the
 library default suffice (``RobotTrajectory.converged`` reports the frames that did not)."""
@@ -108,10 +104,15 @@ def pose_rollout(
     left = flat(rollout.stance_left.astype(np.float32))[:, None] > 0.5
     sole_left = torch.where(left, stance, swing)
     sole_right = torch.where(left, swing, stance)
-    yaw_st = flat(rollout.stance_yaw_w)
-    yaw_sw = flat(rollout.swing_yaw_w)
-    rot_left = _yaw_matrix(torch.where(left[:, 0], yaw_st, yaw_sw))
-    rot_right = _yaw_matrix(torch.where(left[:, 0], yaw_sw, yaw_st))
+    if mode == ReferenceMode.UNMOD:
+        rot_st = yaw_to_matrix(flat(rollout.stance_yaw_w))
+        rot_sw = yaw_to_matrix(flat(rollout.swing_yaw_w))
+    else:
+        rot_st = rpy_to_matrix(flat(rollout.stance_rpy_w))
+        rot_sw = rpy_to_matrix(flat(rollout.swing_rpy_w))
+    l3 = left[:, :, None]
+    rot_left = torch.where(l3, rot_st, rot_sw)
+    rot_right = torch.where(l3, rot_sw, rot_st)
     upper = torch.as_tensor(g1.default_qpos()[7 + 12 :], dtype=dt).expand(B * N, 17).clone()
     arm = flat(rollout.arm_pitch)
     i_l = g1.JOINT_NAMES.index(g1.SHOULDER_PITCH_JOINTS[0]) - 12
@@ -120,7 +121,7 @@ def pose_rollout(
     upper[:, i_r] += arm[:, 1]
     target = IKTarget(
         pelvis_pos_w=com,
-        pelvis_rot_w=_yaw_matrix(flat(rollout.pelvis_yaw_w)),
+        pelvis_rot_w=yaw_to_matrix(flat(rollout.pelvis_yaw_w)),
         sole_pos_w=torch.stack([sole_left, sole_right], dim=1),
         sole_rot_w=torch.stack([rot_left, rot_right], dim=1),
         upper_joints=upper,

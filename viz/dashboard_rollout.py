@@ -8,10 +8,9 @@ Two references per env and frame:
 
 * **nominal** (the paper's unMod-Ref): :func:`torchref.reference.flat_reference`, blind to the
   terrain (swing and CoM heights relative to the stance sole);
-* **terrain-consistent**: :mod:`torchref.consistency` applied to that nominal reference (projected
-  footstep, swing over the upper hull of the terrain, CoM raised by the stance-to-step line),
-  when that module is available; otherwise the nominal one (``ReferenceRollout.consistent`` is
-  then False and the dashboard says so).
+* **terrain-consistent**: :func:`torchref.consistency.make_consistent` applied to that nominal
+  reference (projected footstep, swing over the upper hull of the terrain, CoM raised by the
+  stance-to-step line).
 
 The gait advances on the reference selected by ``mode``. A foot of the nominal reference lands at
 the nominal x, y on the terrain surface (the robot cannot stand inside a step), which is exactly
@@ -27,11 +26,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from torchref.consistency import ConsistencyConfig, make_consistent
 from torchref.exceptions import ConfigError
 from torchref.gait import GaitState
 from torchref.reference import Reference, ReferenceConfig, clip_command, flat_reference
-
-_consistency = None
+from torchref.terrain.index import terrain_roll_pitch
 
 
 class ReferenceMode(str, enum.Enum):
@@ -69,7 +68,8 @@ class ReferenceRollout:
     Attributes:
         t: Frame times in seconds. Shape: (N,).
         command: Clipped commands [v_x, v_y, omega_z]. Shape: (B, 3).
-        consistent: Whether the terrain-consistent reference was available.
+        consistent: Whether the consistent reference differs from the nominal one (False
+            when it was computed with ``ConsistencyConfig(modify=False)``).
         stance_left: Left foot is the stance foot. Shape: (B, N), bool.
         step_index: Number of stance switches before each frame. Shape: (B, N), int.
         stance_pos_w: Stance sole. Shape: (B, N, 3).
@@ -79,8 +79,10 @@ class ReferenceRollout:
         swing_nominal_w: Nominal swing sole. Shape: (B, N, 3).
         swing_consistent_w: Terrain-consistent swing sole. Shape: (B, N, 3).
         swing_yaw_w: Swing foot yaw. Shape: (B, N).
-        hull_w: Swing x, y with the upper-hull height of the terrain under the swing path
-            (NaN without the consistency module). Shape: (B, N, 3).
+        swing_rpy_w: Terrain-consistent swing foot roll, pitch, yaw. Shape: (B, N, 3).
+        stance_rpy_w: Stance foot roll, pitch (of its foothold) and yaw. Shape: (B, N, 3).
+        hull_w: Consistent swing x, y with the upper-hull height of the terrain under the swing
+            path at the current path parameter. Shape: (B, N, 3).
         pelvis_yaw_w: Pelvis yaw. Shape: (B, N).
         arm_pitch: Shoulder pitch [left, right]. Shape: (B, N, 2).
         target_nominal_w: Nominal footstep u^d of the current step. Shape: (B, N, 3).
@@ -99,6 +101,8 @@ class ReferenceRollout:
     swing_nominal_w: np.ndarray
     swing_consistent_w: np.ndarray
     swing_yaw_w: np.ndarray
+    swing_rpy_w: np.ndarray
+    stance_rpy_w: np.ndarray
     hull_w: np.ndarray
     pelvis_yaw_w: np.ndarray
     arm_pitch: np.ndarray
@@ -147,21 +151,29 @@ def sanitize_command(cmd: object, cfg: ReferenceConfig) -> torch.Tensor:
 @dataclass(frozen=True)
 class _Frame:
     ref: Reference
-    com_c: torch.Tensor
-    swing_c: torch.Tensor
+    ref_c: Reference
     hull: torch.Tensor
-    target_p: torch.Tensor
+    stance_rpy: torch.Tensor
     land_pos: torch.Tensor
     land_yaw: torch.Tensor
 
 
-def _step(cmd, gait, cfg, hf, mode: ReferenceMode) -> _Frame:
+def _step(cmd, gait, cfg, index, ccfg: ConsistencyConfig, mode: ReferenceMode) -> _Frame:
+    hf = index.heightfield
     ref = flat_reference(cmd, gait, cfg)
-    nominal_land = _on_ground(ref.step_target_pos_w, hf)
-    com_c, swing_c, target_p = ref.com_pos_w, ref.swing_pos_w, nominal_land
-    hull = torch.full_like(ref.swing_pos_w, float("nan"))
-    land = nominal_land if mode == ReferenceMode.UNMOD else target_p
-    return _Frame(ref, com_c, swing_c, hull, target_p, land, ref.step_target_yaw_w)
+    ref_c, info = make_consistent(ref, index, cfg.T, ccfg)
+    if info is None:  # unMod-Ref configuration: no hull, the swing path is the nominal one
+        hull = torch.full_like(ref.swing_pos_w, float("nan"))
+    else:
+        hull = torch.cat([ref_c.swing_pos_w[:, :2], info.hull_height[:, None]], dim=-1)
+    roll, pitch = terrain_roll_pitch(hf.normal_at(gait.stance_pos_w[:, :2]), gait.stance_yaw_w)
+    stance_rpy = torch.stack([roll, pitch, gait.stance_yaw_w], dim=-1)
+    if mode == ReferenceMode.UNMOD:
+        # The nominal foot lands at its flat x, y on the ground there.
+        land, yaw = _on_ground(ref.step_target_pos_w, hf), ref.step_target_yaw_w
+    else:
+        land, yaw = ref_c.step_target_pos_w, ref_c.step_target_yaw_w
+    return _Frame(ref, ref_c, hull, stance_rpy, land, yaw)
 
 
 def roll_out(
@@ -172,6 +184,7 @@ def roll_out(
     cfg: ReferenceConfig,
     rollout: RolloutConfig | None = None,
     mode: ReferenceMode = ReferenceMode.CONSISTENT,
+    ccfg: ConsistencyConfig | None = None,
 ) -> ReferenceRollout:
     """Roll B envs forward from standing at their starts and record both references per frame.
 
@@ -179,11 +192,12 @@ def roll_out(
         cmd: Commands [v_x, v_y, omega_z] (clipped to ``cfg``'s limits). Shape: (B, 3).
         start_xy_w: Midpoint between the feet at the start. Shape: (B, 2).
         start_yaw_w: Heading at the start. Shape: (B,).
-        terrain: A :class:`viz.dashboard_terrain.DashboardTerrain` (its heightfield and
-            footholds are queried).
+        terrain: A :class:`viz.dashboard_terrain.DashboardTerrain` (its foothold index and
+            heightfield are queried).
         cfg: Gait parameters.
         rollout: Duration and frame rate.
         mode: The reference the gait follows (BOTH follows the consistent one).
+        ccfg: Consistency settings of the consistent reference.
 
     Returns:
         The :class:`ReferenceRollout`.
@@ -196,8 +210,10 @@ def roll_out(
     if not 1 <= n_frames <= MAX_FRAMES:
         raise ConfigError(f"a rollout needs 1..{MAX_FRAMES} frames, got {n_frames}")
     dt = cfg.T / rollout.steps_per_period
+    ccfg = ccfg or ConsistencyConfig()
     xy = start_xy_w.to(dtype)
-    hf = terrain.heightfield.to(dtype=dtype)
+    index = terrain.index.to(dtype=dtype)
+    hf = index.heightfield
     gait = GaitState.standing(B, cfg, base_xy_w=xy, base_yaw_w=start_yaw_w.to(dtype), dtype=dtype)
     # Each foot starts on the ground under it.
     gait = GaitState(
@@ -210,17 +226,19 @@ def roll_out(
     )
     keys = (
         "stance_left", "stance_pos_w", "stance_yaw_w", "com_nominal_w", "com_consistent_w",
-        "swing_nominal_w", "swing_consistent_w", "swing_yaw_w", "hull_w", "pelvis_yaw_w",
+        "swing_nominal_w", "swing_consistent_w", "swing_yaw_w", "swing_rpy_w", "stance_rpy_w",
+        "hull_w", "pelvis_yaw_w",
         "arm_pitch", "target_nominal_w", "target_projected_w", "phase_time",
     )  # fmt: skip
     hist: dict[str, list[torch.Tensor]] = {k: [] for k in keys}
     for _ in range(n_frames):
-        f = _step(cmd, gait, cfg, hf, mode)
-        r = f.ref
+        f = _step(cmd, gait, cfg, index, ccfg, mode)
+        r, c = f.ref, f.ref_c
         values = (
-            gait.stance_left, gait.stance_pos_w, gait.stance_yaw_w, r.com_pos_w, f.com_c,
-            r.swing_pos_w, f.swing_c, r.swing_rpy_w[:, 2], f.hull, r.pelvis_yaw_w,
-            r.arm_pitch, r.step_target_pos_w, f.target_p, gait.phase_time,
+            gait.stance_left, gait.stance_pos_w, gait.stance_yaw_w, r.com_pos_w, c.com_pos_w,
+            r.swing_pos_w, c.swing_pos_w, r.swing_rpy_w[:, 2], c.swing_rpy_w, f.stance_rpy,
+            f.hull, r.pelvis_yaw_w, r.arm_pitch, r.step_target_pos_w, c.step_target_pos_w,
+            gait.phase_time,
         )  # fmt: skip
         for k, v in zip(keys, values):
             hist[k].append(v)
@@ -233,7 +251,7 @@ def roll_out(
     return ReferenceRollout(
         t=np.arange(n_frames) * dt,
         command=cmd.numpy(),
-        consistent=_consistency is not None,
+        consistent=bool(ccfg.modify),
         step_index=np.cumsum(switches, axis=1),
         **out,
     )

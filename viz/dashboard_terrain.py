@@ -21,6 +21,8 @@ from torchref.exceptions import ConfigError
 from torchref.terrain.footholds import Footholds, build_footholds
 from torchref.terrain.generator import SubTerrain, TerrainGrid, TerrainType, generate, single_config
 from torchref.terrain.heightfield import HeightField
+from torchref.terrain.index import FootholdIndex, build_index
+from torchref.terrain.mesh import heightfield_arrays
 
 NUM_LEVELS = 5
 """Difficulty rows of each cached grid: difficulty d is shown on row round(d (NUM_LEVELS - 1))."""
@@ -42,6 +44,7 @@ class DashboardTerrain:
         difficulty: In [0, 1].
         grid: The generated one-column grid (its heightfield answers height queries).
         footholds: All foothold polygons of the grid.
+        index: Their grid index (footstep projection), float32 on the CPU.
         sub: Description of the shown sub-terrain.
         vertices_w: Mesh vertices of the shown sub-terrain. Shape: (V, 3).
         faces: Mesh triangles, split along MuJoCo's cell diagonal. Shape: (F, 3).
@@ -54,6 +57,7 @@ class DashboardTerrain:
     difficulty: float
     grid: TerrainGrid
     footholds: Footholds
+    index: FootholdIndex
     sub: SubTerrain
     vertices_w: np.ndarray
     faces: np.ndarray
@@ -100,33 +104,10 @@ def difficulty_level(difficulty: float) -> int:
 
 
 @functools.lru_cache(maxsize=len(TerrainType))
-def _grid(kind: TerrainType, seed: int) -> tuple[TerrainGrid, Footholds]:
+def _grid(kind: TerrainType, seed: int) -> tuple[TerrainGrid, Footholds, FootholdIndex]:
     grid = generate(single_config(kind, num_levels=NUM_LEVELS, seed=seed))
-    return grid, build_footholds(grid)
-
-
-def heightfield_mesh(
-    heights: np.ndarray, origin_xy_w: tuple[float, float], spacing: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Triangles of a heightfield patch, split like MuJoCo (diagonal (r, c)-(r+1, c+1)).
-
-    Args:
-        heights: Heights [row (y), col (x)] in metres. Shape: (nr, nc).
-        origin_xy_w: World x, y of ``heights[0, 0]``.
-        spacing: Sample spacing in metres.
-
-    Returns:
-        ``(vertices (nr*nc, 3), faces (2 (nr-1)(nc-1), 3))``, counter-clockwise seen from above.
-    """
-    nr, nc = heights.shape
-    ys, xs = np.meshgrid(np.arange(nr) * spacing, np.arange(nc) * spacing, indexing="ij")
-    verts = np.stack([xs + origin_xy_w[0], ys + origin_xy_w[1], heights], axis=-1).reshape(-1, 3)
-    r, c = np.meshgrid(np.arange(nr - 1), np.arange(nc - 1), indexing="ij")
-    i00 = (r * nc + c).ravel()
-    i01, i10, i11 = i00 + 1, i00 + nc, i00 + nc + 1
-    # Lower-right triangle (fu >= fv) then upper-left, both counter-clockwise.
-    faces = np.concatenate([np.stack([i00, i01, i11], -1), np.stack([i00, i11, i10], -1)], axis=0)
-    return verts, faces.astype(np.int64)
+    footholds = build_footholds(grid)
+    return grid, footholds, build_index(footholds, grid.heightfield)
 
 
 def _height_colors(z: np.ndarray) -> np.ndarray:
@@ -166,20 +147,21 @@ def build_terrain(kind: TerrainType | str, difficulty: float, seed: int = 0) -> 
     """
     kind = parse_terrain_name(kind) if isinstance(kind, str) else TerrainType(kind)
     level = difficulty_level(difficulty)
-    grid, footholds = _grid(kind, int(seed))
+    grid, footholds, index = _grid(kind, int(seed))
     sub = grid.sub(level, 0)
     hf = grid.heightfield
     b = grid.config.border_cells
     r0, c0 = b + level * sub.n, b
-    patch = hf.heights[r0 : r0 + sub.n + 1, c0 : c0 + sub.n + 1].numpy().astype(np.float64)
-    origin = hf.origin_xy_w.numpy().astype(np.float64) + hf.spacing * np.array([c0, r0])
-    verts, faces = heightfield_mesh(patch, (origin[0], origin[1]), hf.spacing)
+    patch = hf.heights[r0 : r0 + sub.n + 1, c0 : c0 + sub.n + 1]
+    origin = hf.origin_xy_w + hf.spacing * torch.tensor([c0, r0], dtype=hf.dtype)
+    verts, faces = heightfield_arrays(HeightField(patch, origin, hf.spacing))
     return DashboardTerrain(
         kind=kind,
         level=level,
         difficulty=grid.config.difficulty(level),
         grid=grid,
         footholds=footholds,
+        index=index,
         sub=sub,
         vertices_w=verts,
         faces=faces,

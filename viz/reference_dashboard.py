@@ -51,6 +51,7 @@ from viz.dashboard_rollout import (
 )
 from viz.dashboard_server import server_url, start_server, stop_server
 from viz.dashboard_terrain import TERRAIN_NAMES, DashboardTerrain, build_terrain
+from viz.dashboard_threads import acquire_single_thread, release_single_thread
 
 ROOT = "/reference"
 """Scene path of everything this dashboard draws."""
@@ -200,40 +201,48 @@ class ReferenceDashboard:
     def __init__(self, server: viser.ViserServer, config: DashboardConfig | None = None) -> None:
         self.server = server
         self.config = config or DashboardConfig()
-        self.ref_cfg = ReferenceConfig()
-        self._lock = threading.RLock()
+        acquire_single_thread()
+        self._released = False
         self._stop = threading.Event()
-        self._rng = np.random.default_rng(self.config.seed)
-        self.errors: list[str] = []
-        self.robot_status = "off"
-        self.depth_status = "off"
-        self.frame = 0
-        self.terrain: DashboardTerrain = build_terrain(self.config.terrain, self.config.difficulty)
-        self.command = sanitize_command(self.config.command, self.ref_cfg)[0].numpy()
-        self.mode = self.config.mode
-        self.starts_xy_w, self.starts_yaw = self._default_starts()
-        self.rollout: ReferenceRollout | None = None
-        self.trajectory = None
-        self.nodes: dict[str, object] = {}
-        self.robots: list[RobotView] = []
-        self._build_gui()
-        self.depth = DepthView(server, f"{ROOT}/camera", self._gui_depth_folder)
-        self.server.scene.set_up_direction("+z")
-        # Fog would wash out the far side of an 8 m sub-terrain.
-        self.server.scene.configure_fog(near=50.0, far=100.0, enabled=False)
-        self._generation = 0
-        self._job: tuple | None = None
-        self._busy = False
-        self._work = threading.Condition()
-        self._draw_terrain()
-        self._playing = bool(self.config.play)
-        self._threads = [
-            threading.Thread(target=self._animate, name="reference-animate", daemon=True),
-            threading.Thread(target=self._pose_worker, name="reference-pose", daemon=True),
-        ]
-        for t in self._threads:
-            t.start()
-        self._recompute()
+        try:
+            self.ref_cfg = ReferenceConfig()
+            self._lock = threading.RLock()
+            self._rng = np.random.default_rng(self.config.seed)
+            self.errors: list[str] = []
+            self.robot_status = "off"
+            self.depth_status = "off"
+            self.frame = 0
+            self.terrain: DashboardTerrain = build_terrain(
+                self.config.terrain, self.config.difficulty
+            )
+            self.command = sanitize_command(self.config.command, self.ref_cfg)[0].numpy()
+            self.mode = self.config.mode
+            self.starts_xy_w, self.starts_yaw = self._default_starts()
+            self.rollout: ReferenceRollout | None = None
+            self.trajectory = None
+            self.nodes: dict[str, object] = {}
+            self.robots: list[RobotView] = []
+            self._build_gui()
+            self.depth = DepthView(server, f"{ROOT}/camera", self._gui_depth_folder)
+            self.server.scene.set_up_direction("+z")
+            # Fog would wash out the far side of an 8 m sub-terrain.
+            self.server.scene.configure_fog(near=50.0, far=100.0, enabled=False)
+            self._generation = 0
+            self._job: tuple | None = None
+            self._busy = False
+            self._work = threading.Condition()
+            self._draw_terrain()
+            self._playing = bool(self.config.play)
+            self._threads = [
+                threading.Thread(target=self._animate, name="reference-animate", daemon=True),
+                threading.Thread(target=self._pose_worker, name="reference-pose", daemon=True),
+            ]
+            for t in self._threads:
+                t.start()
+            self._recompute()
+        except BaseException:
+            self.close()  # stops any started thread and releases the thread setting
+            raise
 
     # --- public API (what the GUI calls) ------------------------------------------------
 
@@ -315,11 +324,15 @@ class ReferenceDashboard:
     def close(self) -> None:
         """Stop the animation and pose threads (the server is the caller's to stop)."""
         self._stop.set()
-        with self._work:
-            self._work.notify_all()
-        for t in self._threads:
+        if hasattr(self, "_work"):
+            with self._work:
+                self._work.notify_all()
+        for t in getattr(self, "_threads", ()):
             if t.is_alive() and threading.current_thread() is not t:
                 t.join(timeout=30.0)
+        if not self._released:
+            self._released = True
+            release_single_thread()
 
     @property
     def B(self) -> int:
@@ -508,7 +521,7 @@ class ReferenceDashboard:
     def _status(self, text: str) -> None:
         r = self.rollout
         c = r.command[0] if r is not None else self.command
-        consistent = "on" if (r is not None and r.consistent) else "unavailable (nominal shown)"
+        consistent = "on" if (r is not None and r.consistent) else "off (unMod-Ref only)"
         self.gui_status.content = (
             f"{text}  \ncommand (clipped): v_x {c[0]:+.2f}, v_y {c[1]:+.2f}, "
             f"omega_z {c[2]:+.2f}  \nterrain: {self.terrain.kind.name.lower()}, "
