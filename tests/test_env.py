@@ -19,6 +19,7 @@ def small_cfg(kind: str = "flat", num_envs: int = 3, **kw) -> EnvConfig:
     cfg.sim.num_model_variants = 2
     cfg.sim.nthread = 2
     cfg.observations.depth = False
+    cfg.reference_bank_size = 2
     return cfg
 
 
@@ -46,7 +47,7 @@ def test_observation_groups_shapes_and_dtypes(flat_env):
     assert extras["time_outs"].shape == (3,) and extras["time_outs"].dtype == torch.bool
     assert set(obs2.keys()) == {"policy", "critic"}
     # Upright at reset: projected gravity ~ (0, 0, -1); the phase is on the unit circle.
-    assert torch.allclose(obs2["critic"][:, 3:6], torch.tensor([0.0, 0.0, -1.0]), atol=0.05)
+    assert torch.allclose(obs2["critic"][:, 3:6], torch.tensor([0.0, 0.0, -1.0]), atol=0.1)
     assert torch.allclose(obs2["critic"][:, 96:98].norm(dim=-1), torch.ones(3), atol=1e-5)
 
 

@@ -39,6 +39,7 @@ def _tiny(cfg):
     cfg.env.terrain = TerrainSetup(kind="flat")
     cfg.env.sim.num_model_variants = 2
     cfg.env.sim.nthread = 2
+    cfg.env.reference_bank_size = 2
     cfg.env.observations.depth = cfg.policy.actor == "attention"
     cfg.policy.actor_hidden = (32, 32)
     cfg.policy.attention_head = (32, 32)

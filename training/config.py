@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
+from torchref.clf import CLFConfig
 from torchref.exceptions import ConfigError
 from torchref.reference import ReferenceConfig
 
@@ -116,18 +117,12 @@ class ObservationConfig:
 class RewardConfig:
     """Reward weights (per second; multiplied by the control period) and CLF parameters."""
 
-    clf_pelvis: tuple[float, float] = (1.0, 0.5)
-    """Weights (w1, w2) of the pelvis CLF terms r_V and r_Vdot."""
-    clf_swing: tuple[float, float] = (1.0, 0.5)
-    """Weights of the swing-foot CLF terms."""
-    clf_joints: tuple[float, float] = (0.5, 0.25)
-    """Weights of the joint CLF terms."""
-    clf_sigma: tuple[float, float, float] = (0.5, 0.4, 1.5)
-    """sigma_1 of (pelvis, swing, joints): r_V = exp(-V / sigma_1^2)."""
-    clf_sigma_dot: tuple[float, float, float] = (2.0, 2.0, 4.0)
-    """sigma_2 of (pelvis, swing, joints): r_Vdot = exp(-[Vdot + alpha V]_+ / sigma_2^2)."""
-    clf_alpha: tuple[float, float, float] = (5.0, 5.0, 5.0)
-    """Decay rates alpha of (pelvis, swing, joints) in the decrescent condition."""
+    clf: CLFConfig = field(default_factory=CLFConfig)
+    """The three CLF objectives (pelvis, swing foot, joints): CARE weights, sigma_1, sigma_2,
+    alpha and the reward weights w_1, w_2 (paper Sec. IV-A); ``dt`` is set to the control
+    period by the env."""
+    clf_scale: float = 1.0
+    """Multiplier of every CLF reward (r = w_1 r_V + w_2 r_Vdot per objective)."""
     action_rate: float = -0.01
     """Weight of ||a_t - a_{t-1}||^2."""
     torques: float = -1e-5
@@ -194,6 +189,11 @@ class EnvConfig:
     """Actions are clipped to +/- this before scaling."""
     consistent_reference: bool = True
     """Terrain-consistent references (ours) or the flat reference (unMod-Ref)."""
+    init_on_reference: bool = True
+    """Start episodes on the reference: IK of the reference at a random phase (from a bank of
+    IK solutions computed once at construction and moved rigidly to each spawn pose)."""
+    reference_bank_size: int = 32
+    """IK solutions in the start-state bank (random phase, stance side and command each)."""
     fall_height_m: float = 0.35
     """Fall: pelvis lower than this above the terrain under it."""
     max_tilt_rad: float = 1.0

@@ -18,6 +18,7 @@ One control step (50 Hz by default):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -25,9 +26,12 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from torchref.angles import wrap_to_pi
+from torchref.angles import rotate_xy, wrap_to_pi
+from torchref.clf import G1CLFReward, g1_objective_outputs, reference_state
 from torchref.gait import GaitState
+from torchref.kinematics import G1Kinematics
 from torchref.reference import Reference, flat_reference
+from torchref.rotations import quat_mul
 from torchref.terrain import generator as tgen
 from training import commands as cmds
 from training import curriculum, observations, rewards, terminations
@@ -112,6 +116,9 @@ class G1Env(VecEnv):
         self.num_actions = model.nu
         f32 = {"dtype": torch.float32, "device": dev}
         self.default_qpos = torch.tensor(self.info.default_qpos, **f32)
+        # The CLF joint objective references the waist and arms to zero (shoulder pitch swings
+        # about zero): a zero action holds that nominal upper body, the legs keep the keyframe.
+        self.default_qpos[7 + 12 :] = 0.0
         self.default_joint_pos = self.default_qpos[7:]
         self.kp = torch.tensor(self.info.kp, **f32)
         self.kd = torch.tensor(self.info.kd, **f32)
@@ -139,6 +146,13 @@ class G1Env(VecEnv):
         self.command = torch.zeros(B, 3, **f32)
         self.gait = GaitState.standing(B, cfg.reference, device=dev)
         self.ref: Reference | None = None
+        self.kin = G1Kinematics(device=dev, dtype=torch.float32)
+        clf_cfg = dataclasses.replace(cfg.rewards.clf, dt=self.dt)
+        self.clf = G1CLFReward(clf_cfg, device=dev, dtype=torch.float32)
+        self.V_prev = {k: torch.zeros(B, **f32) for k in self.clf.objectives}
+        self.has_prev = torch.zeros(B, dtype=torch.bool, device=dev)
+        self.clf_log: dict[str, torch.Tensor] = {}
+        self.bank = self._reference_bank() if cfg.init_on_reference else None
         self.episode_sums: dict[str, torch.Tensor] = {}
         self._track_sum = torch.zeros(2, dtype=torch.float64, device=dev)
         self._track_n = 0
@@ -252,6 +266,7 @@ class G1Env(VecEnv):
         ar = torch.arange(B, device=dev)
         swing_pos = out.sole_pos_w[ar, swing_idx]
         swing_yaw = quat_yaw(out.sole_quat_w[ar, swing_idx])
+        switched = self.gait.phase_time + self.dt >= cfg.reference.T
         self.gait = self.gait.advance(self.dt, cfg.reference, swing_pos, swing_yaw)
         base_yaw = quat_yaw(out.base_quat_w)
         self.command = cmds.update(
@@ -275,6 +290,8 @@ class G1Env(VecEnv):
         err = self._tracking_errors(out, self.ref)
         self._track_sum += err.mean(0).double()
         self._track_n += 1
+        # The reference jumps at a stance switch: no backward difference across it.
+        self.has_prev &= ~switched
         rew, terms = self._rewards(out, targets, failed)
         rew = torch.where(bad, torch.zeros_like(rew), torch.nan_to_num(rew))
         for k, v in terms.items():
@@ -285,6 +302,7 @@ class G1Env(VecEnv):
             self._reset_envs(dones)
             out = self.read_outputs()
             self.ref = self.reference(out)
+        extras["log"].update(self.clf_log)
         extras["log"]["/diverged"] = bad.float().mean()
         extras["log"]["/tracking/swing_foot_m"] = err[:, 0].mean()
         extras["log"]["/tracking/pelvis_m"] = err[:, 1].mean()
@@ -292,6 +310,45 @@ class G1Env(VecEnv):
         return self._obs, rew, dones, extras
 
     # --- internals ----------------------------------------------------------------------------
+
+    def clf_outputs(self, out: SimOutputs | None = None) -> dict:
+        """Pelvis, swing-foot and joint outputs of the simulated state against the reference
+        (FK of qpos by :class:`~torchref.kinematics.G1Kinematics`)."""
+        qpos = self.backend.qpos.to(self.device, torch.float32)
+        qvel = self.backend.qvel.to(self.device, torch.float32)
+        return g1_objective_outputs(self.ref, self.kin, qpos, qvel)
+
+    def _reference_bank(self) -> dict:
+        """IK start states on the flat reference at random phases, sides and commands, for a
+        stance frame at the origin with zero yaw; moved rigidly to each spawn at reset."""
+        cfg, dev = self.cfg, self.device
+        K = cfg.reference_bank_size
+        g = self.gen
+        phase = dr.scale_range((K,), (0.0, 0.999 * cfg.reference.T), g, dev)
+        side = torch.rand(K, generator=g, device=dev) < 0.5
+        st = cmds.CommandState.zeros(K, dev)
+        cmds.resample(
+            st,
+            torch.ones(K, dtype=torch.bool, device=dev),
+            torch.zeros(K, 2, device=dev),
+            cfg.commands,
+            g,
+        )
+        cmd = st.velocity
+        gait = GaitState.standing(K, cfg.reference, stance_left=side, phase_time=phase, device=dev)
+        ref = flat_reference(cmd, gait, cfg.reference)
+        qpos, qvel, ok = reference_state(self.kin, ref)
+        ok = ok & torch.isfinite(qpos).all(-1) & torch.isfinite(qvel).all(-1)
+        if not bool(ok.any()):
+            return None
+        keep = ok.nonzero().flatten()
+        return {
+            "phase": phase[keep],
+            "side": side[keep],
+            "cmd": cmd[keep],
+            "qpos": qpos[keep],
+            "qvel": qvel[keep],
+        }
 
     def _tracking_errors(self, out: SimOutputs, ref: Reference) -> torch.Tensor:
         """Position errors (m) of the swing sole and the pelvis against the reference (the
@@ -353,19 +410,24 @@ class G1Env(VecEnv):
         xy = origin[:, :2] + dr.uniform((K, 2), 0.5, self.gen, dev)
         yaw = dr.uniform((K,), math.pi, self.gen, dev)
         ground = self.ground_height(xy)
-        qpos = self.default_qpos.repeat(K, 1)
-        qpos[:, :2] = xy
-        qpos[:, 2] = ground + self.info.standing_height
-        qpos[:, 3] = torch.cos(0.5 * yaw)
-        qpos[:, 6] = torch.sin(0.5 * yaw)
-        qvel = torch.zeros(K, self.backend.nv, device=dev)
+        # Gait at a random phase of a random stance side, feet under the base.
+        phase = dr.scale_range((B,), (0.0, cfg.reference.T * 0.999), self.gen, dev)
+        side = torch.rand(B, generator=self.gen, device=dev) < 0.5
+        if self.bank is not None:
+            k = torch.randint(0, self.bank["phase"].shape[0], (K,), generator=self.gen, device=dev)
+            qpos, qvel = self._place_bank_state(k, xy, yaw, ground)
+            phase[ids], side[ids] = self.bank["phase"][k], self.bank["side"][k]
+        else:
+            qpos = self.default_qpos.repeat(K, 1)
+            qpos[:, :2] = xy
+            qpos[:, 2] = ground + self.info.standing_height
+            qpos[:, 3] = torch.cos(0.5 * yaw)
+            qpos[:, 6] = torch.sin(0.5 * yaw)
+            qvel = torch.zeros(K, self.backend.nv, device=dev)
         self.backend.set_state(ids, qpos.double(), qvel.double())
         if len(self.backend.pool) > 1:
             var = torch.randint(0, len(self.backend.pool), (K,), generator=self.gen, device=dev)
             self.backend.set_model_variant(ids, var)
-        # Gait at a random phase of a random stance side, feet under the base.
-        phase = dr.scale_range((B,), (0.0, cfg.reference.T * 0.999), self.gen, dev)
-        side = torch.rand(B, generator=self.gen, device=dev) < 0.5
         full_xy = torch.zeros(B, 2, device=dev)
         full_xy[ids] = xy
         full_yaw = torch.zeros(B, device=dev)
@@ -391,6 +453,11 @@ class G1Env(VecEnv):
         base_xy = torch.zeros(B, 2, device=dev)
         base_xy[ids] = xy
         cmds.resample(self.command_state, mask, base_xy, cfg.commands, self.gen)
+        if self.bank is not None:
+            # The first command of an episode is the one the start state was solved for.
+            self.command_state.mode[ids] = cmds.VELOCITY
+            self.command_state.velocity[ids] = self.bank["cmd"][k]
+        self.has_prev[ids] = False
         self.command = (
             torch.where(mask[:, None], self.command_state.velocity, self.command)
             * (self.command_state.mode != cmds.STAND)[:, None]
@@ -404,6 +471,20 @@ class G1Env(VecEnv):
         for v in self.episode_sums.values():
             v[ids] = 0.0
 
+    def _place_bank_state(self, k, xy, yaw, ground):
+        """Bank states ``k`` moved rigidly: stance frame at (xy, ground) with heading ``yaw``."""
+        qpos = self.bank["qpos"][k].clone()
+        qvel = self.bank["qvel"][k].clone()
+        qpos[:, :2] = xy + rotate_xy(yaw, qpos[:, :2])
+        qpos[:, 2] += ground
+        half = 0.5 * yaw
+        qz = torch.stack(
+            [half.cos(), torch.zeros_like(half), torch.zeros_like(half), half.sin()], -1
+        )
+        qpos[:, 3:7] = quat_mul(qz, qpos[:, 3:7])
+        qvel[:, :2] = rotate_xy(yaw, qvel[:, :2])  # world linear velocity; angular is body frame
+        return qpos, qvel
+
     def _rewards(self, out: SimOutputs, targets: torch.Tensor, failed: torch.Tensor):
         rc = self.cfg.rewards
         tau = rewards.pd_torques(
@@ -416,6 +497,14 @@ class G1Env(VecEnv):
             * rewards.joint_limit_violation(out.joint_pos, self.joint_lower, self.joint_upper),
             "self_collision": rc.self_collision * rewards.self_collision(out.self_contacts),
         }
+        clf = self.clf.terms(self.clf_outputs(out), self.V_prev, self.has_prev)
+        for name, t in clf.items():
+            terms[f"clf_{name}"] = rc.clf_scale * t.r
+            self.V_prev[name] = t.V
+            self.clf_log[f"/clf/{name}_V"] = t.V.mean()
+            self.clf_log[f"/clf/{name}_r_v"] = t.r_v.mean()
+            self.clf_log[f"/clf/{name}_r_vdot"] = t.r_vdot.mean()
+        self.has_prev = torch.ones_like(self.has_prev)
         terms = {k: v * self.dt for k, v in terms.items()}
         terms["termination"] = rc.termination * rewards.termination(failed)
         total = torch.stack(list(terms.values())).sum(0)
