@@ -37,7 +37,9 @@ import torch
 from torchref.terrain.heightfield import HeightField
 
 _EXCLUDED = -1.0e9  # score of masked samples: never the active maximum
-_DIST_FLOOR = 1e-5  # smallest |s_i - s_q| used in a score (float32-safe)
+# Smallest |s_i - s_q| used in a score: keeps float32 scores finite next to the query.
+_DIST_FLOOR = {torch.float64: 1e-10}
+_DIST_FLOOR_DEFAULT = 1e-5
 
 
 def _step(x: torch.Tensor) -> torch.Tensor:
@@ -80,9 +82,10 @@ def upper_hull_at(
     a = sq[:, None] - s_all  # > 0 left of the query, <= 0 right of it
     lf = _step(a)
     rf = 1.0 - lf
-    # The distance floor keeps float32 scores finite next to the query; it can lower the hull
-    # by at most |slope| * _DIST_FLOOR (< 0.1 mm for paths up to 1 m).
-    inv = torch.stack([lf / a.clamp_min(_DIST_FLOOR), rf / (-a).clamp_min(_DIST_FLOOR)], dim=1)
+    # The distance floor keeps scores finite next to the query; it can lower the hull by at
+    # most |slope| * floor (float32: 1e-5, so < 0.1 mm for terrain slopes along a 1 m path).
+    fl = _DIST_FLOOR.get(a.dtype, _DIST_FLOOR_DEFAULT)
+    inv = torch.stack([lf / a.clamp_min(fl), rf / (-a).clamp_min(fl)], dim=1)
     pen = (torch.stack([lf * v_all, rf * v_all], dim=1) - 1.0) * -_EXCLUDED  # 0 or -1e9
     hh = h_all[:, None, :]
 
