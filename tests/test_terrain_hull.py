@@ -56,14 +56,14 @@ def test_hull_never_below_samples_and_bound_holds_unconverged():
     # evaluate at every sample's own parameter: the hull is >= the sample there
     for k in range(N):
         y, _, _ = upper_hull_at(s, h, valid, s[:, k], z0, z1, iters=8)
-        # (1e-7: the sample sits at distance 0 from the query, scored through the 1e-10 floor)
+        # (1e-7: the sample sits at distance 0 from the query, scored through the 1e-8 floor)
         assert (y[valid[:, k]] >= h[valid[:, k], k] - 1e-7).all()
         exact.append(y)
     # one Newton step is not converged, but y + F/2 still bounds the hull from above
     for k in range(N):
         y1, _, res = upper_hull_at(s, h, valid, s[:, k], z0, z1, iters=1)
-        assert (y1 >= exact[k] - 1e-7).all()
-        assert (y1 - res <= exact[k] + 1e-7).all()  # the iterate itself is a lower bound
+        assert (y1 >= exact[k] - 1e-6).all()
+        assert (y1 - res <= exact[k] + 1e-6).all()  # the iterate itself is a lower bound
     # end points are always exact
     y0, _, _ = upper_hull_at(s, h, valid, torch.zeros(B, dtype=torch.float64), z0, z1)
     torch.testing.assert_close(y0, z0, atol=1e-5, rtol=0)

@@ -38,7 +38,7 @@ from torchref.terrain.heightfield import HeightField
 
 _EXCLUDED = -1.0e9  # score of masked samples: never the active maximum
 # Smallest |s_i - s_q| used in a score: keeps float32 scores finite next to the query.
-_DIST_FLOOR = {torch.float64: 1e-10}
+_DIST_FLOOR = {torch.float64: 1e-8}
 _DIST_FLOOR_DEFAULT = 1e-5
 
 
