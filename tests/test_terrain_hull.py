@@ -56,8 +56,9 @@ def test_hull_never_below_samples_and_bound_holds_unconverged():
     # evaluate at every sample's own parameter: the hull is >= the sample there
     for k in range(N):
         y, _, _ = upper_hull_at(s, h, valid, s[:, k], z0, z1, iters=8)
-        # (1e-7: the sample sits at distance 0 from the query, scored through the 1e-8 floor)
-        assert (y[valid[:, k]] >= h[valid[:, k], k] - 1e-7).all()
+        # (1e-5: the sample sits at distance 0 from the query, scored through the 1e-8 floor,
+        # which lowers the hull by <= |slope| * 1e-8; random clouds have slopes ~ 1e3)
+        assert (y[valid[:, k]] >= h[valid[:, k], k] - 1e-5).all()
         exact.append(y)
     # one Newton step is not converged, but y + F/2 still bounds the hull from above
     for k in range(N):
