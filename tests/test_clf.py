@@ -193,3 +193,27 @@ def test_bad_configs_and_shapes():
     obj = clf.CLFObjective(clf.ObjectiveConfig(dim=2))
     with pytest.raises(ShapeError, match="errors"):
         obj.value(torch.zeros(4, 3), torch.zeros(4, 3))
+
+
+def test_fused_g1_terms_match_per_objective_terms():
+    reward = clf.G1CLFReward(dtype=torch.float64)
+    B = 16
+    d = torch.float64
+
+    def rnd(k):
+        return torch.randn(B, k, dtype=d)
+
+    outs = {
+        "pelvis": [clf.EuclideanOutput(rnd(3), rnd(3), rnd(3), rnd(3)),
+                   clf.RotationOutput(so3_exp(rnd(3)), so3_exp(rnd(3)), rnd(3), rnd(3))],
+        "swing_foot": [clf.EuclideanOutput(rnd(3), rnd(3), rnd(3), rnd(3)),
+                       clf.RotationOutput(so3_exp(rnd(3)), so3_exp(rnd(3)), rnd(3), rnd(3))],
+        "joints": [clf.EuclideanOutput(rnd(17), rnd(17), rnd(17), rnd(17))],
+    }  # fmt: skip
+    V_prev = {k: torch.rand(B, dtype=d) * 50 for k in outs}
+    has = torch.rand(B) < 0.7
+    fused = reward.terms(outs, V_prev, has)
+    for name, obj in reward.objectives.items():
+        ref = obj.terms(outs[name], V_prev[name], has, reward.cfg.dt)
+        for field in ("V", "V_dot", "r_v", "r_vdot", "r"):
+            torch.testing.assert_close(getattr(fused[name], field), getattr(ref, field))

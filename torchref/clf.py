@@ -491,6 +491,21 @@ class G1CLFReward:
         self.objectives = {
             name: CLFObjective(c, device, dtype) for name, c in self.cfg.objectives().items()
         }
+        # All objectives side by side, so one evaluation is a few ops on (B, 29) / (B, 3)
+        # tensors instead of three separate passes (eager CPU time is per-op overhead here).
+        objs = list(self.objectives.values())
+        cat = lambda xs: torch.cat(list(xs))  # noqa: E731
+        self._p11 = cat(o.p11 for o in objs)
+        self._p12 = cat(o.p12 for o in objs)
+        self._p22 = cat(o.p22 for o in objs)
+        bounds = np.cumsum([0] + [o.cfg.dim for o in objs])
+        self._slices = list(zip(bounds[:-1].tolist(), bounds[1:].tolist()))
+        t = lambda vals: torch.tensor(vals, dtype=dtype, device=device)  # noqa: E731
+        self._inv_s1 = t([1.0 / o.cfg.sigma1**2 for o in objs])
+        self._inv_s2 = t([1.0 / o.cfg.sigma2**2 for o in objs])
+        self._alpha = t([o.cfg.alpha for o in objs])
+        self._w1 = t([o.cfg.w1 for o in objs])
+        self._w2 = t([o.cfg.w2 for o in objs])
 
     def terms(
         self,
@@ -508,10 +523,42 @@ class G1CLFReward:
         Returns:
             Objective name -> :class:`CLFTerms`.
         """
+        names = list(self.objectives)
+        e, e_dot = _fused_errors([outputs[n] for n in names])
+        W = self._p11 * e * e + 2.0 * self._p12 * e * e_dot + self._p22 * e_dot * e_dot
+        V = torch.stack([W[:, a:b].sum(-1) for a, b in self._slices], dim=-1)  # (B, n_obj)
+        Vp = torch.stack([V_prev[n] for n in names], dim=-1)
+        V_dot = torch.where(has_prev[:, None], (V - Vp) / self.cfg.dt, torch.zeros_like(V))
+        r_v = torch.exp(-(V * self._inv_s1).clamp(0.0, _EXP_CAP))
+        r_vdot = torch.exp(
+            -(torch.addcmul(V_dot, self._alpha, V) * self._inv_s2).clamp(0.0, _EXP_CAP)
+        )
+        r = self._w1 * r_v + self._w2 * r_vdot
         return {
-            name: obj.terms(outputs[name], V_prev[name], has_prev, self.cfg.dt)
-            for name, obj in self.objectives.items()
+            n: CLFTerms(V=V[:, k], V_dot=V_dot[:, k], r_v=r_v[:, k], r_vdot=r_vdot[:, k], r=r[:, k])
+            for k, n in enumerate(names)
         }
+
+
+def _fused_errors(groups: Sequence[Sequence[Output]]) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`output_errors` of several objectives, concatenated, with one batched SO(3) log."""
+    rots = [o for g in groups for o in g if isinstance(o, RotationOutput)]
+    rot_e = None
+    if rots:
+        Ra = torch.stack([o.R_w for o in rots], dim=1)
+        Rd = torch.stack([o.R_d_w for o in rots], dim=1)
+        rot_e = box_minus(Ra, Rd)  # (B, n_rot, 3)
+    es, eds, k = [], [], 0
+    for g in groups:
+        for o in g:
+            if isinstance(o, RotationOutput):
+                es.append(rot_e[:, k])
+                eds.append(o.omega_w - o.omega_d_w)
+                k += 1
+            else:
+                es.append(o.y - o.y_d)
+                eds.append(o.y_dot - o.y_dot_d)
+    return torch.cat(es, dim=-1), torch.cat(eds, dim=-1)
 
 
 def reference_state(kin, ref, ik_cfg=None):

@@ -232,12 +232,11 @@ class G1Kinematics:
         # Level-ordered, batch-last copies of the local-transform constants for forward().
         jorder = [i - 1 for i in order[1:]]
         self._order = torch.tensor(jorder, device=self.device)
-        self._C0L = self._C0[self._order].permute(1, 2, 0).unsqueeze(-1)  # (3, 3, 29, 1)
-        self._C1L = self._C1[self._order].permute(1, 2, 0).unsqueeze(-1)
-        self._C2L = self._C2[self._order].permute(1, 2, 0).unsqueeze(-1)
-        self._P0L = self._p_off[self._order].T.unsqueeze(-1)  # (3, 29, 1)
-        self._P1L = -self._C1c[self._order].T.unsqueeze(-1)
-        self._P2L = -self._C2c[self._order].T.unsqueeze(-1)
+        o = self._order
+        # [R | t] constants (3, 4, 29, 1): L = D0 + sin q D1 + (1 - cos q) D2
+        self._D0 = torch.cat([self._C0[o], self._p_off[o, :, None]], -1).permute(1, 2, 0)[..., None]
+        self._D1 = torch.cat([self._C1[o], -self._C1c[o, :, None]], -1).permute(1, 2, 0)[..., None]
+        self._D2 = torch.cat([self._C2[o], -self._C2c[o, :, None]], -1).permute(1, 2, 0)[..., None]
         self._level_slices, self._level_parents = [], []
         start, prev_size = 0, 1
         for jidx, par in self._levels:
@@ -343,23 +342,23 @@ class G1Kinematics:
         """
         if self.backend == "pytorch_kinematics":
             return self._forward_pk(qpos)
-        # Batch-last layout (3, 3, n, B): each level is a handful of large elementwise ops.
-        # Batched 3x3/4x4 matmuls on (B, n) stacks run at a fraction of that speed on the CPU.
+        # Batch-last layout (3, 4, n, B) of [R | p]: each tree level is three large fused
+        # multiply-adds. Batched 3x3/4x4 matmuls on (B, n) stacks run several times slower on
+        # the CPU (bmm has a high per-matrix cost for tiny matrices).
         q = qpos[:, 7:].index_select(1, self._order).T  # (29, B), level order
-        s, vc = torch.sin(q), 1.0 - torch.cos(q)
-        R_loc = self._C0L + s * self._C1L + vc * self._C2L  # (3, 3, 29, B)
-        t_loc = self._P0L + s * self._P1L + vc * self._P2L  # (3, 29, B)
-        Rs = [quat_to_matrix(qpos[:, 3:7]).permute(1, 2, 0).unsqueeze(2)]  # (3, 3, 1, B)
-        ps = [qpos[:, 0:3].T.unsqueeze(1)]  # (3, 1, B)
+        L = torch.addcmul(self._D0, torch.sin(q), self._D1)
+        L = L.addcmul_(1.0 - torch.cos(q), self._D2)  # local [R | t] of every hinge body
+        R0 = quat_to_matrix(qpos[:, 3:7]).permute(1, 2, 0)
+        Ts = [torch.cat([R0, qpos[:, 0:3].T.unsqueeze(1)], dim=1).unsqueeze(2)]  # (3, 4, 1, B)
         for (lo, hi), par in zip(self._level_slices, self._level_parents):
-            Rp, pp = Rs[-1], ps[-1]
-            if par is not None:
-                Rp, pp = Rp.index_select(2, par), pp.index_select(1, par)
-            Rs.append((Rp.unsqueeze(2) * R_loc[:, :, lo:hi].unsqueeze(0)).sum(1))
-            ps.append(pp + (Rp * t_loc[:, lo:hi].unsqueeze(0)).sum(1))
-        R = torch.cat(Rs, dim=2).index_select(2, self._perm).permute(3, 2, 0, 1)
-        p = torch.cat(ps, dim=1).index_select(1, self._perm).permute(2, 1, 0)
-        return R, p
+            Tp = Ts[-1] if par is None else Ts[-1].index_select(2, par)
+            Ll = L[:, :, lo:hi]
+            Tc = Tp[:, 0:1] * Ll[0:1]  # [R_p R_l | R_p t_l] as sum_j R_p[:, j] * L[j, :]
+            Tc = Tc.addcmul_(Tp[:, 1:2], Ll[1:2]).addcmul_(Tp[:, 2:3], Ll[2:3])
+            Tc[:, 3] += Tp[:, 3]
+            Ts.append(Tc)
+        T = torch.cat(Ts, dim=2).index_select(2, self._perm).permute(3, 2, 0, 1)  # (B, N, 3, 4)
+        return T[..., :3], T[..., 3]
 
     def _forward_pk(self, qpos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         fk = self._pk_chain.forward_kinematics(qpos[:, 7:])

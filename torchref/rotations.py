@@ -175,7 +175,11 @@ def quat_exp(w: torch.Tensor) -> torch.Tensor:
 def so3_log(R: torch.Tensor) -> torch.Tensor:
     """Rotation vector of a rotation matrix, angle in ``[0, pi]``; robust near 0 and pi.
 
-    Goes through the quaternion because ``acos((tr R - 1) / 2)`` loses all precision near pi.
+    ``acos((tr R - 1) / 2)`` loses all precision near pi, so we go through an *unnormalised*
+    quaternion: column k of the symmetric matrix K (Bar-Itzhack) equals ``4 q_k q``; taking
+    the column with the largest diagonal is well conditioned everywhere, and the log
+    ``2 atan2(|v|, w) v / |v|`` is invariant to the positive scale, so no square root or
+    normalisation is needed (fewer device ops than :func:`matrix_to_quat` + :func:`quat_log`).
 
     Args:
         R: Rotation matrices. Shape: (..., 3, 3).
@@ -183,7 +187,29 @@ def so3_log(R: torch.Tensor) -> torch.Tensor:
     Returns:
         Rotation vectors. Shape: (..., 3).
     """
-    return quat_log(matrix_to_quat(R))
+    m = R.reshape(*R.shape[:-2], 9)
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m.unbind(-1)
+    k00 = 1.0 + m00 + m11 + m22
+    k11 = 1.0 + m00 - m11 - m22
+    k22 = 1.0 - m00 + m11 - m22
+    k33 = 1.0 - m00 - m11 + m22
+    k01, k02, k03 = m21 - m12, m02 - m20, m10 - m01
+    k12, k13, k23 = m01 + m10, m02 + m20, m12 + m21
+    K = torch.stack(
+        [k00, k01, k02, k03, k01, k11, k12, k13, k02, k12, k22, k23, k03, k13, k23, k33], dim=-1
+    ).reshape(*R.shape[:-2], 4, 4)
+    best = torch.stack([k00, k11, k22, k33], dim=-1).argmax(dim=-1, keepdim=True)
+    col = torch.gather(K, -1, best.unsqueeze(-2).expand(*best.shape[:-1], 4, 1)).squeeze(-1)
+    col = torch.where(col[..., :1] < 0, -col, col)  # same rotation, w >= 0: angle <= pi
+    w, v = col[..., :1], col[..., 1:]
+    n2 = (v * v).sum(-1, keepdim=True)
+    small = n2 < (_SMALL * w) ** 2  # |v| / w = tan(angle / 2)
+    ns = torch.where(small, torch.ones_like(n2), n2).sqrt()
+    ws = torch.where(small, w, torch.ones_like(w))
+    ratio = torch.where(
+        small, 2.0 / ws * (1.0 - n2 / (3.0 * ws * ws)), 2.0 * torch.atan2(ns, w) / ns
+    )
+    return ratio * v
 
 
 def box_minus(R_a: torch.Tensor, R_b: torch.Tensor) -> torch.Tensor:
