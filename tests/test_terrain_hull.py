@@ -65,9 +65,10 @@ def test_hull_never_below_samples_and_bound_holds_unconverged():
         y1, _, res = upper_hull_at(s, h, valid, s[:, k], z0, z1, iters=1)
         assert (y1 >= exact[k] - 1e-6).all()
         assert (y1 - res <= exact[k] + 1e-6).all()  # the iterate itself is a lower bound
-    # end points are always exact
-    y0, _, _ = upper_hull_at(s, h, valid, torch.zeros(B, dtype=torch.float64), z0, z1)
-    torch.testing.assert_close(y0, z0, atol=1e-5, rtol=0)
+    # end points are hull vertices; the query is clamped to [1e-6, 1 - 1e-6], so H(0) reads
+    # z0 + 1e-6 * slope
+    y0, sl, _ = upper_hull_at(s, h, valid, torch.zeros(B, dtype=torch.float64), z0, z1, iters=8)
+    torch.testing.assert_close(y0, z0 + 1e-6 * sl, atol=1e-7, rtol=0)
 
 
 def _hf(seed=0):
