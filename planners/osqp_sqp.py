@@ -37,7 +37,7 @@ class OsqpSqpSettings:
     """SQP iteration cap when there is no previous plan to start from (>= 1)."""
     step_tol: float = 1e-3
     """Stop when the largest accepted input change is below this."""
-    merit_rtol: float = 1e-6
+    merit_rtol: float = 1e-4
     """Stop when a full step decreases the merit by less than this (relative)."""
     line_search_steps: int = 4
     """Backtracking halvings tried on the merit (step 1, 1/2, 1/4, ...)."""
@@ -47,6 +47,10 @@ class OsqpSqpSettings:
     """Proximal weight on input changes per SQP iteration (>= 0)."""
     merit_rho_min: float = 10.0
     """Smallest penalty weight of the line-search merit (raised to 1.5x the multipliers)."""
+    exact_hessian: bool = True
+    """Add the dynamics' curvature (weighted by the last QP's multipliers) to the Hessian."""
+    hessian_floor: float = 0.05
+    """Smallest eigenvalue each 3x3 (theta, v_par, v_perp) Hessian block is projected to."""
     trust_theta: float = 0.5
     """Initial trust-region radius on each heading change per iteration [rad]."""
     trust_v: float = 0.3
@@ -109,8 +113,22 @@ class OsqpSqpSolver:
         prox[2 : problem.n_z : 3] = st.prox_theta
         prox[problem.n_z : problem.n_z + problem.n_v] = st.prox_v
         self._prox = prox
-        self._P = (problem.P + sp.diags(prox, format="csc")).tocsc()
-        self._P.sort_indices()
+        self._diag = problem.P.diagonal() + prox
+        self._P_gn = sp.diags(problem.P.diagonal(), format="csc")
+        self._P = sp.csc_matrix(
+            (
+                problem.hessian_data(
+                    np.zeros((problem.config.horizon + 1, 3)),
+                    np.zeros((problem.config.horizon, 3)),
+                    np.zeros((problem.config.horizon, 3)),
+                    self._diag,
+                    st.hessian_floor,
+                ),
+                problem.H_pattern.indices,
+                problem.H_pattern.indptr,
+            ),
+            shape=problem.H_pattern.shape,
+        )
 
     def _setup(self, data, q) -> None:
         pb, st = self.problem, self.settings
@@ -185,11 +203,24 @@ class OsqpSqpSolver:
             data.l[rb["input"]] = np.maximum(data.l[rb["input"]], v_bar.ravel() - tr_v)
             data.u[rb["input"]] = np.minimum(data.u[rb["input"]], v_bar.ravel() + tr_v)
             x_bar = pb.join(z_bar, v_bar, s_bar)
-            q = data.q - self._prox * x_bar
+            y_dyn = None if y is None or y.shape != (pb.m,) else y[pb.rows["dynamics"]]
+            if st.exact_hessian and y_dyn is not None:
+                # Lagrangian Hessian with the dynamics' heading curvature (convexified): the
+                # Gauss-Newton model alone converges only linearly when the multipliers of
+                # the rotation are large (measured: 5+ SQP iterations per warm solve).
+                h_data = pb.hessian_data(
+                    z_bar, v_bar, y_dyn.reshape(-1, 3), self._diag, st.hessian_floor
+                )
+                H = sp.csc_matrix((h_data, self._P.indices, self._P.indptr), shape=self._P.shape)
+                Hx = H @ x_bar + H.T @ x_bar - H.diagonal() * x_bar
+                q = data.q - (Hx - self._P_gn @ x_bar)
+            else:
+                h_data = self._P.data
+                q = data.q - self._prox * x_bar
             if self._solver is None:
                 self._setup(data, q)
             else:
-                self._solver.update(q=q, l=data.l, u=data.u, Ax=data.A_data)
+                self._solver.update(q=q, l=data.l, u=data.u, Ax=data.A_data, Px=h_data)
             if y is None or y.shape != (pb.m,):
                 y = np.zeros(pb.m)  # else OSQP would reuse the last solve's duals silently
             self._solver.warm_start(x=x_bar, y=y)

@@ -217,6 +217,7 @@ class NavProblem:
         if self.num_slots < 0:
             raise ConfigError(f"num_slots must be >= 0, got {self.num_slots}")
         self._build_structure()
+        self._build_hessian_pattern()
 
     # --- layout ---------------------------------------------------------------------------
 
@@ -476,6 +477,63 @@ class NavProblem:
         qz[:, 2] = 2.0 * cfg.q_theta * (np.sin(e) - z_bar[:, 2])
         q[self.n_z + self.n_v :] = cfg.slack_weight if cfg.slack_weight is not None else 0.0
         return QPData(q=q, A_data=A_data, l=l, u=u, dcbf_scale=scale)
+
+    def _build_hessian_pattern(self) -> None:
+        """Upper-triangular pattern of the full Hessian: the diagonal plus, per step, the
+        (theta_k, v_par_k), (theta_k, v_perp_k) and (v_par_k, v_perp_k) couplings."""
+        N = self.config.horizon
+        rows = list(range(self.n))
+        cols = list(range(self.n))
+        k = np.arange(N)
+        th, vp, vq = 3 * k + 2, self.n_z + 3 * k, self.n_z + 3 * k + 1
+        rows += th.tolist() + th.tolist() + vp.tolist()
+        cols += vp.tolist() + vq.tolist() + vq.tolist()
+        nnz = len(rows)
+        tag = sp.coo_matrix(
+            (np.arange(1, nnz + 1, dtype=float), (rows, cols)), shape=(self.n, self.n)
+        ).tocsc()
+        self._hperm = tag.data.astype(np.int64) - 1
+        self.H_pattern = sp.csc_matrix(
+            (np.ones(nnz), tag.indices.copy(), tag.indptr.copy()), shape=(self.n, self.n)
+        )
+
+    def hessian_data(
+        self,
+        z_bar: np.ndarray,
+        v_bar: np.ndarray,
+        y_dyn: np.ndarray,
+        diag: np.ndarray,
+        floor: float,
+    ) -> np.ndarray:
+        """Values (CSC order of :attr:`H_pattern`) of the Lagrangian Hessian: ``diag`` (the
+        Gauss-Newton cost Hessian plus any proximal term) plus the dynamics' curvature in
+        ``(theta_k, v_par_k, v_perp_k)`` weighted by the multipliers ``y_dyn`` (``(N, 3)``),
+        each 3x3 block projected to eigenvalues ``>= floor`` so the QP stays convex."""
+        cfg = self.config
+        N, dt = cfg.horizon, cfg.dt
+        th = z_bar[:-1, 2]
+        c, s = np.cos(th), np.sin(th)
+        vp, vq = v_bar[:, 0], v_bar[:, 1]
+        fx, fy = dt * (c * vp - s * vq), dt * (s * vp + c * vq)
+        lx, ly = y_dyn[:, 0], y_dyn[:, 1]
+        # constraint z_{k+1} - z_k - dt F(z_k, v_k) = 0 with multiplier y: curvature -y^T d2F
+        h_tt = lx * fx + ly * fy
+        h_tp = lx * dt * s - ly * dt * c
+        h_tq = lx * dt * c + ly * dt * s
+        k = np.arange(N)
+        idx = np.stack([3 * k + 2, self.n_z + 3 * k, self.n_z + 3 * k + 1], axis=1)  # (N, 3)
+        B = np.zeros((N, 3, 3))
+        B[:, 0, 0] = diag[idx[:, 0]] + h_tt
+        B[:, 1, 1] = diag[idx[:, 1]]
+        B[:, 2, 2] = diag[idx[:, 2]]
+        B[:, 0, 1] = B[:, 1, 0] = h_tp
+        B[:, 0, 2] = B[:, 2, 0] = h_tq
+        w, V = np.linalg.eigh(B)
+        B = np.einsum("kij,kj,klj->kil", V, np.maximum(w, floor), V)
+        d = diag.copy()
+        d[idx[:, 0]], d[idx[:, 1]], d[idx[:, 2]] = B[:, 0, 0], B[:, 1, 1], B[:, 2, 2]
+        coo = np.concatenate([d, B[:, 0, 1], B[:, 0, 2], B[:, 1, 2]])
+        return coo[self._hperm]
 
     def A_matrix(self, data: QPData) -> sp.csc_matrix:
         """The constraint matrix with ``data``'s values (explicit zeros kept)."""

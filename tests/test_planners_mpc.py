@@ -70,12 +70,14 @@ def test_warm_start_reset_and_set_obstacles():
 
 def test_osqp_cost_matches_ipopt_on_random_scenes():
     """20 scenes, short receding-horizon runs; at each re-plan both solvers start from the
-    same state and the same warm start (the previous OSQP plan)."""
+    same state and the same warm start (the previous OSQP plan). The SQP runs to its own
+    convergence test here (the real-time defaults stop earlier; the benchmark reports those)."""
     ratios, h_mins = [], []
     for seed in range(20):
         sc = random_scene(np.random.default_rng(seed))
         goal = sc.waypoints[0]
-        osqp_mpc = NavMPC(list(sc.obstacles), sqp=OsqpSqpSettings(max_iter=15), **PAPER)
+        converged = OsqpSqpSettings(max_iter=15, merit_rtol=1e-6)
+        osqp_mpc = NavMPC(list(sc.obstacles), sqp=converged, **PAPER)
         ipopt_mpc = NavMPC(list(sc.obstacles), solver="ipopt", **PAPER)
         z = sc.start.copy()
         prev = osqp_mpc.solve(z, goal)
@@ -92,7 +94,7 @@ def test_osqp_cost_matches_ipopt_on_random_scenes():
         h_mins.append(_dense_h_min(sc.obstacles, path))
     ratios = np.array(ratios)
     assert ratios.size == 40
-    assert np.all(ratios <= 1.01), ratios
+    assert np.all(ratios <= 1.01), ratios.max()
     assert np.all(ratios >= 0.95)  # IPOPT is not much worse either (same local problem)
     assert min(h_mins) >= 0.0
 
