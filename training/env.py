@@ -18,8 +18,10 @@ One control step (50 Hz by default):
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+import time
 from dataclasses import dataclass
 
 import torch
@@ -154,6 +156,9 @@ class G1Env(VecEnv):
         self.clf_log: dict[str, torch.Tensor] = {}
         self.bank = self._reference_bank() if cfg.init_on_reference else None
         self.episode_sums: dict[str, torch.Tensor] = {}
+        self.timing: dict[str, float] | None = None
+        """Seconds per step section, accumulated when set to a dict (benchmarks; on CUDA it
+        synchronises at every section boundary, so leave it None in training)."""
         self._track_sum = torch.zeros(2, dtype=torch.float64, device=dev)
         self._track_n = 0
         self._obs: TensorDict | None = None
@@ -255,10 +260,13 @@ class G1Env(VecEnv):
         a = actions.to(dev, torch.float32).clamp(-cfg.action_clip, cfg.action_clip)
         self.last_actions, self.actions = self.actions, a
         targets = self.default_joint_pos + cfg.action_scale * a
-        self._apply_pushes()
-        diverged = self.backend.step(targets).to(dev)
-        out = self.read_outputs()
+        with self._timed("physics"):
+            self._apply_pushes()
+            diverged = self.backend.step(targets).to(dev)
+            out = self.read_outputs()
         self.episode_length_buf += 1
+        ref_timer = self._timed("reference")
+        ref_timer.__enter__()
 
         # Gait: a stance switch lands the swing foot where it actually is.
         stance_idx = (~self.gait.stance_left).long()  # 1 = right stance, so left swings
@@ -274,6 +282,7 @@ class G1Env(VecEnv):
         )
         self.commanded_m += self.command[:, :2].norm(dim=-1) * self.dt
         self.ref = self.reference(out)
+        ref_timer.__exit__(None, None, None)
 
         # Terminations.
         ground = self.ground_height(out.base_pos_w[:, :2])
@@ -292,21 +301,24 @@ class G1Env(VecEnv):
         self._track_n += 1
         # The reference jumps at a stance switch: no backward difference across it.
         self.has_prev &= ~switched
-        rew, terms = self._rewards(out, targets, failed)
+        with self._timed("rewards"):
+            rew, terms = self._rewards(out, targets, failed)
         rew = torch.where(bad, torch.zeros_like(rew), torch.nan_to_num(rew))
         for k, v in terms.items():
             self.episode_sums[k] = self.episode_sums.get(k, torch.zeros_like(v)) + v
         extras = {"time_outs": time_outs, "log": {}}
         if bool(dones.any()):  # one host sync per step, only to skip the reset work
-            extras["log"] = self._episode_log(dones)
-            self._reset_envs(dones)
-            out = self.read_outputs()
-            self.ref = self.reference(out)
+            with self._timed("reset"):
+                extras["log"] = self._episode_log(dones)
+                self._reset_envs(dones)
+                out = self.read_outputs()
+                self.ref = self.reference(out)
         extras["log"].update(self.clf_log)
         extras["log"]["/diverged"] = bad.float().mean()
         extras["log"]["/tracking/swing_foot_m"] = err[:, 0].mean()
         extras["log"]["/tracking/pelvis_m"] = err[:, 1].mean()
-        self._obs = self._observations(out, self.ref)
+        with self._timed("observations"):
+            self._obs = self._observations(out, self.ref)
         return self._obs, rew, dones, extras
 
     # --- internals ----------------------------------------------------------------------------
@@ -314,9 +326,25 @@ class G1Env(VecEnv):
     def clf_outputs(self, out: SimOutputs | None = None) -> dict:
         """Pelvis, swing-foot and joint outputs of the simulated state against the reference
         (FK of qpos by :class:`~torchref.kinematics.G1Kinematics`)."""
-        qpos = self.backend.qpos.to(self.device, torch.float32)
-        qvel = self.backend.qvel.to(self.device, torch.float32)
-        return g1_objective_outputs(self.ref, self.kin, qpos, qvel)
+        with self._timed("fk"):
+            qpos = self.backend.qpos.to(self.device, torch.float32)
+            qvel = self.backend.qvel.to(self.device, torch.float32)
+            return g1_objective_outputs(self.ref, self.kin, qpos, qvel)
+
+    @contextlib.contextmanager
+    def _timed(self, name: str):
+        if self.timing is None:
+            yield
+            return
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        t = time.perf_counter()
+        try:
+            yield
+        finally:
+            if self.device.type == "cuda":
+                torch.cuda.synchronize(self.device)
+            self.timing[name] = self.timing.get(name, 0.0) + time.perf_counter() - t
 
     def _reference_bank(self) -> dict:
         """IK start states on the flat reference at random phases, sides and commands, for a

@@ -1,0 +1,137 @@
+"""Env throughput vs raw ``mujoco.rollout`` of the same model, terrain and threads.
+
+Prints JSON lines (keys: name, value, unit, baseline, baseline_value, speedup, device):
+
+* ``env_steps_per_s_B{16,64}``: full env control steps per second (physics, FK, references,
+  rewards, resets, observations, rendering when available; without the policy) against raw
+  ``mujoco.rollout`` stepping the same envs with constant controls;
+* ``env_overhead_B64``: (env time without rendering) / (raw physics time); goal <= 1.2;
+* ``env_render_share_B64``: rendering's share of the step, with the depth rate in the unit;
+* ``env_breakdown_B64_<part>``: milliseconds per step of each part, and the policy's.
+
+Terrain: a 2-level curriculum grid (all 7 types) compiled as an hfield, as in training.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import time
+
+import mujoco
+import numpy as np
+import torch
+from mujoco import rollout
+
+from training.config import EnvConfig, TerrainSetup, ours, rsl_rl_train_cfg
+from training.env import G1Env
+
+STEPS = 60
+WARMUP = 10
+
+
+def _line(name, value, unit, baseline, baseline_value, speedup):
+    print(
+        json.dumps(
+            {
+                "name": name,
+                "value": value,
+                "unit": unit,
+                "baseline": baseline,
+                "baseline_value": baseline_value,
+                "speedup": speedup,
+                "device": "cpu (2-core x86-64, torch 2.13 CPU)",
+            }
+        ),
+        flush=True,
+    )
+
+
+def raw_rollout_step_s(env: G1Env, reps: int = STEPS) -> float:
+    """Median seconds of one control step of raw rollout from the env's current states."""
+    be = env.backend
+    roll = rollout.Rollout(nthread=be.nthread)
+    datas = [mujoco.MjData(be.pool[0]) for _ in range(be.nthread)]
+    state = be.state.copy()
+    ctrl = np.repeat(env.default_joint_pos.double().numpy()[None, None], be.num_envs, 0)
+    ctrl = np.repeat(ctrl, be.decimation, 1)
+    out = np.empty((be.num_envs, be.decimation, be.nstate))
+    sens = np.empty((be.num_envs, be.decimation, be.pool[0].nsensordata))
+    times = []
+    for i in range(reps + WARMUP):
+        t = time.perf_counter()
+        roll.rollout(be._models, datas, state, ctrl, nstep=be.decimation, state=out,
+                     sensordata=sens, skip_checks=True)  # fmt: skip
+        state = out[:, -1].copy()
+        if i >= WARMUP:
+            times.append(time.perf_counter() - t)
+    roll.close()
+    return statistics.median(times)
+
+
+def measure(B: int, depth: bool):
+    cfg = EnvConfig(num_envs=B)
+    cfg.terrain = TerrainSetup(kind="curriculum", num_levels=2)
+    cfg.observations.depth = depth
+    cfg.reference_bank_size = 8
+    env = G1Env(cfg)
+    torch.manual_seed(0)
+    run = ours()
+    run.env = cfg
+    train_cfg = rsl_rl_train_cfg(run, depth=depth)
+    from rsl_rl.utils import resolve_class
+
+    cls, kw = resolve_class(train_cfg["actor"])
+    actor = cls(env.get_observations(), train_cfg["obs_groups"], "actor", 29, **kw).eval()
+    obs = env.get_observations()
+    step_times, policy_times = [], []
+    with torch.inference_mode():
+        for i in range(STEPS + WARMUP):
+            if i == WARMUP:
+                env.timing = {}
+            t = time.perf_counter()
+            a = actor(obs)
+            t1 = time.perf_counter()
+            obs, _, _, _ = env.step(a * 0.3)
+            t2 = time.perf_counter()
+            if i >= WARMUP:
+                policy_times.append(t1 - t)
+                step_times.append(t2 - t1)
+    parts = {k: v / STEPS for k, v in env.timing.items()}
+    raw = raw_rollout_step_s(env)
+    env.close()
+    return statistics.median(step_times), statistics.median(policy_times), parts, raw
+
+
+def main() -> None:
+    torch.set_num_threads(2)
+    try:
+        import torchref.render.depth  # noqa: F401
+
+        depth = True
+    except ImportError:
+        depth = False
+    for B in (16, 64):
+        step, policy, parts, raw = measure(B, depth)
+        _line(f"env_steps_per_s_B{B}", B / step, "env-steps/s", "raw mujoco.rollout",
+              B / raw, raw / step)  # fmt: skip
+        if B != 64:
+            continue
+        render = parts.get("render", 0.0)
+        ratio = (step - render) / raw
+        _line("env_overhead_B64", ratio, "x raw physics time (env without rendering)",
+              "raw mujoco.rollout", 1.0, 1.0 / ratio)  # fmt: skip
+        rate = "none (depth off: renderer not available)" if not depth else "every control step"
+        _line("env_render_share_B64", render / step, f"fraction of env step; depth {rate}",
+              "env step", 1.0, 1.0)  # fmt: skip
+        fk = parts.get("fk", 0.0)
+        parts = dict(parts, rewards=parts.get("rewards", 0.0) - fk, policy=policy)
+        for k, v in sorted(parts.items()):
+            _line(f"env_breakdown_B64_{k}", 1e3 * v, "ms/step", "raw physics ms/step",
+                  1e3 * raw, raw / max(v, 1e-12))  # fmt: skip
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("OMP_NUM_THREADS", "2")
+    main()
