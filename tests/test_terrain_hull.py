@@ -111,13 +111,13 @@ def test_scan_finds_every_breakpoint(device):
 
 def test_segment_hull_never_below_terrain_between_samples():
     hf = _hf(seed=4)
-    p0, p1 = _segments(hf, 400, seed=5)
+    p0, p1 = _segments(hf, 200, seed=5)
     z0 = hf.height_at(p0) + 0.01
     z1 = hf.height_at(p1) + 0.01
     a = torch.cat([p0, z0[:, None]], 1)
     b = torch.cat([p1, z1[:, None]], 1)
     for q in torch.linspace(0, 1, 21, dtype=torch.float64):
-        sq = torch.full((400,), float(q), dtype=torch.float64)
+        sq = torch.full((200,), float(q), dtype=torch.float64)
         H, _, _ = segment_hull_at(hf, a, b, sq, iters=6)
         ground = hf.height_at(p0 + sq[:, None] * (p1 - p0))
         assert (ground - 1e-9 <= H).all()

@@ -1,0 +1,166 @@
+"""Terrain-consistent reference (paper III-B) vs unMod-Ref: penetration, footholds, goldens."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+import torch
+
+from torchref.angles import rotate_xy
+from torchref.consistency import ConsistencyConfig, consistent_reference, make_consistent
+from torchref.consistency_metrics import step_metrics
+from torchref.gait import GaitState
+from torchref.reference import ReferenceConfig, flat_reference
+from torchref.terrain.footholds import build_footholds
+from torchref.terrain.generator import TerrainType, generate, single_config
+from torchref.terrain.index import build_index
+
+
+def _terrain(kind, levels=2):
+    grid = generate(single_config(kind, num_levels=levels))
+    return grid, build_index(build_footholds(grid), grid.heightfield)
+
+
+def _random_starts(grid, idx, B, seed, level=1):
+    """Stance and lift-off feet on footholds around the hardest sub-terrain's platform."""
+    g = torch.Generator().manual_seed(seed)
+    cx, cy = grid.sub(level, 0).centre_xy_w
+    r = torch.rand(B, generator=g) * 2.2 + 1.0
+    th = torch.rand(B, generator=g) * 2 * math.pi
+    yaw = torch.rand(B, generator=g) * 2 * math.pi
+    p = torch.stack([cx + r * torch.cos(th), cy + r * torch.sin(th)], dim=-1)
+    cfg = ReferenceConfig()
+    stance = idx.project(p, yaw).pos_w
+    left = torch.rand(B, generator=g) < 0.5
+    side = torch.where(left, -1.0, 1.0) * cfg.step_width
+    off = torch.stack([torch.rand(B, generator=g) * 0.6 - 0.3, side], dim=-1)
+    swing = idx.project(stance[:, :2] + rotate_xy(yaw, off), yaw).pos_w
+    gait = GaitState(
+        phase_time=torch.zeros(B),
+        stance_left=left,
+        stance_pos_w=stance,
+        stance_yaw_w=yaw,
+        swing_start_pos_w=swing,
+        swing_start_yaw_w=yaw.clone(),
+    )
+    lo, hi = torch.tensor(cfg.cmd_min), torch.tensor(cfg.cmd_max)
+    cmd = lo + torch.rand(B, 3, generator=g) * (hi - lo)
+    return cmd, gait, cfg
+
+
+@pytest.mark.parametrize(
+    "kind", [TerrainType.STAIRS_UP, TerrainType.STAIRS_DOWN, TerrainType.STONES]
+)
+def test_consistent_has_no_penetration_and_valid_footholds_unmod_fails(kind):
+    grid, idx = _terrain(kind)
+    cmd, gait, cfg = _random_starts(grid, idx, 10_000, seed=int(kind))
+    cons = step_metrics(cmd, gait, cfg, idx, ConsistencyConfig(), num_phases=8)
+    flat = step_metrics(cmd, gait, cfg, idx, ConsistencyConfig(modify=False), num_phases=8)
+    # paper's reference: never below the MuJoCo terrain, always on a foothold at its height
+    assert cons.penetration.max() <= 1e-3
+    assert cons.valid_foothold.all()
+    assert cons.landing_height_error.max() <= 1e-4
+    # unMod-Ref on the same envs: misses footholds (risers, wrong tread height, gaps)...
+    assert flat.valid_foothold.float().mean() < 0.8
+    # ...and on stairs its swing foot goes through the treads
+    if kind != TerrainType.STONES:
+        assert (flat.penetration > 1e-2).float().mean() > 0.1
+
+
+def test_unmod_switch_returns_flat_reference(device):
+    grid, idx = _terrain(TerrainType.STAIRS_UP)
+    cmd, gait, cfg = _random_starts(grid, idx.to("cpu"), 64, seed=7)
+    cmd, idx = cmd.to(device), idx.to(device)
+    gait = GaitState(**{f.name: getattr(gait, f.name).to(device) for f in dataclasses.fields(gait)})
+    ref_flat = flat_reference(cmd, gait, cfg)
+    ref = consistent_reference(cmd, gait, cfg, idx, ConsistencyConfig(modify=False))
+    for f in dataclasses.fields(ref):
+        assert torch.equal(getattr(ref, f.name), getattr(ref_flat, f.name))
+    ref_c = consistent_reference(cmd, gait, cfg, idx, ConsistencyConfig(), check=True)
+    assert not torch.equal(ref_c.step_target_pos_w, ref_flat.step_target_pos_w)
+
+
+def test_flat_terrain_leaves_reference_unchanged():
+    grid, idx = _terrain(TerrainType.FLAT, levels=1)
+    cmd, gait, cfg = _random_starts(grid, idx, 256, seed=3, level=0)
+    cmd = cmd * 0.5  # keep every step well inside the flat polygon
+    ref_flat = flat_reference(cmd, gait, cfg)
+    ref, info = make_consistent(ref_flat, idx, cfg.T)
+    assert info.projection.inside.all()
+    for name in ("step_target_pos_w", "swing_pos_w", "swing_vel_w", "com_pos_w", "com_vel_w"):
+        torch.testing.assert_close(getattr(ref, name), getattr(ref_flat, name), atol=1e-5, rtol=0)
+    torch.testing.assert_close(ref.swing_rpy_w, ref_flat.swing_rpy_w, atol=1e-6, rtol=0)
+
+
+def _one_step_up(device, phase):
+    """Straight step from tread 1 onto tread 2 of the hardest pyramid (0.23 m risers), +x."""
+    grid, idx = _terrain(TerrainType.STAIRS_UP)
+    sub = grid.sub(1, 0)
+    cx, cy = sub.centre_xy_w
+    # on the -x side the stairs rise towards +x; tread k spans 0.3 m; ring inner edge at 3.5 m
+    x_tread1 = cx - 3.5 + 0.15  # centre of tread 1 (height 0.23)
+    stance = torch.tensor([[x_tread1, cy + 0.12, 0.23]], device=device)
+    swing0 = torch.tensor([[x_tread1 - 0.15, cy - 0.12, 0.23]], device=device)
+    gait = GaitState(
+        phase_time=torch.tensor([phase], device=device),
+        stance_left=torch.tensor([True], device=device),
+        stance_pos_w=stance,
+        stance_yaw_w=torch.zeros(1, device=device),
+        swing_start_pos_w=swing0,
+        swing_start_yaw_w=torch.zeros(1, device=device),
+    )
+    cfg = ReferenceConfig(step_width=0.24)
+    cmd = torch.tensor([[0.75, 0.0, 0.0]], device=device)  # u_x = 0.3 m: onto tread 2
+    return consistent_reference(cmd, gait, cfg, idx.to(device), check=True), cfg
+
+
+def test_golden_step_up(device):
+    ref, cfg = _one_step_up(device, phase=0.2)
+    # target: 0.3 m ahead of the stance foot, 0.24 m to the right, on tread 2 (2 x 0.23 m)
+    tgt = ref.step_target_pos_w[0]
+    assert abs(tgt[2].item() - 0.46) <= 1e-6
+    # mid-swing (b = 0.5): the 0.45 m path starts at the tread-1 edge (0.23 m) and meets the
+    # riser top (0.46 m) 0.3 m along (s = 2/3); the hull is the line between them, so
+    # H(0.5) = 0.23 + 0.23 * 0.5 / (2/3) = 0.4025 and z = 0.4025 + apex 0.1
+    assert abs(ref.swing_pos_w[0, 2].item() - 0.5025) <= 1e-5
+    # touchdown: the hull ends on the target (0.46), the lift is 0
+    end, _ = _one_step_up(device, phase=0.4 - 1e-6)
+    assert abs(end.swing_pos_w[0, 2].item() - 0.46) <= 1e-5
+    # CoM: z0 - ... at t = T/2 the line from stance (0.23) to target (0.46) is at 0.345
+    want_com = 0.345 + ref.com_height[0].item()
+    assert abs(ref.com_pos_w[0, 2].item() - want_com) <= 1e-5
+    torch.testing.assert_close(
+        ref.com_vel_w[0, 2], ref.com_height_rate[0] + torch.tensor(0.23 / cfg.T, device=device)
+    )
+
+
+def test_rates_match_finite_differences():
+    # swing and CoM velocities are the time derivatives of the positions (chain rule through b)
+    h = 1e-4
+    grid, idx = _terrain(TerrainType.SLOPE_UP)
+    cmd, gait, cfg = _random_starts(grid, idx, 512, seed=11)
+    t = torch.rand(512, generator=torch.Generator().manual_seed(1)) * 0.3 + 0.05
+    idx = idx.to(dtype=torch.float64)
+    g64 = GaitState(
+        **{
+            f.name: (v.double() if v.is_floating_point() else v)
+            for f in dataclasses.fields(gait)
+            for v in [getattr(gait, f.name)]
+        }
+    )
+
+    def at(tt):
+        return consistent_reference(cmd.double(), dataclasses.replace(g64, phase_time=tt), cfg, idx)
+
+    r0, rp, rm = at(t.double()), at(t.double() + h), at(t.double() - h)
+    fd_swing = (rp.swing_pos_w - rm.swing_pos_w) / (2 * h)
+    fd_com = (rp.com_pos_w[:, 2] - rm.com_pos_w[:, 2]) / (2 * h)
+    fd_rpy = (rp.swing_rpy_w - rm.swing_rpy_w) / (2 * h)
+    # away from hull vertices the hull is linear in b, so the derivative is exact up to O(h^2)
+    ok = (r0.swing_pos_w[:, 2] - r0.swing_lift).isfinite()
+    err = (fd_swing - r0.swing_vel_w).abs().amax(-1)
+    assert (err[ok] <= 1e-3).float().mean() > 0.97
+    torch.testing.assert_close(fd_com, r0.com_vel_w[:, 2], atol=1e-4, rtol=0)
+    torch.testing.assert_close(fd_rpy, r0.swing_rpy_rate, atol=1e-4, rtol=0)
