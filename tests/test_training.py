@@ -16,6 +16,7 @@ from training import checkpoint
 from training.config import TerrainSetup, ours, ours_attn, rsl_rl_train_cfg, unmod_ref, variant
 from training.export import onnx_actions
 from training.export_cli import export_checkpoint
+from training.gpu_run import export_scalars
 from training.policy_io import load_actor
 from training.train import TrainArgs, configure, train
 
@@ -68,6 +69,10 @@ def test_smoke_train_and_resume(tmp_path, factory):
     assert json.loads((tmp_path / "summary.json").read_text())["last_iteration"] == 3
     assert list(tmp_path.glob("events.out.tfevents.*"))
     assert not list(tmp_path.glob("*.tmp"))
+    # The GPU script's scalar export reads the same events: 4 iterations of every loss.
+    scalars = export_scalars(tmp_path)
+    assert [step for step, _ in scalars["Loss/surrogate"]] == [0, 1, 2, 3]
+    assert "/clf/pelvis_V" in scalars and "/tracking/swing_foot_m" in scalars
     # torchref-export of the resumed checkpoint: ONNX matches the actor on env observations.
     onnx_path = export_checkpoint(str(tmp_path / "model_3.pt"), str(tmp_path / "p.onnx"))
     actor, env, _ = load_actor(tmp_path / "model_3.pt")
