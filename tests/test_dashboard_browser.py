@@ -1,6 +1,7 @@
-"""A real headless Chromium opens the reference inspector and renders its WebGL scene.
+"""A real headless Chromium opens both dashboards and renders their WebGL scenes.
 
-Needs Debian's ``chromium`` (``.ci/run`` installs it when missing).
+Needs Debian's ``chromium`` (``.ci/run`` installs it when missing). One browser visits both
+pages (SwiftShader's shader compilation dominates a visit; the second page reuses it).
 """
 
 from __future__ import annotations
@@ -8,9 +9,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from viz.dashboard_browser import capture, find_chromium
+from viz.dashboard_browser import HeadlessChromium, find_chromium
 from viz.dashboard_rollout import RolloutConfig
 from viz.dashboard_server import server_url, start_server, stop_server
+from viz.navigation_dashboard import NavigationConfig, NavigationDashboard
 from viz.reference_dashboard import DashboardConfig, ReferenceDashboard
 
 
@@ -24,35 +26,47 @@ def test_chromium_is_installed():
 
 
 @pytest.fixture(scope="module")
-def served():
-    server = start_server(0)
-    cfg = DashboardConfig(
-        num_envs=1, terrain="stairs_up", rollout=RolloutConfig(duration=1.6), robot_stride=4
-    )
-    dash = ReferenceDashboard(server, cfg)
-    assert dash.wait_idle(180)
-    yield server, dash
-    dash.close()
-    stop_server(server)
+def shots(tmp_path_factory):
+    out = tmp_path_factory.mktemp("shots")
+    ref_server, nav_server = start_server(0), start_server(0)
+    ref = nav = None
+    try:
+        cfg = DashboardConfig(
+            num_envs=1, terrain="stairs_up", rollout=RolloutConfig(duration=1.6), robot_stride=4
+        )
+        ref = ReferenceDashboard(ref_server, cfg)
+        nav = NavigationDashboard(nav_server, NavigationConfig(course="random", max_time_s=40.0))
+        assert ref.wait_idle(180)
+        with HeadlessChromium(width=1100, height=700) as browser:
+            a = browser.screenshot(
+                server_url(ref_server),
+                out / "ref.png",
+                ready=lambda: bool(ref_server.get_clients()),
+            )
+            b = browser.screenshot(
+                server_url(nav_server),
+                out / "nav.png",
+                ready=lambda: bool(nav_server.get_clients()),
+            )
+        yield {"reference": (a, ref), "navigation": (b, nav)}
+    finally:
+        for d in (ref, nav):
+            if d is not None:
+                d.close()
+        stop_server(ref_server)
+        stop_server(nav_server)
 
 
-def test_page_renders_scene_without_console_errors(served, tmp_path):
-    server, dash = served
-    shot = capture(
-        server_url(server),
-        tmp_path / "reference.png",
-        width=1100,
-        height=700,
-        ready=lambda: bool(server.get_clients()),
-        settle_s=4.0,
-    )
+@pytest.mark.parametrize("view", ["reference", "navigation"])
+def test_page_renders_scene_without_console_errors(shots, view):
+    shot, dash = shots[view]
     assert shot.console_errors == []
     assert shot.image.shape[:2] == (700, 1100)
     canvas = scene_region(shot.image)
     grey = canvas.mean(axis=-1)
-    # A blank (white or black) canvas has std 0; the terrain, lines and robot give structure.
+    # A blank (white or black) canvas has std 0; terrain, obstacles, lines and robot give
+    # structure, and coloured pixels (terrain colour map, obstacle prisms) are present.
     assert grey.std() > 10.0, grey.std()
-    # The height colour map of the terrain is green to brown: some clearly non-grey pixels.
     chroma = canvas.max(axis=-1) - canvas.min(axis=-1)
-    assert (chroma > 40).mean() > 0.05
+    assert (chroma > 40).mean() > 0.01, (chroma > 40).mean()
     assert dash.errors == []

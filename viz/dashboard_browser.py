@@ -187,6 +187,125 @@ def _page_ws_url(port: int, timeout_s: float) -> str:
     raise BrowserError("chromium opened no page target")
 
 
+class HeadlessChromium:
+    """One headless Chromium process for one or more page visits (a context manager).
+
+    Visiting several dashboards in one browser is faster than one browser each: SwiftShader
+    compiles the scene's shaders on the first frame (most of a visit's time here) and the GPU
+    process keeps them.
+
+    Args:
+        width: Viewport width in CSS pixels.
+        height: Viewport height in CSS pixels.
+        timeout_s: Limit for launching and for each CDP call.
+
+    Raises:
+        BrowserError: no Chromium is installed or it failed to start.
+    """
+
+    def __init__(self, width: int = 1280, height: int = 800, timeout_s: float = 60.0) -> None:
+        exe = find_chromium()
+        if exe is None:
+            raise BrowserError("no chromium found: install Debian's `chromium` (see .ci/run)")
+        self.width, self.height, self.timeout_s = width, height, timeout_s
+        self._profile = Path(tempfile.mkdtemp(prefix="torchref-chromium-"))
+        cmd = [
+            exe,
+            *CHROMIUM_FLAGS,
+            f"--user-data-dir={self._profile}",
+            "--remote-debugging-port=0",
+            f"--window-size={width},{height}",
+            "about:blank",
+        ]
+        self._proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        self._cdp: _Cdp | None = None
+        try:
+            port = _read_devtools_port(self._profile, self._proc, timeout_s)
+            self._cdp = _Cdp(_page_ws_url(port, timeout_s))
+            for domain in ("Runtime", "Log", "Page"):
+                self._cdp.call(f"{domain}.enable")
+            self._cdp.call(
+                "Emulation.setDeviceMetricsOverride",
+                width=width,
+                height=height,
+                deviceScaleFactor=1,
+                mobile=False,
+            )
+        except BaseException:
+            self.close()
+            raise
+
+    def __enter__(self) -> HeadlessChromium:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def screenshot(
+        self,
+        url: str,
+        out_path: Path,
+        *,
+        ready: Callable[[], bool] | None = None,
+        settle_s: float = 3.0,
+        stable_s: float = 45.0,
+        hide_software_gl_notice: bool = True,
+    ) -> Screenshot:
+        """Open ``url``, wait for the scene and save a PNG screenshot.
+
+        Args:
+            url: Page to open (a dashboard's :func:`~viz.dashboard_server.server_url`).
+            out_path: Where the PNG goes (parent folders are created).
+            ready: Polled after navigation until it returns True (e.g. "the server sees a
+                client"); the page then gets ``settle_s`` more seconds to draw.
+            settle_s: Seconds between ``ready`` and the first screenshot.
+            stable_s: Then screenshots are retaken every second until two in a row agree
+                (viser fades new scenes in, slowly under software WebGL), at most this long.
+            hide_software_gl_notice: Hide viser's "software WebGL" toast first.
+
+        Returns:
+            The :class:`Screenshot` with the console errors seen during this visit.
+
+        Raises:
+            BrowserError: ``ready`` never held within the timeout, or a CDP call failed.
+        """
+        cdp = self._cdp
+        if cdp is None:
+            raise BrowserError("the browser is closed")
+        out_path = Path(out_path)
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        cdp.events.clear()
+        cdp.call("Page.navigate", url=url)
+        deadline = time.monotonic() + self.timeout_s
+        while ready is not None and not ready():
+            if time.monotonic() > deadline:
+                raise BrowserError(f"the page at {url} never became ready in {self.timeout_s} s")
+            cdp.pump(0.1)
+        cdp.pump(settle_s)
+        if hide_software_gl_notice:
+            cdp.call("Runtime.evaluate", expression=_HIDE_SOFTWARE_GL_TOAST)
+            cdp.pump(0.5)
+        png = _stable_screenshot(cdp, stable_s, self.timeout_s)
+        out_path.write_bytes(png)
+        image = _read_png(out_path)
+        grey = image[..., :3].astype(np.float64).mean(axis=-1)
+        return Screenshot(out_path, _console_errors(cdp.events), float(grey.std()), image)
+
+    def close(self) -> None:
+        """Close the DevTools connection, end the browser and delete its profile."""
+        if self._cdp is not None:
+            self._cdp.close()
+            self._cdp = None
+        if self._proc.poll() is None:
+            self._proc.terminate()
+            try:
+                self._proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait(timeout=10)
+        shutil.rmtree(self._profile, ignore_errors=True)
+
+
 def capture(
     url: str,
     out_path: Path,
@@ -197,83 +316,11 @@ def capture(
     settle_s: float = 3.0,
     stable_s: float = 45.0,
     timeout_s: float = 60.0,
-    hide_software_gl_notice: bool = True,
 ) -> Screenshot:
-    """Open ``url`` in headless Chromium, wait for the scene and save a PNG screenshot.
-
-    Args:
-        url: Page to open (a dashboard's :func:`~viz.dashboard_server.server_url`).
-        out_path: Where the PNG goes (parent folders are created).
-        width: Viewport width in CSS pixels.
-        height: Viewport height in CSS pixels.
-        ready: Polled after navigation until it returns True (e.g. "the server sees a
-            client"); the page then gets ``settle_s`` more seconds to draw.
-        settle_s: Seconds between ``ready`` and the first screenshot.
-        stable_s: Then screenshots are retaken every second until two in a row agree (viser
-            fades new scenes in, slowly under software WebGL), at most this many seconds.
-        timeout_s: Limit for launching, loading and ``ready``.
-        hide_software_gl_notice: Hide viser's "software WebGL" toast before the screenshot.
-
-    Returns:
-        The :class:`Screenshot` with the console errors seen during the visit.
-
-    Raises:
-        BrowserError: no Chromium is installed, it failed to start, or ``ready`` never held.
-    """
-    exe = find_chromium()
-    if exe is None:
-        raise BrowserError("no chromium found: install Debian's `chromium` (see .ci/run)")
-    out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    profile = Path(tempfile.mkdtemp(prefix="torchref-chromium-"))
-    cmd = [
-        exe,
-        *CHROMIUM_FLAGS,
-        f"--user-data-dir={profile}",
-        "--remote-debugging-port=0",
-        f"--window-size={width},{height}",
-        "about:blank",
-    ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    cdp = None
-    try:
-        port = _read_devtools_port(profile, proc, timeout_s)
-        cdp = _Cdp(_page_ws_url(port, timeout_s))
-        for domain in ("Runtime", "Log", "Page"):
-            cdp.call(f"{domain}.enable")
-        cdp.call(
-            "Emulation.setDeviceMetricsOverride",
-            width=width,
-            height=height,
-            deviceScaleFactor=1,
-            mobile=False,
-        )
-        cdp.call("Page.navigate", url=url)
-        deadline = time.monotonic() + timeout_s
-        while ready is not None and not ready():
-            if time.monotonic() > deadline:
-                raise BrowserError(f"the page at {url} never became ready in {timeout_s} s")
-            cdp.pump(0.1)
-        cdp.pump(settle_s)
-        if hide_software_gl_notice:
-            cdp.call("Runtime.evaluate", expression=_HIDE_SOFTWARE_GL_TOAST)
-            cdp.pump(0.5)
-        png = _stable_screenshot(cdp, stable_s, timeout_s)
-        out_path.write_bytes(png)
-        errors = _console_errors(cdp.events)
-    finally:
-        if cdp is not None:
-            cdp.close()
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=10)
-        shutil.rmtree(profile, ignore_errors=True)
-    image = _read_png(out_path)
-    grey = image[..., :3].astype(np.float64).mean(axis=-1)
-    return Screenshot(out_path, errors, float(grey.std()), image)
+    """One page visit in a fresh :class:`HeadlessChromium` (see
+    :meth:`HeadlessChromium.screenshot` for the arguments)."""
+    with HeadlessChromium(width, height, timeout_s) as browser:
+        return browser.screenshot(url, out_path, ready=ready, settle_s=settle_s, stable_s=stable_s)
 
 
 def _stable_screenshot(cdp: _Cdp, stable_s: float, timeout_s: float) -> bytes:

@@ -21,7 +21,7 @@ from viz.dashboard_robot import matrices_to_wxyz_xyz
 UPSCALE = 8
 """Panel pixels per depth pixel (nearest neighbour: the 26x30 pixels stay visible)."""
 
-DEPTH_RANGE_M = (0.3, 1.8)
+DEPTH_RANGE_M = (0.5, 1.6)
 """Depth mapped onto the colour map's ends; farther and missed rays are drawn black."""
 
 
@@ -130,8 +130,8 @@ class DepthView:
             frustum_path,
             fov=fov,
             aspect=cfg.width / cfg.height,
-            scale=0.25,
-            thickness=0.006,
+            scale=0.3,
+            thickness=0.012,
             color=(230, 60, 60),
             visible=False,
         )

@@ -30,7 +30,7 @@ from torchref.robots import g1
 VISUAL_GROUP = 2
 """MJCF geom group of the G1's visual meshes (group 3 holds the collision copies)."""
 
-FACES_PER_BODY = 1200
+FACES_PER_BODY = 700
 """Target triangles per body after decimation (bodies with fewer keep theirs)."""
 
 

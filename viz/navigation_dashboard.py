@@ -162,6 +162,8 @@ class NavigationDashboard:
         self._shown_plot = -1
         server.scene.set_up_direction("+z")
         server.scene.configure_fog(near=200.0, far=400.0, enabled=False)
+        # Shadow maps triple the cost of a frame under software WebGL (headless checks).
+        server.scene.configure_default_lights(enabled=True, cast_shadow=False)
         self._build_gui()
         self.rerun(self.config.course, self.config.seed)
         self._thread = threading.Thread(
@@ -288,7 +290,7 @@ class NavigationDashboard:
             f"{ROOT}/waypoints",
             wp.astype(np.float32),
             colors=(200, 30, 160),
-            point_size=0.5,
+            point_size=0.3,
             point_shape="circle",
         )
         path = r.z[::PATH_DECIMATION, :2]

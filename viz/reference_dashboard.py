@@ -227,6 +227,8 @@ class ReferenceDashboard:
             self.server.scene.set_up_direction("+z")
             # Fog would wash out the far side of an 8 m sub-terrain.
             self.server.scene.configure_fog(near=50.0, far=100.0, enabled=False)
+            # Shadow maps triple the cost of a frame under software WebGL (headless checks).
+            self.server.scene.configure_default_lights(enabled=True, cast_shadow=False)
             self._generation = 0
             self._job: tuple | None = None
             self._busy = False
@@ -439,8 +441,8 @@ class ReferenceDashboard:
         # Look at the walk from behind and to the right of the starts.
         x0, y0 = self._default_starts()[0].mean(axis=0)
         z0 = float(t.vertices_w[:, 2].max())
-        self.server.initial_camera.position = (x0 - 1.0, y0 - 3.0, z0 + 1.7)
-        self.server.initial_camera.look_at = (x0 + 1.6, y0 + 0.6, 0.4 * z0)
+        self.server.initial_camera.position = (x0 - 0.6, y0 - 2.6, 1.9 + 0.3 * z0)
+        self.server.initial_camera.look_at = (x0 + 1.5, y0 + 0.5, 0.3 + 0.2 * z0)
 
     def _lines(self, key: str, seg: np.ndarray, color, thickness: float) -> None:
         seg = seg.reshape(-1, 2, 3).astype(np.float32)
