@@ -31,8 +31,11 @@ __all__ = ["OsqpSqpSettings", "OsqpSqpSolver", "SolveResult"]
 class OsqpSqpSettings:
     """Settings of the OSQP-based SQP."""
 
-    max_iter: int = 4
-    """SQP iteration cap for a warm-started solve (>= 1)."""
+    max_iter: int = 1
+    """SQP iteration cap for a warm-started solve with an unchanged goal (>= 1). The default
+    1 is a real-time iteration: each re-plan refines the shifted previous plan by one QP, and
+    the iterates converge along the receding horizon (measured on the benchmark loops: 1.9x
+    faster than 4 iterations for +0.2 % median plan cost)."""
     max_iter_cold: int = 15
     """SQP iteration cap when there is no previous plan to start from (>= 1)."""
     step_tol: float = 1e-3
@@ -114,20 +117,13 @@ class OsqpSqpSolver:
         prox[problem.n_z : problem.n_z + problem.n_v] = st.prox_v
         self._prox = prox
         self._diag = problem.P.diagonal() + prox
-        self._P_gn = sp.diags(problem.P.diagonal(), format="csc")
+        self._gn_diag = problem.P.diagonal()
+        N = problem.config.horizon
+        h0, _, _ = problem.hessian(
+            np.zeros((N + 1, 3)), np.zeros((N, 3)), np.zeros((N, 3)), self._diag, 0.0
+        )
         self._P = sp.csc_matrix(
-            (
-                problem.hessian_data(
-                    np.zeros((problem.config.horizon + 1, 3)),
-                    np.zeros((problem.config.horizon, 3)),
-                    np.zeros((problem.config.horizon, 3)),
-                    self._diag,
-                    st.hessian_floor,
-                ),
-                problem.H_pattern.indices,
-                problem.H_pattern.indptr,
-            ),
-            shape=problem.H_pattern.shape,
+            (h0, problem.H_pattern.indices, problem.H_pattern.indptr), shape=problem.H_pattern.shape
         )
 
     def _setup(self, data, q) -> None:
@@ -208,12 +204,10 @@ class OsqpSqpSolver:
                 # Lagrangian Hessian with the dynamics' heading curvature (convexified): the
                 # Gauss-Newton model alone converges only linearly when the multipliers of
                 # the rotation are large (measured: 5+ SQP iterations per warm solve).
-                h_data = pb.hessian_data(
+                h_data, hd, blocks = pb.hessian(
                     z_bar, v_bar, y_dyn.reshape(-1, 3), self._diag, st.hessian_floor
                 )
-                H = sp.csc_matrix((h_data, self._P.indices, self._P.indptr), shape=self._P.shape)
-                Hx = H @ x_bar + H.T @ x_bar - H.diagonal() * x_bar
-                q = data.q - (Hx - self._P_gn @ x_bar)
+                q = data.q - (pb.hessian_matvec(hd, blocks, x_bar) - self._gn_diag * x_bar)
             else:
                 h_data = self._P.data
                 q = data.q - self._prox * x_bar

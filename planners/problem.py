@@ -336,6 +336,28 @@ class NavProblem:
         # Zero diagonal entries are kept explicitly so OSQP's P pattern never changes.
         idx = np.arange(self.n)
         self.P = sp.csc_matrix((p, idx, np.arange(self.n + 1)), shape=(self.n, self.n))
+        # Buffers and constant parts of the linearisation (only some values change per call).
+        self._dyn_buf = np.zeros((N, 13))
+        self._dyn_buf[:, 0:3] = 1.0
+        self._dyn_buf[:, 3:6] = -1.0
+        self._dyn_buf[:, 12] = -cfg.dt
+        self._cbf_buf = np.zeros((N, K, 5))
+        n_dyn, n_cbf = 13 * N, 5 * N * K
+        self._coo_buf = np.ones(3 + n_dyn + n_cbf + 3 * N + 2 * N)
+        self._coo_dyn = slice(3, 3 + n_dyn)
+        self._coo_cbf = slice(3 + n_dyn, 3 + n_dyn + n_cbf)
+        rb = self.rows
+        lo, hi = np.empty(self.m), np.empty(self.m)
+        lo[rb["dcbf"]], hi[rb["dcbf"]] = -np.inf, np.inf
+        lo[rb["input"]], hi[rb["input"]] = np.tile(cfg.v_min, N), np.tile(cfg.v_max, N)
+        lo[rb["slack"]] = 0.0
+        hi[rb["slack"]] = np.inf if cfg.slack_weight is not None else 0.0
+        lo[rb["heading"]], hi[rb["heading"]] = -np.inf, np.inf  # the SQP's trust region goes here
+        self._l_static, self._u_static = lo, hi
+        self._q_static = np.zeros(self.n)
+        self._q_static[self.n_z + self.n_v :] = (
+            cfg.slack_weight if cfg.slack_weight is not None else 0.0
+        )
 
     # --- nonlinear functions ----------------------------------------------------------------
 
@@ -366,9 +388,12 @@ class NavProblem:
         Returns:
             ``h`` of shape ``(T, K)`` and its gradient of shape ``(T, K, 2)``.
         """
-        Mp = np.einsum("kij,tj->tki", M, p)
-        h = np.einsum("ti,tki->tk", p, Mp) + p @ w.T + c0
-        grad = 2.0 * Mp + w[None]
+        x, y = p[:, 0:1], p[:, 1:2]  # (T, 1) against (K,) broadcasts to (T, K)
+        m00, m01, m11 = M[:, 0, 0], M[:, 0, 1], M[:, 1, 1]
+        gx = m00 * x + m01 * y
+        gy = m01 * x + m11 * y
+        h = gx * x + gy * y + w[:, 0] * x + w[:, 1] * y + c0
+        grad = np.stack([2.0 * gx + w[:, 0], 2.0 * gy + w[:, 1]], axis=-1)
         return h, grad
 
     def dcbf(self, z: np.ndarray, M, w, c0) -> np.ndarray:
@@ -401,94 +426,67 @@ class NavProblem:
             ``q``, ``A`` values (CSC order of :attr:`A_pattern`), ``l``, ``u``.
         """
         cfg = self.config
-        N, K, dt = cfg.horizon, self.num_slots, cfg.dt
+        N, dt = cfg.horizon, cfg.dt
         if z_bar.shape != (N + 1, 3) or v_bar.shape != (N, 3):
             raise ShapeError(f"z_bar/v_bar must be ({N + 1}, 3)/({N}, 3)")
         th = z_bar[:-1, 2]
         c, s = np.cos(th), np.sin(th)
         vp, vq = v_bar[:, 0], v_bar[:, 1]
-        d02 = dt * (-s * vp - c * vq)  # d(x_{k+1})/d(theta_k) - 0
-        d12 = dt * (c * vp - s * vq)
-        ones = np.ones(N)
-        dyn_vals = np.stack(
-            [
-                ones,
-                ones,
-                ones,
-                -ones,
-                -ones,
-                -ones,
-                -d02,
-                -d12,
-                -dt * c,
-                dt * s,
-                -dt * s,
-                -dt * c,
-                -dt * ones,
-            ],
-            axis=1,
-        )  # order matches _build_structure
-        f_bar = dynamics(z_bar[:-1], v_bar, dt)
-        Az = z_bar[:-1].copy()
-        Az[:, 0] += d02 * th
-        Az[:, 1] += d12 * th
-        Bv = np.stack([dt * (c * vp - s * vq), dt * (s * vp + c * vq), dt * v_bar[:, 2]], axis=1)
-        c_dyn = f_bar - Az - Bv  # z_{k+1} - A z_k - B v_k = c_k
+        dx, dy = dt * (c * vp - s * vq), dt * (s * vp + c * vq)
+        d02, d12 = -dy, dx  # d(x_{k+1}, y_{k+1}) / d(theta_k)
+        # Dynamics values in the order of _build_structure; the constant columns are cached.
+        dyn = self._dyn_buf
+        dyn[:, 6], dyn[:, 7] = -d02, -d12
+        dyn[:, 8], dyn[:, 9], dyn[:, 10], dyn[:, 11] = -dt * c, dt * s, -dt * s, -dt * c
+        # z_{k+1} - A z_k - B v_k = c_k with f = z + [dx, dy, dt om] and B v_bar = f - z:
+        # c_k = f - (z + coupling * theta) - (f - z) = -coupling * theta
+        c_dyn = np.zeros((N, 3))
+        c_dyn[:, 0] = -d02 * th
+        c_dyn[:, 1] = -d12 * th
 
         p = z_bar[:, :2]
         h, gh = self.barrier(p, M, w, c0)  # (N+1, K), (N+1, K, 2)
         a1 = 1.0 - cfg.alpha
-        g_next = gh[1:]  # (N, K, 2)
-        g_prev = -a1 * gh[:-1]
-        lin_next = h[1:] - np.einsum("tki,ti->tk", gh[1:], p[1:])
-        lin_prev = h[:-1] - np.einsum("tki,ti->tk", gh[:-1], p[:-1])
-        dcbf_lb = cfg.delta - lin_next + a1 * lin_prev
+        lin = h - gh[..., 0] * p[:, 0:1] - gh[..., 1] * p[:, 1:2]  # h - grad . p
+        dcbf_lb = cfg.delta - lin[1:] + a1 * lin[:-1]
         # Each row (slack coefficient included) is divided by its gradient norm: the same
         # constraint, but ellipse barriers grow quadratically and far rows would otherwise
         # dominate OSQP's conditioning (measured: ADMM stalls at 4000 iterations without it).
-        scale = 1.0 / np.maximum(1.0, np.linalg.norm(g_next, axis=2))  # (N, K)
-        dcbf_vals = np.concatenate([g_next, g_prev, np.ones((N, K, 1))], axis=2) * scale[..., None]
-        dcbf_lb = dcbf_lb * scale
-
-        coo = np.concatenate(
-            [np.ones(3), dyn_vals.ravel(), dcbf_vals.ravel(), np.ones(3 * N), np.ones(2 * N)]
-        )
+        g_next = gh[1:]
+        scale = 1.0 / np.maximum(1.0, np.hypot(g_next[..., 0], g_next[..., 1]))  # (N, K)
+        cb = self._cbf_buf
+        cb[..., 0:2] = g_next * scale[..., None]
+        cb[..., 2:4] = gh[:-1] * (-a1 * scale)[..., None]
+        cb[..., 4] = scale
+        coo = self._coo_buf
+        coo[self._coo_dyn] = dyn.ravel()
+        coo[self._coo_cbf] = cb.ravel()
         A_data = coo[self._perm]
 
-        l = np.empty(self.m)
-        u = np.empty(self.m)
+        l = self._l_static.copy()
+        u = self._u_static.copy()
         rb = self.rows
         l[rb["init"]] = u[rb["init"]] = z0
         l[rb["dynamics"]] = u[rb["dynamics"]] = c_dyn.ravel()
-        l[rb["dcbf"]] = dcbf_lb.ravel()
-        u[rb["dcbf"]] = np.inf
-        l[rb["input"]] = np.tile(cfg.v_min, N)
-        u[rb["input"]] = np.tile(cfg.v_max, N)
-        l[rb["slack"]] = 0.0
-        u[rb["slack"]] = np.inf if cfg.slack_weight is not None else 0.0
-        l[rb["heading"]] = -np.inf  # the SQP sets a trust region here; the OCP has none
-        u[rb["heading"]] = np.inf
+        l[rb["dcbf"]] = (dcbf_lb * scale).ravel()
 
-        q = np.zeros(self.n)
+        q = self._q_static.copy()
         qz = q[: self.n_z].reshape(N + 1, 3)
         qz[:, 0] = -2.0 * cfg.q_xy * goal[0]
         qz[:, 1] = -2.0 * cfg.q_xy * goal[1]
-        e = z_bar[:, 2] - goal[2]
-        qz[:, 2] = 2.0 * cfg.q_theta * (np.sin(e) - z_bar[:, 2])
-        q[self.n_z + self.n_v :] = cfg.slack_weight if cfg.slack_weight is not None else 0.0
+        qz[:, 2] = 2.0 * cfg.q_theta * (np.sin(z_bar[:, 2] - goal[2]) - z_bar[:, 2])
         return QPData(q=q, A_data=A_data, l=l, u=u, dcbf_scale=scale)
 
     def _build_hessian_pattern(self) -> None:
         """Upper-triangular pattern of the full Hessian: the diagonal plus, per step, the
         (theta_k, v_par_k), (theta_k, v_perp_k) and (v_par_k, v_perp_k) couplings."""
         N = self.config.horizon
-        rows = list(range(self.n))
-        cols = list(range(self.n))
         k = np.arange(N)
-        th, vp, vq = 3 * k + 2, self.n_z + 3 * k, self.n_z + 3 * k + 1
-        rows += th.tolist() + th.tolist() + vp.tolist()
-        cols += vp.tolist() + vq.tolist() + vq.tolist()
-        nnz = len(rows)
+        self._h_idx = np.stack([3 * k + 2, self.n_z + 3 * k, self.n_z + 3 * k + 1], axis=1)
+        th, vp, vq = self._h_idx.T
+        rows = np.concatenate([np.arange(self.n), th, th, vp])
+        cols = np.concatenate([np.arange(self.n), vp, vq, vq])
+        nnz = rows.size
         tag = sp.coo_matrix(
             (np.arange(1, nnz + 1, dtype=float), (rows, cols)), shape=(self.n, self.n)
         ).tocsc()
@@ -497,43 +495,54 @@ class NavProblem:
             (np.ones(nnz), tag.indices.copy(), tag.indptr.copy()), shape=(self.n, self.n)
         )
 
-    def hessian_data(
+    def hessian(
         self,
         z_bar: np.ndarray,
         v_bar: np.ndarray,
         y_dyn: np.ndarray,
         diag: np.ndarray,
         floor: float,
-    ) -> np.ndarray:
-        """Values (CSC order of :attr:`H_pattern`) of the Lagrangian Hessian: ``diag`` (the
-        Gauss-Newton cost Hessian plus any proximal term) plus the dynamics' curvature in
-        ``(theta_k, v_par_k, v_perp_k)`` weighted by the multipliers ``y_dyn`` (``(N, 3)``),
-        each 3x3 block projected to eigenvalues ``>= floor`` so the QP stays convex."""
-        cfg = self.config
-        N, dt = cfg.horizon, cfg.dt
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The Lagrangian Hessian: ``diag`` (Gauss-Newton cost Hessian plus any proximal term)
+        plus the dynamics' curvature in ``(theta_k, v_par_k, v_perp_k)`` weighted by the
+        multipliers ``y_dyn`` (``(N, 3)``), each 3x3 block projected to eigenvalues
+        ``>= floor`` so the QP stays convex. (Raising only the heading entry to the Schur
+        bound is cheaper but measured 2 % worse plans; the eigen projection keeps the model.)
+
+        Returns:
+            ``(data, d, blocks)``: values in the CSC order of :attr:`H_pattern`, the diagonal
+            ``(n,)`` and the projected blocks ``(N, 3, 3)`` (for :meth:`hessian_matvec`).
+        """
+        dt = self.config.dt
         th = z_bar[:-1, 2]
         c, s = np.cos(th), np.sin(th)
         vp, vq = v_bar[:, 0], v_bar[:, 1]
         fx, fy = dt * (c * vp - s * vq), dt * (s * vp + c * vq)
         lx, ly = y_dyn[:, 0], y_dyn[:, 1]
         # constraint z_{k+1} - z_k - dt F(z_k, v_k) = 0 with multiplier y: curvature -y^T d2F
-        h_tt = lx * fx + ly * fy
-        h_tp = lx * dt * s - ly * dt * c
-        h_tq = lx * dt * c + ly * dt * s
-        k = np.arange(N)
-        idx = np.stack([3 * k + 2, self.n_z + 3 * k, self.n_z + 3 * k + 1], axis=1)  # (N, 3)
-        B = np.zeros((N, 3, 3))
-        B[:, 0, 0] = diag[idx[:, 0]] + h_tt
+        idx = self._h_idx
+        B = np.zeros((th.size, 3, 3))
+        B[:, 0, 0] = diag[idx[:, 0]] + lx * fx + ly * fy
         B[:, 1, 1] = diag[idx[:, 1]]
         B[:, 2, 2] = diag[idx[:, 2]]
-        B[:, 0, 1] = B[:, 1, 0] = h_tp
-        B[:, 0, 2] = B[:, 2, 0] = h_tq
+        B[:, 0, 1] = B[:, 1, 0] = lx * dt * s - ly * dt * c
+        B[:, 0, 2] = B[:, 2, 0] = lx * dt * c + ly * dt * s
         w, V = np.linalg.eigh(B)
-        B = np.einsum("kij,kj,klj->kil", V, np.maximum(w, floor), V)
+        B = (V * np.maximum(w, floor)[:, None, :]) @ V.transpose(0, 2, 1)
         d = diag.copy()
         d[idx[:, 0]], d[idx[:, 1]], d[idx[:, 2]] = B[:, 0, 0], B[:, 1, 1], B[:, 2, 2]
-        coo = np.concatenate([d, B[:, 0, 1], B[:, 0, 2], B[:, 1, 2]])
-        return coo[self._hperm]
+        data = np.concatenate([d, B[:, 0, 1], B[:, 0, 2], B[:, 1, 2]])[self._hperm]
+        return data, d, B
+
+    def hessian_matvec(self, d: np.ndarray, blocks: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """``H x`` for the Hessian returned by :meth:`hessian`. Shape: ``(n,) -> (n,)``."""
+        out = d * x
+        idx = self._h_idx
+        xb = x[idx]  # (N, 3)
+        off = blocks.copy()
+        off[:, [0, 1, 2], [0, 1, 2]] = 0.0  # the diagonal is already in d * x
+        out[idx.ravel()] += np.einsum("kij,kj->ki", off, xb).ravel()
+        return out
 
     def A_matrix(self, data: QPData) -> sp.csc_matrix:
         """The constraint matrix with ``data``'s values (explicit zeros kept)."""

@@ -6,6 +6,7 @@ import cvxpy as cp
 import numpy as np
 import osqp
 import pytest
+import scipy.sparse as sp
 
 from planners import Ellipse, HalfPlane, NavConfig, NavProblem, dynamics, rollout
 from planners.problem import obstacle_quadratic
@@ -177,3 +178,44 @@ def test_config_errors():
         NavConfig(v_min=(0.0, 0.0, 0.0), v_max=(0.0, 1.0, 1.0))
     with pytest.raises(ConfigError, match="r must"):
         NavConfig(r=(0.1, 0.0, 0.1))
+
+
+def test_lagrangian_hessian_matches_finite_differences():
+    rng = np.random.default_rng(3)
+    cfg, z0, z_bar, v_bar = _random_point(rng, N=5)
+    pb = NavProblem(cfg, 1)
+    y = rng.normal(size=(5, 3)) * 10.0
+    diag = pb.P.diagonal()
+    data, d, blocks = pb.hessian(z_bar, v_bar, y, diag, -np.inf)  # no projection
+
+    def lagrangian(x):  # GN cost part 1/2 x^T P x plus y^T (z_{k+1} - f(z_k, v_k))
+        z, v, _ = pb.split(x)
+        return 0.5 * x @ (pb.P @ x) + np.sum(y * (z[1:] - dynamics(z[:-1], v, cfg.dt)))
+
+    x0 = pb.join(z_bar, v_bar, np.zeros(5))
+    H_full = _dense_hessian(pb, data)
+    eps = 1e-4
+    for j in rng.choice(pb.n, 12, replace=False):
+        ej = np.zeros(pb.n)
+        ej[j] = eps
+        for i in range(pb.n):
+            ei = np.zeros(pb.n)
+            ei[i] = eps
+            fd = (
+                lagrangian(x0 + ei + ej) - lagrangian(x0 + ei - ej)
+                - lagrangian(x0 - ei + ej) + lagrangian(x0 - ei - ej)
+            ) / (4 * eps * eps)  # fmt: skip
+            assert abs(H_full[i, j] - fd) < 1e-5, (i, j, H_full[i, j], fd)
+    # the projected Hessian is convex and its fast product equals the matrix product
+    data, d, blocks = pb.hessian(z_bar, v_bar, y, diag + 0.1, 0.05)
+    H = _dense_hessian(pb, data)
+    assert np.linalg.eigvalsh(H).min() >= 0.05 - 1e-9
+    x = rng.normal(size=pb.n)
+    np.testing.assert_allclose(pb.hessian_matvec(d, blocks, x), H @ x, atol=1e-12)
+
+
+def _dense_hessian(pb, data):
+    """Dense symmetric matrix from upper-triangular CSC values on ``pb.H_pattern``."""
+    U = sp.csc_matrix((data, pb.H_pattern.indices, pb.H_pattern.indptr), shape=pb.H_pattern.shape)
+    U = U.toarray()
+    return U + U.T - np.diag(np.diag(U))
