@@ -82,8 +82,8 @@ class Footholds:
         Returns:
             Heights. Shape: (B,).
         """
-        p = self.plane[poly_id]
-        d = xy_w - self.vertices_xy_w[poly_id, 0]
+        p = self.plane.index_select(0, poly_id)
+        d = xy_w - self.vertices_xy_w[:, 0].index_select(0, poly_id)
         return p[:, 0] + p[:, 1] * d[:, 0] + p[:, 2] * d[:, 1]
 
     def shapely_polygons(self) -> list:

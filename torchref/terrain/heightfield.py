@@ -163,7 +163,8 @@ class HeightField:
     def _corners(self, r: torch.Tensor, c: torch.Tensor):
         flat = self.heights.reshape(-1)
         i00 = r * self.ncol + c
-        return flat[i00], flat[i00 + 1], flat[i00 + self.ncol], flat[i00 + self.ncol + 1]
+        # index_select: the fastest 1-D gather on the CPU (advanced indexing is ~2x slower)
+        return tuple(flat.index_select(0, i00 + o) for o in (0, 1, self.ncol, self.ncol + 1))
 
     def height_at(self, xy_w: torch.Tensor) -> torch.Tensor:
         """Terrain height on MuJoCo's triangles (fast path: no validation, no sync).

@@ -163,8 +163,9 @@ def scan_segment(
             r = (c - k).clamp(0, nrow - 2)
             f = (u - c).clamp(0.0, 1.0)
         i0 = (r * ncol + c).long()
-        h0 = flat[i0]
-        h1 = flat[(i0 + nb).clamp(max=flat.numel() - 1)]
+        i0 = i0.reshape(-1)
+        h0 = flat.index_select(0, i0).view_as(t)
+        h1 = flat.index_select(0, (i0 + nb).clamp(max=flat.numel() - 1)).view_as(t)
         out_s.append(t)
         out_h.append(h0 + f * (h1 - h0))
         out_ok.append(ok)

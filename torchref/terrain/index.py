@@ -217,12 +217,12 @@ class FootholdIndex:
         cell, on_map = self.cell_of(xy_w)
         q = torch.nan_to_num(xy_w, nan=0.0, posinf=0.0, neginf=0.0)
         q = torch.where(on_map[:, None], q, self._clamp_to_map(q))
-        cand = self.candidates[cell]  # (B, K)
+        cand = self.candidates.index_select(0, cell)  # (B, K)
         proj_xy, dist2, inside, pid = _project_candidates(q, cand, self.edge_table)
-        valid = on_map & (self.cell_valid[cell] > 0)
+        valid = on_map & (self.cell_valid.index_select(0, cell) > 0)
         vf = valid.to(q.dtype)[:, None]
         xy = vf * proj_xy + (1 - vf) * q
-        n_poly = _plane_normal(self.footholds.plane[pid])
+        n_poly = _plane_normal(self.footholds.plane.index_select(0, pid))
         z_poly = self.footholds.plane_height(pid, proj_xy)
         z_hf = self.heightfield.height_at(q)
         n_hf = self.heightfield.normal_at(q)
