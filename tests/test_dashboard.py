@@ -185,13 +185,21 @@ def test_robot_and_depth_follow_the_reference():
         d.set_frame(8)
         pelvis = np.asarray(d.robots[0].frames["pelvis"].position)
         np.testing.assert_allclose(pelvis, d.rollout.com_consistent_w[0, 8], atol=1e-4)
-        if d.depth.frustum is not None:
-            assert d.depth.depth is not None, d.depth_status
-            assert d.depth.depth.shape[1:] == (26, 30)
-            # The camera looks down at the ground in front of the robot: every ray hits
-            # within a few metres.
-            assert np.isfinite(d.depth.depth).all()
-            assert d.depth.depth.max() < 4.0
+        assert d.depth.depth is not None, d.depth_status
+        depth = d.depth.depth
+        assert depth.shape == (d.trajectory.wxyz.shape[1], 26, 30)
+        # The camera looks down at the ground in front of the robot: every ray hits within
+        # a few metres.
+        assert np.isfinite(depth).all() and depth.max() < 4.0
+        # Self-scan: with the legs moved 100 m down, pixels the legs covered see farther.
+        from viz.dashboard_depth import depth_scene, render_depth
+
+        names = depth_scene(d.terrain).links.names
+        away = d.trajectory.poses_of(0, names).copy()
+        away[..., 2, 3] -= 100.0
+        terrain_only = render_depth(d.terrain, d.trajectory.camera_pose_w[0], away)
+        assert (depth <= terrain_only + 1e-5).all()
+        assert (depth < terrain_only - 0.05).mean() > 0.02
         assert d.errors == []
         d.close()
     finally:

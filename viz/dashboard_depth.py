@@ -2,12 +2,14 @@
 
 Images for every posed frame of the followed env (env 0) are rendered in one batch when the
 rollout changes (:func:`render_depth`); playback only swaps the panel image and moves the frustum.
-The renderer is :mod:`torchref.render`; where it is not installed the view says so and draws
-nothing.
+The renderer is :class:`torchref.render.scene.DepthScene` (exact heightfield ray casting plus
+self-scans of the hip, knee and ankle links at their FK poses); where it is not installed the
+view says so and draws nothing.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -21,7 +23,7 @@ from viz.dashboard_robot import matrices_to_wxyz_xyz
 UPSCALE = 8
 """Panel pixels per depth pixel (nearest neighbour: the 26x30 pixels stay visible)."""
 
-DEPTH_RANGE_M = (0.5, 1.6)
+DEPTH_RANGE_M = (0.15, 1.2)
 """Depth mapped onto the colour map's ends; farther and missed rays are drawn black."""
 
 
@@ -45,41 +47,48 @@ def colorize_depth(depth: np.ndarray, far: float = DEPTH_RANGE_M[1]) -> np.ndarr
     return img.repeat(UPSCALE, axis=0).repeat(UPSCALE, axis=1)
 
 
-_GRIDS: dict[int, tuple[object, object]] = {}
+_SCENES: dict[int, tuple[object, object]] = {}
 
 
-def _raycast_grid(hf, build):
-    # The skip tables take about a second to build: once per heightfield object (they are
-    # frozen), keyed by identity because tensors do not compare as dictionary keys.
-    hit = _GRIDS.get(id(hf))
+def depth_scene(terrain):
+    """The :class:`torchref.render.scene.DepthScene` of a terrain with the G1's self-scanned leg
+    links (built once per heightfield: its skip tables take about a second)."""
+    from torchref.render.mesh_raycast import load_g1_link_meshes
+    from torchref.render.scene import DepthScene
+
+    hf = terrain.heightfield
+    # Keyed by identity (heightfields are frozen; tensors do not compare as dictionary keys).
+    hit = _SCENES.get(id(hf))
     if hit is None or hit[0] is not hf:
-        if len(_GRIDS) >= 8:
-            _GRIDS.clear()
-        hit = _GRIDS[id(hf)] = (hf, build(hf.heights, hf.origin_xy_w, hf.spacing))
+        if len(_SCENES) >= 8:
+            _SCENES.clear()
+        hit = _SCENES[id(hf)] = (hf, DepthScene(terrain=hf, links=_links(load_g1_link_meshes)))
     return hit[1]
 
 
-def render_depth(terrain, camera_T_w: np.ndarray) -> np.ndarray:
-    """Terrain Z-depth images from camera poses, all cameras in one batch.
+@functools.lru_cache(maxsize=1)
+def _links(load):
+    return load()
+
+
+def render_depth(terrain, camera_pose_w: np.ndarray, link_pose_w: np.ndarray) -> np.ndarray:
+    """Z-depth images of the terrain and the robot's legs, all cameras in one batch.
 
     Args:
         terrain: A :class:`viz.dashboard_terrain.DashboardTerrain`.
-        camera_T_w: Optical-frame poses (OpenCV axes). Shape: (N, 4, 4).
+        camera_pose_w: Optical-frame poses (OpenCV axes). Shape: (N, 4, 4).
+        link_pose_w: Poses of the scene's self-scan links, in ``scene.links.names`` order.
+            Shape: (N, L, 4, 4).
 
     Returns:
-        Z-depth in metres, ``inf`` where a ray misses. Shape: (N, H, W).
+        Z-depth in metres, ``inf`` where a ray hits nothing within range. Shape: (N, H, W).
     """
-    from torchref.render.camera import PinholeCameraConfig, camera_rays_w, pixel_directions_c
-    from torchref.render.heightfield_raycast import build_heightfield_grid, raycast_heightfield
-
-    cfg = PinholeCameraConfig()
-    grid = _raycast_grid(terrain.heightfield, build_heightfield_grid)
-    T = torch.as_tensor(camera_T_w, dtype=torch.float32)
-    dirs_c = pixel_directions_c(cfg, dtype=torch.float32)
-    o, d = camera_rays_w(T, dirs_c)
-    # Directions have unit optical-axis component, so the hit parameter is the Z-depth.
-    t = raycast_heightfield(grid, o.reshape(-1, 3), d.reshape(-1, 3), cfg.far)
-    return t.reshape(T.shape[0], cfg.height, cfg.width).numpy()
+    scene = depth_scene(terrain)
+    T_wc = torch.as_tensor(camera_pose_w, dtype=torch.float32)
+    T_wl = torch.as_tensor(link_pose_w, dtype=torch.float32)
+    depth = scene.render_unchecked(T_wc, T_wl)[:, 0]
+    miss = depth >= scene.camera.miss_value
+    return torch.where(miss, torch.full_like(depth, float("inf")), depth).numpy()
 
 
 @dataclass(frozen=True)
@@ -143,7 +152,8 @@ class DepthView:
             return DepthFrames(None, None, None, 1, "needs the posed robot (kinematics)")
         poses = trajectory.camera_pose_w[0]
         try:
-            depth = render_depth(terrain, poses)
+            links = depth_scene(terrain).links.names
+            depth = render_depth(terrain, poses, trajectory.poses_of(0, links))
         except ImportError as err:
             return DepthFrames(
                 poses, None, None, trajectory.stride, f"renderer unavailable ({err})"

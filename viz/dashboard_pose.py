@@ -34,8 +34,8 @@ class RobotTrajectory:
         xyz: Body positions. Shape: (B, N, nb, 3).
         converged: IK reached both soles. Shape: (B, N), bool.
         camera_pose_w: Depth-camera optical frame poses (OpenCV axes). Shape: (B, N, 4, 4).
-        link_pose_w: Poses of the self-occlusion links ``g1.SELF_OCCLUSION_BODIES``.
-            Shape: (B, N, 8, 4, 4).
+        body_pose_w: Homogeneous body poses, in the order of ``bodies``.
+            Shape: (B, N, nb, 4, 4).
     """
 
     stride: int
@@ -44,11 +44,16 @@ class RobotTrajectory:
     xyz: np.ndarray
     converged: np.ndarray
     camera_pose_w: np.ndarray
-    link_pose_w: np.ndarray
+    body_pose_w: np.ndarray
 
     def index(self, frame: int) -> int:
         """Posed frame nearest to rollout frame ``frame``."""
         return min(self.wxyz.shape[1] - 1, max(0, int(round(frame / self.stride))))
+
+    def poses_of(self, env: int, names: tuple[str, ...]) -> np.ndarray:
+        """Poses of the named bodies of one env at every posed frame. Shape: (N, L, 4, 4)."""
+        idx = [self.bodies.index(n) for n in names]
+        return self.body_pose_w[env][:, idx]
 
     def frame(self, env: int, frame: int) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """Body name to (wxyz, xyz) dictionaries of one env at rollout frame ``frame``."""
@@ -133,7 +138,6 @@ def pose_rollout(
     T = torch.stack([poses[b] for b in bodies], dim=1).reshape(B, N, len(bodies), 4, 4)
     wxyz, xyz = matrices_to_wxyz_xyz(T.double().numpy())
     T_wc = kin.frame_poses(res.qpos, [g1.CAMERA_OPTICAL_FRAME])[g1.CAMERA_OPTICAL_FRAME]
-    links = torch.stack([poses[b] for b in g1.SELF_OCCLUSION_BODIES], dim=1)
     return RobotTrajectory(
         stride=max(1, int(stride)),
         bodies=bodies,
@@ -141,5 +145,5 @@ def pose_rollout(
         xyz=xyz,
         converged=res.converged.reshape(B, N).numpy(),
         camera_pose_w=T_wc.double().reshape(B, N, 4, 4).numpy(),
-        link_pose_w=links.double().reshape(B, N, -1, 4, 4).numpy(),
+        body_pose_w=T.double().numpy(),
     )
