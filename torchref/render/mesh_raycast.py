@@ -230,33 +230,64 @@ def simplify_mesh(
         vertices: Shape: (V, 3).
         faces: Shape: (F, 3).
         max_faces: Target triangle count.
-        method: ``"quadric"`` (trimesh's quadric decimation through ``fast_simplification``;
-            falls back to the convex hull when that package is missing) or ``"hull"`` (convex
-            hull, decimated further if it still has too many faces).
+        method: ``"quadric"``: trimesh's quadric decimation (``fast_simplification``), per
+            connected component with a face budget proportional to its area (decimating a
+            multi-part mesh at once stalls far above the target, e.g. 1190 faces for the knee at
+            a target of 256); a part that still exceeds its budget is replaced by its convex hull.
+            Falls back to the convex hull when ``fast_simplification`` is missing. ``"hull"``:
+            the convex hull of the whole mesh.
 
     Returns:
-        ``(vertices, faces)`` of the simplified mesh.
+        ``(vertices, faces)`` of the simplified mesh: at most ``max_faces`` triangles with
+        ``"quadric"`` (checked for the G1 links at 128 and 256); a convex hull that quadric
+        decimation cannot bring below the target keeps more.
     """
     import trimesh
 
     if max_faces < 4:
         raise ConfigError(f"max_faces must be >= 4, got {max_faces}")
+    if method not in ("quadric", "hull"):
+        raise ConfigError(f"method must be 'quadric' or 'hull', got {method!r}")
     mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=True)
     if len(mesh.faces) <= max_faces:
         return np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    out = None
     if method == "quadric":
-        try:
-            out = mesh.simplify_quadric_decimation(face_count=max_faces)
-        except (ImportError, ModuleNotFoundError):
-            out = mesh.convex_hull
-    elif method == "hull":
-        out = mesh.convex_hull
-    else:
-        raise ConfigError(f"method must be 'quadric' or 'hull', got {method!r}")
-    if len(out.faces) > max_faces:
         with contextlib.suppress(ImportError, ModuleNotFoundError):
-            out = out.simplify_quadric_decimation(face_count=max_faces)
+            out = _decimate_parts(mesh, max_faces)
+    if out is None or len(out.faces) > max_faces:
+        out = _decimate(mesh.convex_hull, max_faces).convex_hull
     return np.asarray(out.vertices), np.asarray(out.faces)
+
+
+def _decimate(mesh, target: int):
+    """Quadric decimation to ``target`` faces, the convex hull when it stalls above it."""
+    if len(mesh.faces) <= target:
+        return mesh
+    out = mesh
+    with contextlib.suppress(ImportError, ModuleNotFoundError):
+        out = mesh.simplify_quadric_decimation(face_count=target)
+    if len(out.faces) > target:
+        out = mesh.convex_hull
+        if len(out.faces) > target:
+            with contextlib.suppress(ImportError, ModuleNotFoundError):
+                # Decimation moves vertices inwards; the hull of what is left is convex again.
+                out = out.simplify_quadric_decimation(face_count=target).convex_hull
+    return out
+
+
+def _decimate_parts(mesh, max_faces: int):
+    import trimesh
+
+    parts = mesh.split(only_watertight=False)
+    if len(parts) <= 1:
+        return _decimate(mesh, max_faces)
+    area = np.array([p.area for p in parts])
+    budget = np.maximum(8, np.floor(max_faces * area / area.sum())).astype(int)
+    # Trim the largest budgets until the total fits.
+    while budget.sum() > max_faces and budget.max() > 8:
+        budget[budget.argmax()] -= 1
+    return trimesh.util.concatenate([_decimate(p, int(b)) for p, b in zip(parts, budget)])
 
 
 def load_g1_link_meshes(
