@@ -66,6 +66,8 @@ class OsqpSqpSettings:
     """OSQP relative tolerance."""
     osqp_max_iter: int = 4000
     """OSQP ADMM iteration cap per QP."""
+    check_termination: int = 25
+    """OSQP checks its termination criteria every this many ADMM iterations."""
 
     def __post_init__(self) -> None:
         if self.max_iter < 1 or self.max_iter_cold < 1:
@@ -142,6 +144,7 @@ class OsqpSqpSolver:
             polishing=False,
             warm_starting=True,
             check_dualgap=False,  # measured: doubles the p95 here and adds nothing for SQP
+            check_termination=st.check_termination,
         )
 
     def solve(
