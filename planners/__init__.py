@@ -4,6 +4,8 @@ the 10 Hz tracking controller (Sec. V-B) and a closed-loop SE(2) navigation simu
 Imports numpy, scipy and osqp only (casadi lazily for ``solver="ipopt"``); never torch.
 """
 
+from .course import Course, default_course, random_scene
+from .ipopt_solver import IpoptSettings
 from .mpc import NavMPC, Plan, initial_guess
 from .obstacles import (
     Ellipse,
@@ -15,21 +17,35 @@ from .obstacles import (
 )
 from .osqp_sqp import OsqpSqpSettings
 from .problem import NavConfig, NavProblem, dynamics, rollout, wrap_angle
+from .simulation import PlantConfig, SE2Plant, SimConfig, SimResult, run_closed_loop
+from .tracking import PlanTrajectory, TrackingConfig, tracking_command
 
 __all__ = [
+    "Course",
     "Ellipse",
     "HalfPlane",
+    "IpoptSettings",
     "NavConfig",
     "NavMPC",
     "NavProblem",
     "Obstacle",
     "OsqpSqpSettings",
     "Plan",
+    "PlanTrajectory",
+    "PlantConfig",
+    "SE2Plant",
+    "SimConfig",
+    "SimResult",
+    "TrackingConfig",
+    "default_course",
     "dynamics",
     "fit_ellipse",
     "fit_half_plane",
     "initial_guess",
     "obstacles_from_points",
+    "random_scene",
     "rollout",
+    "run_closed_loop",
+    "tracking_command",
     "wrap_angle",
 ]

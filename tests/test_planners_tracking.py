@@ -123,3 +123,16 @@ def test_full_course_closed_loop():
     assert len(res.solve_times_s) == len(res.statuses) > 100
     # re-planned every 0.8 s
     assert abs(len(res.statuses) - math.ceil(res.time_s / 0.8)) <= 1
+
+
+def test_planners_import_no_torch_and_casadi_lazily():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, planners; from planners import NavMPC, Ellipse, HalfPlane; "
+        "NavMPC([Ellipse((1, 1), (0.5, 0.5))]).solve([0, 0, 0], [2, 0, 0]); "
+        "print('torch' in sys.modules, 'casadi' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "False"]
