@@ -239,9 +239,10 @@ class ReferenceDashboard:
                 threading.Thread(target=self._animate, name="reference-animate", daemon=True),
                 threading.Thread(target=self._pose_worker, name="reference-pose", daemon=True),
             ]
-            for t in self._threads:
-                t.start()
-            self._recompute()
+            with self._lock:  # the pose thread may already touch the scene
+                for t in self._threads:
+                    t.start()
+                self._recompute()
         except BaseException:
             self.close()  # stops any started thread and releases the thread setting
             raise
