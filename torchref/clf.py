@@ -466,8 +466,15 @@ def g1_objective_outputs(
     return {"pelvis": pelvis, "swing_foot": swing, "joints": joints}
 
 
+_IDX_CACHE: dict = {}
+
+
 def _idx(idx: list[int], like: torch.Tensor) -> torch.Tensor:
-    return torch.tensor(idx, device=like.device)
+    """Index tensor on ``like``'s device, made once per device (no copies in the hot path)."""
+    key = (tuple(idx), like.device)
+    if key not in _IDX_CACHE:
+        _IDX_CACHE[key] = torch.tensor(idx, device=like.device)
+    return _IDX_CACHE[key]
 
 
 class G1CLFReward:

@@ -277,6 +277,8 @@ class G1Kinematics:
         frames[g1.CAMERA_FRAME] = (cam_body, R_cam, cam_pos)
         frames[g1.CAMERA_OPTICAL_FRAME] = (cam_body, R_cam @ R_opt, cam_pos)
         self._frames = frames
+        self._spec_cache: dict[tuple[str, ...], tuple] = {}
+        self._sole_b = self._t(g1.SOLE_OFFSET_B)
         self.frame_names: list[str] = list(frames)
         # Mass properties for the centre of mass.
         mass = model.body_mass[1:].copy()
@@ -302,6 +304,10 @@ class G1Kinematics:
     def _frame_spec(self, names: Sequence[str]):
         if isinstance(names, str):
             names = [names]
+        key = tuple(names)
+        cached = self._spec_cache.get(key)
+        if cached is not None:  # no host-to-device copies in hot loops after the first call
+            return cached
         missing = [n for n in names if n not in self._frames]
         if missing:
             raise UnknownLinkError(
@@ -312,7 +318,8 @@ class G1Kinematics:
         R = self._t(np.stack([self._frames[n][1] for n in names]))
         p = self._t(np.stack([self._frames[n][2] for n in names]))
         anc = self._anc[idx]
-        return idx, R, p, anc
+        self._spec_cache[key] = (idx, R, p, anc)
+        return self._spec_cache[key]
 
     # --- forward kinematics -------------------------------------------------------------
 
@@ -704,8 +711,7 @@ class G1Kinematics:
             R = R @ R_loc[:, :, j]
             axes.append((R * axis_b[:, j, None, :]).sum(-1))
             anchors.append(p + (R * anchor_b[:, j, None, :]).sum(-1))
-        sole_b = self._t(g1.SOLE_OFFSET_B)
-        p_s = p + (R * sole_b).sum(-1)
+        p_s = p + (R * self._sole_b).sum(-1)
         axis = torch.stack(axes, dim=-1)  # (N, 2, 3, 6)
         anchor = torch.stack(anchors, dim=-1)
         lin = torch.cross(axis, p_s.unsqueeze(-1) - anchor, dim=-2)
