@@ -205,3 +205,22 @@ def test_ipopt_warm_start_uses_fewer_iterations():
     warm = mpc.solve(cold.z[2], goal)
     assert warm.status == "solved"
     assert warm.iterations < cold.iterations
+
+
+def test_deadline_and_obstacle_slots():
+    far = [Ellipse((50.0 + 3 * i, 20.0), (0.5, 0.5)) for i in range(6)]
+    near = Ellipse((3.0, 0.05), (0.7, 0.7))
+    mpc = NavMPC(far + [near], max_obstacles=2, sqp=OsqpSqpSettings(deadline_s=1e-6), **PAPER)
+    plan = mpc.solve(np.zeros(3), np.array([6.0, 0.0, 0.0]))
+    assert plan.iterations == 1  # the deadline stops after the first iteration
+    # one iteration from the cold guess (straight through the block) may still need slack
+    assert plan.status in ("max_iter", "solved", "infeasible_recovered")
+    assert np.all(np.isfinite(plan.v))
+    # the near block is among the 2 slots (it is avoided), the far ones are not
+    assert near in [mpc.obstacles[i] for i in mpc._slot_ids]
+    full = NavMPC(far + [near], max_obstacles=2, **PAPER)
+    p = full.solve(np.zeros(3), np.array([6.0, 0.0, 0.0]))
+    assert _dense_h_min([near], p.z) >= 0.0
+    ids = list(full._slot_ids)
+    full.solve(p.z[2], np.array([6.0, 0.0, 0.0]))
+    assert full._slot_ids == ids  # same nearby obstacles keep their slots (dual warm start)
