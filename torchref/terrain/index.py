@@ -348,6 +348,29 @@ def _point_polygon_dist(px, py, ax, ay, dx, dy, il):
     return np.where(inside, 0.0, d)
 
 
+def _cell_polygon_distances(cx0, cy0, c, v, d, il, lo, hi):
+    """For cells ``[cx0, cx0 + c] x [cy0, cy0 + c]`` and convex polygons, pairwise (n,):
+    the largest corner-to-polygon distance and the exact cell-to-polygon distance."""
+    ax, ay, dx, dy = v[:, :, 0], v[:, :, 1], d[:, :, 0], d[:, :, 1]
+    corners = [(cx0, cy0), (cx0 + c, cy0), (cx0, cy0 + c), (cx0 + c, cy0 + c)]
+    cd = np.stack([_point_polygon_dist(px, py, ax, ay, dx, dy, il) for px, py in corners], 1)
+    # Exact cell-polygon distance: 0 if they overlap (separating axes), else the nearest
+    # corner-to-polygon or vertex-to-cell distance (disjoint convex sets).
+    gx = np.maximum(np.maximum(cx0[:, None] - ax, ax - (cx0[:, None] + c)), 0.0)
+    gy = np.maximum(np.maximum(cy0[:, None] - ay, ay - (cy0[:, None] + c)), 0.0)
+    vd = np.sqrt(gx * gx + gy * gy).min(axis=1)
+    overlap = (lo[:, 0] <= cx0 + c) & (hi[:, 0] >= cx0) & (lo[:, 1] <= cy0 + c)
+    overlap &= hi[:, 1] >= cy0
+    nxe, nye = -dy, dx  # inward normals of the polygon edges
+    cxs = np.stack([k[0] for k in corners], 1)
+    cys = np.stack([k[1] for k in corners], 1)
+    proj_c = nxe[:, :, None] * cxs[:, None, :] + nye[:, :, None] * cys[:, None, :]
+    proj_v = nxe * ax + nye * ay  # each edge's own line offset
+    sep = (proj_c.max(axis=2) < proj_v - 1e-12) & (il > 0)
+    overlap &= ~sep.any(axis=1)
+    return cd.max(axis=1), np.where(overlap, 0.0, np.minimum(cd.min(axis=1), vd))
+
+
 def build_index(
     footholds: Footholds, heightfield: HeightField, cfg: IndexConfig | None = None
 ) -> FootholdIndex:
@@ -386,40 +409,44 @@ def build_index(
     pair_iy = iy0[pair_poly] + local // wx[pair_poly]
 
     n_pairs = len(pair_poly)
-    maxcorner = np.empty(n_pairs)
-    celldist = np.empty(n_pairs)
-    for s in range(0, n_pairs, cfg.pair_chunk):
-        sl = slice(s, s + cfg.pair_chunk)
-        p = pair_poly[sl]
-        cx0 = x0 + pair_ix[sl] * c
-        cy0 = y0 + pair_iy[sl] * c
-        ax, ay, dx, dy, ll = v[p, :, 0], v[p, :, 1], d[p, :, 0], d[p, :, 1], il[p]
-        corners = [(cx0, cy0), (cx0 + c, cy0), (cx0, cy0 + c), (cx0 + c, cy0 + c)]
-        cd = np.stack(
-            [_point_polygon_dist(px, py, ax, ay, dx, dy, ll) for px, py in corners], axis=1
-        )
-        maxcorner[sl] = cd.max(axis=1)
-        # Exact cell-polygon distance: 0 if they overlap (separating axes), else the nearest
-        # corner-to-polygon or vertex-to-cell distance (disjoint convex sets).
-        vx, vy = ax, ay
-        gx = np.maximum(np.maximum(cx0[:, None] - vx, vx - (cx0[:, None] + c)), 0.0)
-        gy = np.maximum(np.maximum(cy0[:, None] - vy, vy - (cy0[:, None] + c)), 0.0)
-        vd = np.sqrt(gx * gx + gy * gy).min(axis=1)
-        overlap = (lo[p, 0] <= cx0 + c) & (hi[p, 0] >= cx0) & (lo[p, 1] <= cy0 + c)
-        overlap &= hi[p, 1] >= cy0
-        nxe, nye = -dy, dx  # inward normals of the polygon edges
-        cxs = np.stack([k[0] for k in corners], 1)
-        cys = np.stack([k[1] for k in corners], 1)
-        proj_c = nxe[:, :, None] * cxs[:, None, :] + nye[:, :, None] * cys[:, None, :]
-        proj_v = nxe * ax + nye * ay  # each edge's own line offset
-        sep = (proj_c.max(axis=2) < proj_v - 1e-12) & (ll > 0)
-        overlap &= ~sep.any(axis=1)
-        celldist[sl] = np.where(overlap, 0.0, np.minimum(cd.min(axis=1), vd))
+    maxcorner = np.full(n_pairs, np.inf)
+    celldist = np.full(n_pairs, np.inf)
+
+    def evaluate(sel: np.ndarray) -> None:
+        for s in range(0, len(sel), cfg.pair_chunk):
+            q = sel[s : s + cfg.pair_chunk]
+            maxcorner[q], celldist[q] = _cell_polygon_distances(
+                x0 + pair_ix[q] * c,
+                y0 + pair_iy[q] * c,
+                c,
+                v[pair_poly[q]],
+                d[pair_poly[q]],
+                il[pair_poly[q]],
+                lo[pair_poly[q]],
+                hi[pair_poly[q]],
+            )
 
     cell_id = pair_iy * nx + pair_ix
     ncell = nx * ny
+    # Two passes keep the build cheap: most cells (rough ground, treads) have a polygon within
+    # one cell, so their bound U is settled by the polygons whose box lies that close; only the
+    # cells left with U > near (gaps) look at every polygon within reach.
+    near = min(c, reach)
+    gx = np.maximum(
+        np.maximum(lo[pair_poly, 0] - (x0 + (pair_ix + 1) * c), 0.0),
+        x0 + pair_ix * c - hi[pair_poly, 0],
+    )
+    gy = np.maximum(
+        np.maximum(lo[pair_poly, 1] - (y0 + (pair_iy + 1) * c), 0.0),
+        y0 + pair_iy * c - hi[pair_poly, 1],
+    )
+    close = np.hypot(np.maximum(gx, 0.0), np.maximum(gy, 0.0)) <= near
+    evaluate(np.nonzero(close)[0])
     upper = np.full(ncell, np.inf)
     np.minimum.at(upper, cell_id, maxcorner)
+    evaluate(np.nonzero(~close & (upper[cell_id] > near))[0])
+    np.minimum.at(upper, cell_id, maxcorner)
+
     cap = np.minimum(upper, reach)
     keep = celldist <= cap[cell_id] + 1e-9
     kc, kp = cell_id[keep], pair_poly[keep]
