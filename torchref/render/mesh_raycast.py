@@ -40,7 +40,10 @@ G1_SELF_SCAN_LINKS = (
 )
 
 _BIG = 1e30
-_BARY_EPS = 1e-6
+# Barycentric slack so that rays through a shared edge hit one of its triangles. The affine form
+# u = a_u.o + t a_u.d + b_u cancels terms of size |a_u| |o| (~1e2 for 2 mm triangles 0.3 m away),
+# so float32 needs a slack of ~1e-4 (a 0.2 um overlap on such a triangle).
+_BARY_EPS = {torch.float32: 2e-4, torch.float64: 1e-9}
 
 
 @dataclass(frozen=True)
@@ -415,10 +418,11 @@ def _hit_triangles(o: torch.Tensor, d: torch.Tensor, W: torch.Tensor, bias: torc
     t = -P[:, :F] / Q[:, :F]
     u = torch.addcmul(P[:, F : 2 * F], t, Q[:, F : 2 * F])
     v = torch.addcmul(P[:, 2 * F :], t, Q[:, 2 * F :])
+    eps = _BARY_EPS.get(t.dtype, 1e-3)
     viol = (
-        (-u - _BARY_EPS).clamp_(min=0.0)
-        + (-v - _BARY_EPS).clamp_(min=0.0)
-        + (u + v - 1.0 - _BARY_EPS).clamp_(min=0.0)
+        (-u - eps).clamp_(min=0.0)
+        + (-v - eps).clamp_(min=0.0)
+        + (u + v - 1.0 - eps).clamp_(min=0.0)
         + (-t).clamp_(min=0.0)
     )
     cand = torch.nan_to_num_(
