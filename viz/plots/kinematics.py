@@ -76,7 +76,7 @@ def render(out_dir: Path) -> list[Path]:
         1, cfg, phase_time=torch.tensor([0.2], dtype=torch.float64), dtype=torch.float64
     )
     ref = flat_reference(torch.tensor([[0.6, 0.0, 0.0]], dtype=torch.float64), gait, cfg)
-    q_walk, _, ok = reference_state(kin, ref, IKConfig(seeds=2))
+    q_walk, _, ok = reference_state(kin, ref, IKConfig(seeds=1))
     fig = plt.figure(figsize=(10, 5))
     ax1 = fig.add_subplot(1, 2, 1, projection="3d")
     _draw(ax1, kin, kin.default_qpos, "standing keyframe: sole frames (rgb) and camera")
