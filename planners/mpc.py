@@ -350,9 +350,15 @@ class NavMPC:
             z = rollout(z0_unwrapped, v, cfg.dt)
         else:
             v, z = res.v, res.z + origin
-        slack = np.maximum(-np.min(pb.dcbf(z, *quad), axis=1, initial=0.0), 0.0)
+        if res.failed or res.cost is None:
+            slack = np.maximum(-np.min(pb.dcbf(z, *quad), axis=1, initial=0.0), 0.0)
+            cost = pb.cost(z, v, goal_u, slack)
+        else:  # the SQP already evaluated its final plan (translation-invariant)
+            slack = res.violation
+            cost = res.cost
+            if cfg.slack_weight is not None:
+                cost += cfg.slack_weight * float(np.sum(slack))
         h0 = np.min(pb.barrier(z0[None, :2], *quad)[0], initial=np.inf)
-        cost = pb.cost(z, v, goal_u, slack)
         if res.failed:
             status = "failed"
         elif h0 < 0.0 or float(np.max(res.s, initial=0.0)) > SLACK_TOL:

@@ -102,6 +102,10 @@ class SolveResult:
     """No usable solution came back (the plan is the fallback)."""
     iterations: int
     """SQP iterations (OSQP) or IPOPT iterations."""
+    cost: float | None = None
+    """``J(z, v)`` of the returned plan, when the solver computed it (else None)."""
+    violation: np.ndarray | None = None
+    """Per-step worst DCBF violation of the returned plan ``(N,)``, when computed."""
 
 
 class OsqpSqpSolver:
@@ -185,7 +189,8 @@ class OsqpSqpSolver:
         # an active, curved DCBF outweighs the cost decrease and good steps are rejected
         # (the Maratos effect, measured: warm solves stalled 1-2 % above IPOPT's cost).
         rho_m = st.merit_rho_min
-        phi = self.merit(z_bar, v_bar, goal, quad, rho_m)
+        J, V = self.cost_and_violation(z_bar, v_bar, goal, quad)
+        phi = J + rho_m * float(np.sum(V))
         s_bar = np.zeros(cfg.horizon)
         tr_th, tr_v = st.trust_theta, st.trust_v
         y = y_guess
@@ -239,7 +244,7 @@ class OsqpSqpSolver:
                 cap = cfg.slack_weight if cfg.slack_weight is not None else np.inf
                 if need > rho_m:
                     rho_m = min(max(need, 2.0 * rho_m), cap) if np.isfinite(cap) else need
-                    phi = self.merit(z_bar, v_bar, goal, quad, rho_m)
+                    phi = J + rho_m * float(np.sum(V))
             dv = np.clip(v_qp, cfg.v_min, cfg.v_max) - v_bar
             if float(np.max(np.abs(dv))) < st.step_tol:
                 converged = True  # the QP confirms the iterate: no line search needed
@@ -251,7 +256,8 @@ class OsqpSqpSolver:
             for _ in range(st.line_search_steps):
                 v_try = v_bar + tau * dv
                 z_try = rollout(z0, v_try, cfg.dt)
-                phi_try = self.merit(z_try, v_try, goal, quad, rho_m)
+                J_try, V_try = self.cost_and_violation(z_try, v_try, goal, quad)
+                phi_try = J_try + rho_m * float(np.sum(V_try))
                 if phi_try < phi:
                     accepted = True
                     break
@@ -270,6 +276,7 @@ class OsqpSqpSolver:
                 tr_th, tr_v = max(tau, 0.25) * tr_th, max(tau, 0.25) * tr_v
             decrease = phi - phi_try
             z_bar, v_bar, s_bar, phi = z_try, v_try, s_qp.copy(), phi_try
+            J, V = J_try, V_try
             # A small decrease only means convergence on a full, unrestricted step: a step cut
             # by the line search or the trust region can decrease little far from the optimum.
             small = tau == 1.0 and decrease < st.merit_rtol * max(1.0, abs(phi))
@@ -288,13 +295,20 @@ class OsqpSqpSolver:
             inaccurate=inaccurate,
             failed=failed,
             iterations=it,
+            cost=J,
+            violation=V,
         )
+
+    def cost_and_violation(self, z, v, goal, quad) -> tuple[float, np.ndarray]:
+        """``J(z, v)`` and the per-step worst DCBF violation ``(N,)`` (>= 0) of a plan."""
+        pb = self.problem
+        viol = np.maximum(-np.min(pb.dcbf(z, *quad), axis=1, initial=0.0), 0.0)
+        return pb.cost(z, v, goal), viol
 
     def merit(self, z, v, goal, quad, rho: float) -> float:
         """Exact L1 merit: cost plus ``rho`` times the per-step worst DCBF violation."""
-        pb = self.problem
-        viol = np.maximum(-np.min(pb.dcbf(z, *quad), axis=1, initial=0.0), 0.0)
-        return pb.cost(z, v, goal) + rho * float(np.sum(viol))
+        J, V = self.cost_and_violation(z, v, goal, quad)
+        return J + rho * float(np.sum(V))
 
     def shift_duals(self, y: np.ndarray, shift: int, slot_map: np.ndarray) -> np.ndarray:
         """Shift constraint duals by ``shift`` steps and re-slot the DCBF duals.
