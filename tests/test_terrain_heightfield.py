@@ -79,3 +79,10 @@ def test_matches_mujoco_ray_random_heights():
     hf_t = HeightField.from_tensor(h.flip(1), (-1.3, 0.7), 0.1)
     xm = torch.from_numpy(np.stack([x0 + x1 - xy[:, 0], xy[:, 1]], axis=1))
     assert np.abs(hf_t.height_at(xm).numpy() - z_mj).max() > 1e-2
+
+
+def test_flat_heightfield_compiles_at_its_height():
+    # constant heights: MuJoCo cannot normalise a zero range; the geom sits at the height
+    hf = HeightField.from_tensor(torch.full((5, 6), 0.3, dtype=torch.float64), (0.0, 0.0), 0.1)
+    z = ray_heights(heightfield_model(hf), np.array([[0.12, 0.13], [0.3, 0.2]]), z_start=5.0)
+    assert np.abs(z - 0.3).max() <= 1e-6
