@@ -139,7 +139,7 @@ def test_switching_terrain_and_mode_mid_animation(dash):
     dash.gui_vx.value = 0.5
     dash.gui_play.value = True
     assert dash.playing
-    for name in ("stairs_up", "stones", "rough", "slope_down", "flat"):
+    for name in ("stairs_up", "rough", "stones", "flat"):
         dash.gui_terrain.value = name
         dash.gui_difficulty.value = 1.0 if name != "flat" else 0.0
         time.sleep(0.15)

@@ -37,7 +37,7 @@ def shots(tmp_path_factory):
         ref = ReferenceDashboard(ref_server, cfg)
         nav = NavigationDashboard(nav_server, NavigationConfig(course="random", max_time_s=40.0))
         assert ref.wait_idle(180)
-        with HeadlessChromium(width=1100, height=700) as browser:
+        with HeadlessChromium(width=960, height=600) as browser:
             a = browser.screenshot(
                 server_url(ref_server),
                 out / "ref.png",
@@ -61,7 +61,7 @@ def shots(tmp_path_factory):
 def test_page_renders_scene_without_console_errors(shots, view):
     shot, dash = shots[view]
     assert shot.console_errors == []
-    assert shot.image.shape[:2] == (700, 1100)
+    assert shot.image.shape[:2] == (600, 960)
     canvas = scene_region(shot.image)
     grey = canvas.mean(axis=-1)
     # A blank (white or black) canvas has std 0; terrain, obstacles, lines and robot give
