@@ -116,3 +116,13 @@ def test_gradcheck_float64():
     rot.so3_log(rot.so3_exp(z)).sum().backward()
     assert torch.isfinite(z.grad).all()
     torch.testing.assert_close(z.grad, torch.ones_like(z))
+
+
+def test_so3_log_near_and_at_pi():
+    axes = torch.nn.functional.normalize(torch.randn(200, 3, dtype=torch.float64), dim=-1)
+    for ang in (math.pi - 1e-3, math.pi - 1e-7, math.pi):
+        R = rot.so3_exp(axes * ang)
+        w = rot.so3_log(R)
+        torch.testing.assert_close(w.norm(dim=-1), torch.full((200,), ang, dtype=torch.float64))
+        # at pi the axis sign is free: compare rotations, not vectors
+        torch.testing.assert_close(rot.so3_exp(w), R, atol=1e-9, rtol=0)
