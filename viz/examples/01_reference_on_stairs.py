@@ -1,6 +1,6 @@
 """Example 01: the terrain-consistent reference against unMod-Ref on stairs, in the browser.
 
-Shows two envs walking up pyramid stairs (difficulty 0.75, 0.17 m risers) at 0.5 m/s: the flat
+Shows two envs walking up pyramid stairs (difficulty 0.75, 0.185 m risers) at 0.5 m/s: the flat
 (unMod-Ref) swing curves in orange cut through the risers, the terrain-consistent ones in blue
 clear them over the upper hull of the terrain (magenta); green footprints are the footsteps
 projected onto the foothold polygons (white outlines), orange ones the nominal LIP footsteps;
