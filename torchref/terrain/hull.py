@@ -81,23 +81,26 @@ def upper_hull_at(
     v_all = torch.cat([ones, valid.to(h.dtype), ones], dim=1)
     a = sq[:, None] - s_all  # > 0 left of the query, <= 0 right of it
     lf = _step(a)
-    rf = 1.0 - lf
     # The distance floor keeps scores finite next to the query; it can lower the hull by at
     # most |slope| * floor (float32: 1e-5, so < 0.1 mm for terrain slopes along a 1 m path).
     fl = _DIST_FLOOR.get(a.dtype, _DIST_FLOOR_DEFAULT)
-    inv = torch.stack([lf / a.clamp_min(fl), rf / (-a).clamp_min(fl)], dim=1)
-    pen = (torch.stack([lf * v_all, rf * v_all], dim=1) - 1.0) * -_EXCLUDED  # 0 or -1e9
-    hh = h_all[:, None, :]
+    inv = 1.0 / a.abs().clamp_min(fl)  # 1 / distance to the query, either side
+    # Additive masks: 0 where a sample counts on that side, -1e9 elsewhere.
+    pen_l = (lf * v_all - 1.0) * -_EXCLUDED
+    pen_r = ((1.0 - lf) * v_all - 1.0) * -_EXCLUDED
 
     y = (1.0 - sq) * z0 + sq * z1  # a chord: below (or on) the hull
     for _ in range(iters):
-        score = (hh - y[:, None, None]) * inv + pen  # (B, 2, N)
-        m, j = score.max(dim=-1)  # active left / right samples
-        inv_act = inv.gather(2, j[..., None])[..., 0]  # (B, 2)
-        y = y + (m[:, 0] + m[:, 1]) / (inv_act[:, 0] + inv_act[:, 1])
-    m = ((hh - y[:, None, None]) * inv + pen).amax(dim=-1)
-    F = (m[:, 0] + m[:, 1]).clamp_min(0.0)
-    slope = 0.5 * (m[:, 1] - m[:, 0])
+        base = (h_all - y[:, None]) * inv  # (B, N + 2)
+        ml, jl = (base + pen_l).max(dim=-1)  # active left sample
+        mr, jr = (base + pen_r).max(dim=-1)  # active right sample
+        inv_sum = inv.gather(1, jl[:, None])[:, 0] + inv.gather(1, jr[:, None])[:, 0]
+        y = y + (ml + mr) / inv_sum
+    base = (h_all - y[:, None]) * inv
+    ml = (base + pen_l).amax(dim=-1)
+    mr = (base + pen_r).amax(dim=-1)
+    F = (ml + mr).clamp_min(0.0)
+    slope = 0.5 * (mr - ml)
     return y + 0.5 * F, slope, 0.5 * F
 
 
@@ -146,7 +149,7 @@ def scan_segment(
         k = first + step * torch.arange(n, dtype=dw.dtype, device=dw.device)  # (B, n)
         # A line family the segment runs parallel to gets t ~ 1e11: outside (0, 1), masked.
         t = (k - w0) / torch.copysign(dw.abs().clamp_min(1e-9), dw)
-        ok = _step(t) * _step(1.0 - t)
+        ok = _step(t * (1.0 - t))  # 0 < t < 1
         t = t * ok
         u = u0 + t * du
         v = v0 + t * dv
