@@ -151,24 +151,26 @@ def scan_segment(
         t = (k - w0) / torch.copysign(dw.abs().clamp_min(1e-9), dw)
         ok = _step(t * (1.0 - t))  # 0 < t < 1
         t = t * ok
-        u = u0 + t * du
-        v = v0 + t * dv
+        # Only the coordinate along the line family is needed; the indices stay inside the
+        # sample array by the clamps, so the neighbour (offset nb) needs no clamp.
         if axis == 0:  # column u = k: interpolate along v between rows r and r + 1
+            v = v0 + t * dv
             c = k.clamp(0, ncol - 1)
             r = torch.floor(v).clamp(0, nrow - 2)
             f = (v - r).clamp(0.0, 1.0)
         elif axis == 1:  # row v = k: interpolate along u between columns c and c + 1
+            u = u0 + t * du
             r = k.clamp(0, nrow - 1)
             c = torch.floor(u).clamp(0, ncol - 2)
             f = (u - c).clamp(0.0, 1.0)
         else:  # diagonal u - v = k: interpolate from (r, c) to (r + 1, c + 1)
+            u = u0 + t * du
             c = torch.floor(u).clamp(0, ncol - 2)
             r = (c - k).clamp(0, nrow - 2)
             f = (u - c).clamp(0.0, 1.0)
-        i0 = (r * ncol + c).long()
-        i0 = i0.reshape(-1)
+        i0 = (r * ncol + c).long().reshape(-1)
         h0 = flat.index_select(0, i0).view_as(t)
-        h1 = flat.index_select(0, (i0 + nb).clamp(max=flat.numel() - 1)).view_as(t)
+        h1 = flat.index_select(0, i0 + nb).view_as(t)
         out_s.append(t)
         out_h.append(h0 + f * (h1 - h0))
         out_ok.append(ok)
