@@ -51,18 +51,22 @@ def test_observation_groups_shapes_and_dtypes(flat_env):
     assert torch.allclose(obs2["critic"][:, 96:98].norm(dim=-1), torch.ones(3), atol=1e-5)
 
 
-@pytest.mark.parametrize("kind", [t.name.lower() for t in TerrainType])
-def test_no_nan_over_200_random_steps(kind):
-    env = G1Env(small_cfg(kind, num_envs=2))
+def test_no_nan_over_200_random_steps_on_every_terrain_type():
+    # One env per terrain type: column i of the grid is type i, env i starts in column i.
+    types = tuple(t.name.lower() for t in TerrainType)
+    cfg = small_cfg("curriculum", num_envs=len(types))
+    cfg.terrain.columns = types
+    env = G1Env(cfg)
+    assert env.cols.tolist() == list(range(len(types)))
     g = torch.Generator().manual_seed(1)
-    resets = 0
+    resets = torch.zeros(len(types), dtype=torch.long)
     for _ in range(200):
-        obs, rew, dones, extras = env.step(torch.randn(2, 29, generator=g))
+        obs, rew, dones, extras = env.step(torch.randn(len(types), 29, generator=g))
         assert torch.isfinite(rew).all()
         assert all(torch.isfinite(v).all() for v in obs.values())
-        resets += int(dones.sum())
-    # Random actions make the robot fall: episodes end and restart on the terrain.
-    assert resets > 0
+        resets += dones.long()
+    # Random actions make the robot fall: episodes end and restart on every terrain.
+    assert (resets > 0).all(), resets
     env.close()
 
 

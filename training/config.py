@@ -49,6 +49,9 @@ class TerrainSetup:
     :class:`~torchref.terrain.generator.TerrainType` name (``"stairs_up"``, ...)."""
     num_levels: int = 10
     """Difficulty levels (rows)."""
+    columns: tuple[str, ...] | None = None
+    """With ``kind="curriculum"``: the type of each column (TerrainType names) instead of the
+    default 20-column mix; env ``i`` starts in column ``i % len(columns)``."""
     max_init_level: int = 3
     """Envs start uniformly on levels ``0..max_init_level``."""
     size_m: float = 8.0

@@ -19,7 +19,9 @@ One control step (50 Hz by default):
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -30,11 +32,14 @@ from tensordict import TensorDict
 
 from torchref.angles import rotate_xy, wrap_to_pi
 from torchref.clf import G1CLFReward, g1_objective_outputs, reference_state
+from torchref.consistency import ConsistencyConfig, make_consistent
 from torchref.gait import GaitState
 from torchref.kinematics import G1Kinematics
 from torchref.reference import Reference, flat_reference
 from torchref.rotations import quat_mul
 from torchref.terrain import generator as tgen
+from torchref.terrain.footholds import build_footholds
+from torchref.terrain.index import build_index
 from training import commands as cmds
 from training import curriculum, observations, rewards, terminations
 from training import randomization as dr
@@ -105,10 +110,7 @@ class G1Env(VecEnv):
         self.gen = torch.Generator(device=dev)
         self.gen.manual_seed(cfg.seed)
         self._build_terrain()
-        model = build_model(
-            self.grid.heightfield if self.grid is not None else None,
-            timestep=cfg.sim.physics_dt,
-        )
+        model = _compiled_model(dataclasses.astuple(cfg.terrain), cfg.sim.physics_dt, self.grid)
         self.model = model
         self.info = model_info(model)
         self.slices = sensor_slices(model)
@@ -148,7 +150,7 @@ class G1Env(VecEnv):
         self.command = torch.zeros(B, 3, **f32)
         self.gait = GaitState.standing(B, cfg.reference, device=dev)
         self.ref: Reference | None = None
-        self.kin = G1Kinematics(device=dev, dtype=torch.float32)
+        self.kin = _kinematics(str(dev))
         clf_cfg = dataclasses.replace(cfg.rewards.clf, dt=self.dt)
         self.clf = G1CLFReward(clf_cfg, device=dev, dtype=torch.float32)
         self.V_prev = {k: torch.zeros(B, **f32) for k in self.clf.objectives}
@@ -168,11 +170,17 @@ class G1Env(VecEnv):
 
     def _build_terrain(self) -> None:
         t = self.cfg.terrain
+        self.foothold_index = None
+        self.consistency = ConsistencyConfig(modify=self.cfg.consistent_reference)
         if t.kind == "flat":
+            # On the plane the terrain-consistent reference equals the flat one.
             self.grid, self.num_cols, self.heightfield = None, 1, None
             return
         kw = {"size_m": t.size_m, "border_m": t.border_m, "platform_m": t.platform_m}
-        if t.kind == "curriculum":
+        if t.kind == "curriculum" and t.columns:
+            cols = tuple(tgen.TerrainType[c.upper()] for c in t.columns)
+            tc = tgen.TerrainConfig(columns=cols, num_levels=t.num_levels, seed=t.seed, **kw)
+        elif t.kind == "curriculum":
             tc = tgen.curriculum_config(num_levels=t.num_levels, seed=t.seed, **kw)
         else:
             kind = tgen.TerrainType[t.kind.upper()]
@@ -181,6 +189,9 @@ class G1Env(VecEnv):
         self.num_cols = self.grid.num_cols
         self.heightfield = self.grid.heightfield.to(self.device)
         self.origins_w = self.grid.origins_w.to(self.device)
+        if self.cfg.consistent_reference:
+            index = build_index(build_footholds(self.grid), self.grid.heightfield)
+            self.foothold_index = index.to(self.device, torch.float32)
 
     def _make_backend(self, pool):
         s = self.cfg.sim
@@ -236,9 +247,16 @@ class G1Env(VecEnv):
             self_contacts=s[:, sl["self_contact"]][:, 0],
         )
 
-    def reference(self, out: SimOutputs) -> Reference:
-        """The reference of every env at its current phase (flat LIP reference)."""
-        return flat_reference(self.command, self.gait, self.cfg.reference)
+    def reference(self, out: SimOutputs | None = None) -> Reference:
+        """The reference of every env at its current phase: the flat LIP reference, made
+        terrain-consistent (footstep projection, swing over the terrain hull, CoM on the step
+        line; :mod:`torchref.consistency`) unless ``consistent_reference`` is False."""
+        ref = flat_reference(self.command, self.gait, self.cfg.reference)
+        if self.foothold_index is not None:
+            ref, _ = make_consistent(
+                ref, self.foothold_index, self.cfg.reference.T, self.consistency
+            )
+        return ref
 
     # --- VecEnv -------------------------------------------------------------------------------
 
@@ -620,6 +638,28 @@ class G1Env(VecEnv):
     def close(self) -> None:
         """Release the backend."""
         self.backend.close()
+
+
+@functools.lru_cache(maxsize=4)
+def _kinematics(device: str) -> G1Kinematics:
+    """One kinematics model per device and process: it only holds constants, and building it
+    compiles the MJCF (seconds)."""
+    return G1Kinematics(device=device, dtype=torch.float32)
+
+
+_MODEL_CACHE: dict = {}
+
+
+def _compiled_model(terrain_key: tuple, timestep: float, grid):
+    """The compiled scene for a terrain configuration, compiled once per process and handed
+    out as copies (envs randomise their own copies)."""
+    key = (terrain_key, timestep)
+    if key not in _MODEL_CACHE:
+        if len(_MODEL_CACHE) >= 8:
+            _MODEL_CACHE.clear()
+        hf = grid.heightfield if grid is not None else None
+        _MODEL_CACHE[key] = build_model(hf, timestep=timestep)
+    return copy.copy(_MODEL_CACHE[key])
 
 
 def ref_T(env: G1Env) -> float:
