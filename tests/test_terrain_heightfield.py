@@ -86,3 +86,12 @@ def test_flat_heightfield_compiles_at_its_height():
     hf = HeightField.from_tensor(torch.full((5, 6), 0.3, dtype=torch.float64), (0.0, 0.0), 0.1)
     z = ray_heights(heightfield_model(hf), np.array([[0.12, 0.13], [0.3, 0.2]]), z_start=5.0)
     assert np.abs(z - 0.3).max() <= 1e-6
+
+
+def test_height_and_normal_at_matches_separate_queries(device):
+    g = torch.Generator().manual_seed(3)
+    hf = HeightField.from_tensor(torch.rand(7, 9, generator=g), (0.0, 0.0), 0.1).to(device)
+    xy = (torch.rand(500, 2, generator=g) * torch.tensor([0.8, 0.6])).to(device)
+    z, n = hf.height_and_normal_at(xy)
+    torch.testing.assert_close(z, hf.height_at(xy))
+    torch.testing.assert_close(n, hf.normal_at(xy))

@@ -202,6 +202,28 @@ class HeightField:
         gy = torch.where(lower, z11 - z01, z10 - z00)
         return torch.stack([gx, gy], dim=-1) / self.spacing
 
+    def height_and_normal_at(self, xy_w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`height_at` and :meth:`normal_at` sharing one cell lookup (fast path).
+
+        Args:
+            xy_w: World x, y. Shape: (B, 2).
+
+        Returns:
+            ``(heights (B,), unit normals (B, 3))``.
+        """
+        r, c, fu, fv = self._cell(xy_w)
+        z00, z01, z10, z11 = self._corners(r, c)
+        lower = fu >= fv
+        z = torch.where(
+            lower,
+            z00 + fu * (z01 - z00) + fv * (z11 - z01),
+            z00 + fv * (z10 - z00) + fu * (z11 - z10),
+        )
+        gx = torch.where(lower, z01 - z00, z11 - z10) / self.spacing
+        gy = torch.where(lower, z11 - z01, z10 - z00) / self.spacing
+        n = torch.stack([-gx, -gy, torch.ones_like(gx)], dim=-1)
+        return z, n / n.norm(dim=-1, keepdim=True)
+
     def normal_at(self, xy_w: torch.Tensor) -> torch.Tensor:
         """Upward unit normal of the triangle under each point (fast path).
 

@@ -224,8 +224,7 @@ class FootholdIndex:
         xy = vf * proj_xy + (1 - vf) * q
         n_poly = _plane_normal(self.footholds.plane.index_select(0, pid))
         z_poly = self.footholds.plane_height(pid, proj_xy)
-        z_hf = self.heightfield.height_at(q)
-        n_hf = self.heightfield.normal_at(q)
+        z_hf, n_hf = self.heightfield.height_and_normal_at(q)
         z = vf[:, 0] * z_poly + (1 - vf[:, 0]) * z_hf
         normal = vf * n_poly + (1 - vf) * n_hf
         roll, pitch = terrain_roll_pitch(normal, yaw)
