@@ -148,10 +148,17 @@ def test_switching_terrain_and_mode_mid_animation(dash):
         assert dash.nodes["env0/swing_nominal"].visible == (mode != ReferenceMode.CONSISTENT)
         assert dash.nodes["env0/swing_consistent"].visible == (mode != ReferenceMode.UNMOD)
     f0 = dash.frame
-    time.sleep(0.4)
+    deadline = time.monotonic() + 10.0
+    while dash.frame == f0 and time.monotonic() < deadline:
+        time.sleep(0.05)
     assert dash.frame != f0  # still animating
     dash.gui_play.value = False
-    dash.gui_reset.value = True  # a click
+    starts = dash.starts_xy_w.copy()
+    dash.gui_reset.value = True  # a click: new random starts, rollout from there
+    assert not np.allclose(dash.starts_xy_w, starts)
+    # The first stance foot stands half a step width (0.24 / 2 m) beside the new start.
+    first = dash.rollout.stance_pos_w[:, 0, :2]
+    np.testing.assert_allclose(np.linalg.norm(first - dash.starts_xy_w, axis=1), 0.12, atol=1e-9)
     assert dash.errors == []
     assert dash._threads[0].is_alive()
 
