@@ -164,3 +164,34 @@ def test_rates_match_finite_differences():
     assert (err[ok] <= 1e-3).float().mean() > 0.97
     torch.testing.assert_close(fd_com, r0.com_vel_w[:, 2], atol=1e-4, rtol=0)
     torch.testing.assert_close(fd_rpy, r0.swing_rpy_rate, atol=1e-4, rtol=0)
+
+
+def test_metric_goldens():
+    from torchref.consistency_metrics import com_height_error, foothold_valid, swing_penetration
+
+    grid, idx = _terrain(TerrainType.STAIRS_UP)
+    sub = grid.sub(1, 0)
+    cx, cy = sub.centre_xy_w
+    cmd, gait, cfg = _random_starts(grid, idx, 3, seed=1)
+    ref = flat_reference(cmd, gait, cfg)
+    x1 = cx - 3.35  # centre of tread 1 (0.23 m), 0.15 m from both edges
+    xr = cx - 3.2 - 0.02  # on the riser bevel between tread 1 and tread 2
+    pos = torch.tensor([[x1, cy, 0.13], [x1, cy, 0.30], [xr, cy, 0.23]])
+    ref = dataclasses.replace(
+        ref,
+        swing_pos_w=pos,
+        step_target_pos_w=pos.clone(),
+        com_pos_w=pos + torch.tensor([0.0, 0.0, 0.7]),
+        com_height=torch.full((3,), 0.7),
+    )
+    # ground 0.23 under the first two: 0.10 m below, 0.07 m above (0 penetration)
+    pen = swing_penetration(ref, idx.heightfield)[:2]
+    torch.testing.assert_close(pen, torch.tensor([0.1, 0.0]))
+    # target 1 sinks 0.1 m into tread 1 (invalid), target 2 floats 0.07 m (invalid), target 3
+    # is at the right height of tread 1 but 2 cm from the riser: outside the shrunk polygon
+    assert foothold_valid(ref, idx).tolist() == [False, False, False]
+    ok = dataclasses.replace(ref, step_target_pos_w=torch.tensor([[x1, cy, 0.23]] * 3))
+    assert foothold_valid(ok, idx).tolist() == [True, True, True]
+    # CoM 0.7 above the sole height: 0.6 / 0.77 above tread 1 -> errors 0.1 and 0.07
+    err = com_height_error(ref, idx.heightfield)[:2]
+    torch.testing.assert_close(err, torch.tensor([0.1, 0.07]))
