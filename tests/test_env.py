@@ -106,3 +106,25 @@ def test_time_outs_and_falls():
     assert dones.tolist() == [True, False] and not extras["time_outs"].any()
     assert rew[0] < cfg.rewards.termination * 0.9
     env.close()
+
+
+def test_depth_groups():
+    cfg = small_cfg("flat", num_envs=2)
+    cfg.observations.depth = True
+    env = G1Env(cfg)
+    obs, _, _, _ = env.step(torch.zeros(2, 29))
+    for key in ("depth", "depth_clean"):
+        d = obs[key]
+        assert d.shape == (2, 1, 26, 30) and d.dtype == torch.float32
+        # Post-processed: (d - 0.75) * 0.5 clipped to +/-2; invalid pixels (0 m) at -0.375.
+        assert ((d >= -2.0) & (d <= 2.0)).all()
+    clean = obs["depth_clean"]
+    # The chest camera looks down at flat ground 0.8-1.5 m away: the image top is farther than
+    # the rows just below the centre, and the legs (self-scan) are nearer than the ground.
+    top, mid = clean[:, 0, 0].mean(), clean[:, 0, 12].mean()
+    assert top > mid > -0.375
+    assert (clean[:, 0, -4:] < mid).any()
+    # The actor's image is the clean one plus bias plane and pixel noise (a few cm).
+    diff = (obs["depth"] - clean).abs()
+    assert diff.max() > 0 and diff.mean() < 0.05
+    env.close()

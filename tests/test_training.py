@@ -55,8 +55,6 @@ def _tiny(cfg):
 @pytest.mark.parametrize("factory", [ours, unmod_ref, ours_attn])
 def test_smoke_train_and_resume(tmp_path, factory):
     cfg = _tiny(factory())
-    if cfg.env.observations.depth:
-        pytest.importorskip("torchref.render.depth", reason="depth renderer not landed")
     s1 = train(cfg, tmp_path, quiet=True, progress=False)
     assert (s1["start_iteration"], s1["last_iteration"], s1["iterations"]) == (0, 1, 2)
     assert s1["losses"] and all(math.isfinite(v) for v in s1["losses"].values())

@@ -157,6 +157,20 @@ class G1Env(VecEnv):
         self.has_prev = torch.zeros(B, dtype=torch.bool, device=dev)
         self.clf_log: dict[str, torch.Tensor] = {}
         self.bank = self._reference_bank() if cfg.init_on_reference else None
+        self.depth_camera = None
+        self._depth = self._depth_clean = None
+        self._frame = 0
+        if oc.depth:
+            from training.depth import DepthCamera  # the renderer is only needed with depth
+
+            self.depth_camera = DepthCamera(
+                B,
+                self.heightfield,
+                FRAME_BODIES[1:],
+                dev,
+                cfg.randomization.intrinsics_scale if cfg.randomization.enabled else (1.0, 1.0),
+                gen=self.gen,
+            )
         self.episode_sums: dict[str, torch.Tensor] = {}
         self.timing: dict[str, float] | None = None
         """Seconds per step section, accumulated when set to a dict (benchmarks; on CUDA it
@@ -396,6 +410,19 @@ class G1Env(VecEnv):
             "qvel": qvel[keep],
         }
 
+    def _render(self, out: SimOutputs) -> tuple[torch.Tensor, torch.Tensor]:
+        """Depth images, re-rendered every ``depth_every`` control steps (a real camera's
+        30-35 Hz is every 2nd step at 50 Hz); in between the last frame is held."""
+        every = self.cfg.observations.depth_every
+        if self._depth is None or self._frame % every == 0:
+            with self._timed("render"):
+                self._depth, self._depth_clean = self.depth_camera.render(
+                    out.body_pos_w[:, 0], out.body_quat_w[:, 0],
+                    out.body_pos_w[:, 1:], out.body_quat_w[:, 1:],
+                )  # fmt: skip
+        self._frame += 1
+        return self._depth, self._depth_clean
+
     def _tracking_errors(self, out: SimOutputs, ref: Reference) -> torch.Tensor:
         """Position errors (m) of the swing sole and the pelvis against the reference (the
         paper's Table III metric). Shape: (B, 2)."""
@@ -516,6 +543,8 @@ class G1Env(VecEnv):
             self.push_timer[ids] = dr.scale_range(K, r.push_interval_s, self.gen, dev)
         for v in self.episode_sums.values():
             v[ids] = 0.0
+        if getattr(self, "depth_camera", None) is not None:
+            self.depth_camera.reset(ids)
 
     def _place_bank_state(self, k, xy, yaw, ground):
         """Bank states ``k`` moved rigidly: stance frame at (xy, ground) with heading ``yaw``."""
@@ -619,6 +648,8 @@ class G1Env(VecEnv):
             scan,
         ]
         groups = {"policy": torch.cat(noisy, -1), "critic": torch.cat(critic, -1)}
+        if self.depth_camera is not None:
+            groups["depth"], groups["depth_clean"] = self._render(out)
         return TensorDict(groups, batch_size=[self.num_envs], device=self.device)
 
     def policy_layout(self) -> list[dict]:

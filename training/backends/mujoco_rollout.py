@@ -112,7 +112,14 @@ class MujocoRolloutBackend:
         s[ids, 1 : 1 + self.nq] = qpos.detach().cpu().double().numpy()
         s[ids, 1 + self.nq : 1 + self.nq + self.nv] = qvel.detach().cpu().double().numpy()
         s[ids, 1 + self.nq + self.nv :] = 0.0  # act, warm start, ... (none for the G1)
-        self._sens[ids] = 0.0
+        # Sensors (frames, contacts) of the new states, as a step would leave them: one
+        # mj_forward per reset env (resets only, never the per-step path).
+        data = self._datas[0]
+        for i in ids.tolist():
+            m = self._models[i]
+            mujoco.mj_setState(m, data, s[i], _FULL)
+            mujoco.mj_forward(m, data)
+            self._sens[i] = data.sensordata
 
     def set_model_variant(self, env_ids: torch.Tensor, variant: torch.Tensor) -> None:
         ids = env_ids.detach().cpu().numpy()

@@ -129,6 +129,9 @@ class MujocoWarpBackend:
             arr = getattr(self.d, name, None)
             if arr is not None:
                 self._wp.to_torch(arr)[ids] = 0.0
+        # Sensors of the new states (forward does not integrate; other worlds are unchanged).
+        with self._wp.ScopedDevice(self.wp_device):
+            self._mjw.forward(self.m, self.d)
 
     def set_model_variant(self, env_ids: torch.Tensor, variant: torch.Tensor) -> None:
         ids = env_ids.to(self.torch_device)
