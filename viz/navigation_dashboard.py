@@ -266,7 +266,8 @@ class NavigationDashboard:
             f"{ROOT}/obstacles/inflated",
             np.concatenate(seg).astype(np.float32) if seg else np.zeros((1, 2, 3), np.float32),
             (240, 150, 30),
-            thickness=0.05,
+            thickness=2.0,
+            thickness_units="screen",
         )
         if walls:
             quads_v, quads_f = [], []
@@ -296,16 +297,16 @@ class NavigationDashboard:
         path = r.z[::PATH_DECIMATION, :2]
         self.nodes["path_full"] = scene.add_line_segments(
             f"{ROOT}/path_full", _segments(path, 0.03).astype(np.float32), (170, 170, 170),
-            thickness=0.04,
+            thickness=2.0, thickness_units="screen",
         )  # fmt: skip
         self.nodes["robot"] = scene.add_box(
-            f"{ROOT}/robot", color=(30, 100, 230), dimensions=(0.6, 0.35, 0.3)
+            f"{ROOT}/robot", color=(30, 100, 230), dimensions=(0.9, 0.5, 0.4)
         )
         cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
         span = max(x1 - x0, y1 - y0)
         # The control panel covers the right of the page: aim right of the centre.
-        self.server.initial_camera.position = (cx + 0.1 * span, cy - 0.42 * span, 0.38 * span)
-        self.server.initial_camera.look_at = (cx + 0.1 * span, cy, 0.0)
+        self.server.initial_camera.position = (cx + 0.1 * span, cy - 0.3 * span, 0.42 * span)
+        self.server.initial_camera.look_at = (cx + 0.1 * span, cy + 0.02 * span, 0.0)
         end = float(r.t[-1])
         self.gui_time.max = end
         self._set_quiet(self.gui_time, 0.0)
@@ -328,12 +329,12 @@ class NavigationDashboard:
         scene = self.server.scene
         self.nodes["path_done"] = scene.add_line_segments(
             f"{ROOT}/path_done", _segments(done, 0.05).astype(np.float32), (30, 100, 230),
-            thickness=0.08,
+            thickness=3.0, thickness_units="screen",
         )  # fmt: skip
         _, plan_z = self.current_plan()
         self.nodes["plan"] = scene.add_line_segments(
             f"{ROOT}/plan", _segments(plan_z[:, :2], 0.07).astype(np.float32), (20, 170, 60),
-            thickness=0.08,
+            thickness=4.0, thickness_units="screen",
         )  # fmt: skip
         self._update_plot(k)
         self._set_quiet(self.gui_time, round(self.time_s, 2))

@@ -43,7 +43,7 @@ def render(out_dir: Path) -> list[Path]:
         print(f"navigation dashboard: {server_url(nav_server)}", flush=True)
         ref.wait_idle(300)
         ref.set_frame(DEMO_FRAME)
-        nav.set_time(0.45 * float(nav.result.t[-1]))
+        nav.set_time(0.6 * float(nav.result.t[-1]))
         paths = [out_dir / "dashboard_reference.png", out_dir / "dashboard_navigation.png"]
         with HeadlessChromium(*WINDOW) as browser:
             for server, path in zip((ref_server, nav_server), paths):
