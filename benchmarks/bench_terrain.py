@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 
 import numpy as np
@@ -79,7 +80,7 @@ def _random_states(idx, grid, B, gen):
 
 
 def main() -> None:
-    torch.set_num_threads(int(__import__("os").environ.get("BENCH_THREADS", 2)))
+    torch.set_num_threads(int(os.environ.get("BENCH_THREADS", 2)))
     gen = torch.Generator().manual_seed(0)
 
     # Build cost of the full 10 x 20 curriculum (generation, polygons, index).
@@ -115,9 +116,6 @@ def main() -> None:
         return out
 
     base_ms = _median_ms(shapely_loop, reps=3, warmup=1)
-    ours_ms = _median_ms(lambda: idx.project(xy, yaw), reps=30)
-    _emit("projection_B4096", ours_ms, "ms", "shapely_strtree_loop", base_ms)
-
     ccfg = ConsistencyConfig()
 
     def flat_step():
@@ -126,9 +124,21 @@ def main() -> None:
     def consistent_step():
         return make_consistent(flat_reference(cmd, gait, cfg), idx, cfg.T, ccfg)[0]
 
-    flat_ms = _median_ms(flat_step, reps=30)
-    cons_ms = _median_ms(consistent_step, reps=30)
-    _emit("reference_consistent_B4096", cons_ms, "ms", "reference_flat_B4096", flat_ms)
+    # On a shared 2-core machine OpenMP with 2 threads can be far slower than 1 thread (other
+    # jobs hold the cores), so the single-thread figures are reported as well.
+    for suffix, threads in (("", torch.get_num_threads()), ("_1thread", 1)):
+        torch.set_num_threads(threads)
+        ours_ms = _median_ms(lambda: idx.project(xy, yaw), reps=30)
+        _emit("projection_B4096" + suffix, ours_ms, "ms", "shapely_strtree_loop", base_ms)
+        flat_ms = _median_ms(flat_step, reps=30)
+        cons_ms = _median_ms(consistent_step, reps=30)
+        _emit(
+            "reference_consistent_B4096" + suffix,
+            cons_ms,
+            "ms",
+            "reference_flat_B4096" + suffix,
+            flat_ms,
+        )
 
 
 if __name__ == "__main__":
