@@ -66,6 +66,14 @@ def test_scene_nodes_and_plan_follow_the_time(nav):
     t_plot = nav.gui_plot.data[0]
     assert t_plot[-1] <= nav.time_s + 1e-9 and t_plot[-1] > nav.time_s - 0.2
     np.testing.assert_allclose(nav.gui_plot.data[1], r.cmd[: len(r.t)][::5][: len(t_plot), 0])
+    # Every cycle's plan, toggled from the panel: one polyline of N segments per solve.
+    all_plans = nav.nodes["plans_all"]
+    assert not all_plans.visible
+    nav.gui_all_plans.value = True
+    assert all_plans.visible
+    n = len(r.plans[0][1].v)
+    assert np.asarray(all_plans.points).shape == (len(r.plans) * n, 2, 3)
+    nav.gui_all_plans.value = False
     assert nav.errors == []
 
 

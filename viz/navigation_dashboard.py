@@ -10,7 +10,7 @@ noisy velocity) on the default long course or a random scene. The run is compute
 Scene tree (all under ``/navigation``)::
 
     obstacles/ellipse{i}, obstacles/inflated, obstacles/walls, waypoints,
-    path_full, path_done, plan, robot
+    path_full, path_done, plan, plans_all (every cycle's plan, toggled), robot
 """
 
 from __future__ import annotations
@@ -299,6 +299,15 @@ class NavigationDashboard:
             f"{ROOT}/path_full", _segments(path, 0.03).astype(np.float32), (170, 170, 170),
             thickness=2.0, thickness_units="screen",
         )  # fmt: skip
+        every = [_segments(plan.z[:, :2], 0.04) for _, plan in r.plans]
+        self.nodes["plans_all"] = scene.add_line_segments(
+            f"{ROOT}/plans_all",
+            np.concatenate(every).astype(np.float32) if every else np.zeros((1, 2, 3), np.float32),
+            (150, 215, 160),
+            thickness=1.0,
+            thickness_units="screen",
+            visible=bool(self.gui_all_plans.value),
+        )
         self.nodes["robot"] = scene.add_box(
             f"{ROOT}/robot", color=(30, 100, 230), dimensions=(0.9, 0.5, 0.4)
         )
@@ -400,6 +409,7 @@ class NavigationDashboard:
             self.gui_play = gui.add_checkbox("play", bool(self.config.play))
             self.gui_time = gui.add_slider("time [s]", 0.0, 1.0, 0.1, 0.0)
             self.gui_speed = gui.add_slider("speed [x]", 1.0, 30.0, 1.0, self.config.playback_speed)
+            self.gui_all_plans = gui.add_checkbox("every cycle's plan", False)
         self.gui_plot = gui.add_uplot(
             (np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2)),
             (
@@ -419,6 +429,11 @@ class NavigationDashboard:
             self._guard(lambda: self.play() if self.gui_play.value else self.pause())
         )
         self.gui_time.on_update(self._guard(lambda: self.set_time(self.gui_time.value)))
+        self.gui_all_plans.on_update(self._guard(self._toggle_all_plans))
+
+    def _toggle_all_plans(self) -> None:
+        with self._lock:
+            self.nodes["plans_all"].visible = bool(self.gui_all_plans.value)  # type: ignore[attr-defined]
 
     # --- animation ----------------------------------------------------------------------
 
