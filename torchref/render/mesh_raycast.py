@@ -50,15 +50,21 @@ _BARY_EPS = {torch.float32: 2e-4, torch.float64: 1e-9}
 class LinkMeshes:
     """Static triangle meshes of robot links, each in its own link (body) frame.
 
+    Each link's triangles are split into ``C`` compact clusters (recursive median cuts) with
+    their own boxes, so a ray that enters a link's box is only tested against the triangles
+    of the clusters it enters.
+
     Attributes:
         names: Link (body) names, in the order of the L axis of link poses.
-        W: Per link, the stacked ``[n | a_u | a_v]`` of its triangles (zero-padded to F).
-            Shape: (L, 3, 3F).
-        bias: Per link ``[-n.v0 | b_u | b_v]`` so that ``o @ W + bias`` gives
-            ``n.o - n.v0``, and the barycentric offsets. Shape: (L, 3F).
+        W: Per link and cluster, the stacked ``[n ; a_u ; a_v]`` of its triangles (zero-padded to
+            Fc per cluster). Shape: (L, C, 3, 3, Fc) (group, coordinate, triangle).
+        bias: Per link and cluster ``[-n.v0 ; b_u ; b_v]`` so that ``o @ W + bias`` gives
+            ``n.o - n.v0`` and the barycentric offsets. Shape: (L, C, 3, 1, Fc).
         center_l: Bounding-sphere centre per link, link frame. Shape: (L, 3).
         radius: Bounding-sphere radius per link, metres. Shape: (L,).
         box_l: Axis-aligned bounding box per link, link frame, rows (min, max). Shape: (L, 2, 3).
+        cluster_box_l: Box of each cluster, link frame (empty clusters: min > max).
+            Shape: (L, C, 2, 3).
         vertices: Per link the mesh vertices, link frame (for plots and tests). Shape: (V_l, 3).
         faces: Per link the vertex indices of each triangle. Shape: (F_l, 3).
     """
@@ -69,6 +75,7 @@ class LinkMeshes:
     center_l: torch.Tensor
     radius: torch.Tensor
     box_l: torch.Tensor
+    cluster_box_l: torch.Tensor
     vertices: tuple[torch.Tensor, ...]
     faces: tuple[torch.Tensor, ...]
 
@@ -78,9 +85,14 @@ class LinkMeshes:
         return len(self.names)
 
     @property
+    def num_clusters(self) -> int:
+        """Triangle clusters per link, C."""
+        return int(self.W.shape[1])
+
+    @property
     def max_faces(self) -> int:
-        """Triangles per link after padding, F."""
-        return int(self.W.shape[-1] // 3)
+        """Largest triangle count of a link."""
+        return max(int(f.shape[0]) for f in self.faces)
 
     def to(self, device=None, dtype=None) -> LinkMeshes:
         """A copy on another device and/or floating dtype."""
@@ -92,6 +104,7 @@ class LinkMeshes:
             center_l=f(self.center_l),
             radius=f(self.radius),
             box_l=f(self.box_l),
+            cluster_box_l=f(self.cluster_box_l),
             vertices=tuple(f(v) for v in self.vertices),
             faces=tuple(x.to(device=device) for x in self.faces),
         )
@@ -101,6 +114,7 @@ def build_link_meshes(
     names: tuple[str, ...] | list[str],
     meshes: list[tuple[np.ndarray, np.ndarray]],
     *,
+    clusters: int = 8,
     dtype: torch.dtype = torch.float32,
     device: torch.device | str | None = None,
 ) -> LinkMeshes:
@@ -109,6 +123,7 @@ def build_link_meshes(
     Args:
         names: One name per mesh.
         meshes: Per link ``(vertices (V, 3), faces (F, 3))`` in the link frame, metres.
+        clusters: Triangle clusters per link (recursive median cuts, see ``_median_split``).
         dtype: Floating dtype of the tables.
         device: Device of the tables.
 
@@ -117,43 +132,50 @@ def build_link_meshes(
     """
     if len(names) != len(meshes) or not meshes:
         raise ConfigError(f"need one mesh per name, got {len(names)} names, {len(meshes)} meshes")
-    F_max = max(int(np.asarray(f).shape[0]) for _, f in meshes)
-    L = len(meshes)
-    W = np.zeros((L, 3, 3 * F_max))
-    bias = np.zeros((L, 3 * F_max))
-    bias[:, F_max : 2 * F_max] = -1.0  # padding triangles: u = -1, never hit
+    if clusters < 1:
+        raise ConfigError(f"clusters must be >= 1, got {clusters}")
+    L, C = len(meshes), int(clusters)
+    Fc = max(1, max(-(-int(np.asarray(f).shape[0]) // C) for _, f in meshes))
+    W = np.zeros((L, C, 3, 3, Fc))
+    bias = np.zeros((L, C, 3, 1, Fc))
+    bias[:, :, 1] = -1.0  # padding triangles: u = -1, never hit
+    cbox = np.zeros((L, C, 2, 3))
+    cbox[:, :, 0], cbox[:, :, 1] = 1.0, -1.0  # empty clusters: an inverted box, never entered
     centers, radii, boxes, verts, faces = [], [], [], [], []
-    for i, (V, Fc) in enumerate(meshes):
+    for i, (V, Fi) in enumerate(meshes):
         V = np.asarray(V, dtype=np.float64)
-        Fc = np.asarray(Fc, dtype=np.int64)
-        if V.ndim != 2 or V.shape[1] != 3 or Fc.ndim != 2 or Fc.shape[1] != 3:
+        Fi = np.asarray(Fi, dtype=np.int64)
+        if V.ndim != 2 or V.shape[1] != 3 or Fi.ndim != 2 or Fi.shape[1] != 3:
             raise ShapeError(f"mesh {names[i]!r}: vertices must be (V, 3) and faces (F, 3)")
-        if Fc.size and (Fc.min() < 0 or Fc.max() >= len(V)):
+        if Fi.size and (Fi.min() < 0 or Fi.max() >= len(V)):
             raise ShapeError(f"mesh {names[i]!r}: face indices out of range")
-        v0, v1, v2 = V[Fc[:, 0]], V[Fc[:, 1]], V[Fc[:, 2]]
-        e1, e2 = v1 - v0, v2 - v0
-        n = np.cross(e1, e2)
-        nn = (n * n).sum(-1)
-        scale = np.maximum(np.abs(V).max(), 1e-9)
-        ok = nn > (1e-12 * scale**2) ** 2
-        inv = np.where(ok, 1.0 / np.where(ok, nn, 1.0), 0.0)[:, None]
-        a_u = np.cross(e2, n) * inv
-        a_v = np.cross(n, e1) * inv
-        nf = len(Fc)
-        W[i, :, :nf] = n.T
-        W[i, :, F_max : F_max + nf] = a_u.T
-        W[i, :, 2 * F_max : 2 * F_max + nf] = a_v.T
-        bias[i, :nf] = -(n * v0).sum(-1)
-        # Zero-area triangles keep u = -1 (no hit) instead of dividing by their zero area.
-        bias[i, F_max : F_max + nf] = np.where(ok, -(a_u * v0).sum(-1), -1.0)
-        bias[i, 2 * F_max : 2 * F_max + nf] = -(a_v * v0).sum(-1)
         lo, hi = V.min(0), V.max(0)
-        c = 0.5 * (lo + hi)
-        centers.append(c)
-        radii.append(float(np.sqrt(((V - c) ** 2).sum(-1)).max()))
+        scale = np.maximum(np.abs(V).max(), 1e-9)
+        for c, part in enumerate(_median_split(Fi, V[Fi].mean(1), C)):
+            if len(part) == 0:
+                continue
+            v0, v1, v2 = V[part[:, 0]], V[part[:, 1]], V[part[:, 2]]
+            e1, e2 = v1 - v0, v2 - v0
+            n = np.cross(e1, e2)
+            nn = (n * n).sum(-1)
+            ok = nn > (1e-12 * scale**2) ** 2
+            inv = np.where(ok, 1.0 / np.where(ok, nn, 1.0), 0.0)[:, None]
+            a_u = np.cross(e2, n) * inv
+            a_v = np.cross(n, e1) * inv
+            k = len(part)
+            W[i, c, 0, :, :k], W[i, c, 1, :, :k], W[i, c, 2, :, :k] = n.T, a_u.T, a_v.T
+            bias[i, c, 0, 0, :k] = -(n * v0).sum(-1)
+            # Zero-area triangles keep u = -1 (no hit) instead of dividing by their zero area.
+            bias[i, c, 1, 0, :k] = np.where(ok, -(a_u * v0).sum(-1), -1.0)
+            bias[i, c, 2, 0, :k] = -(a_v * v0).sum(-1)
+            tri = V[part].reshape(-1, 3)
+            cbox[i, c] = np.stack([tri.min(0), tri.max(0)])
+        ctr = 0.5 * (lo + hi)
+        centers.append(ctr)
+        radii.append(float(np.sqrt(((V - ctr) ** 2).sum(-1)).max()))
         boxes.append(np.stack([lo, hi]))
         verts.append(torch.as_tensor(V, dtype=dtype, device=device))
-        faces.append(torch.as_tensor(Fc, device=device))
+        faces.append(torch.as_tensor(Fi, device=device))
     t = lambda x: torch.as_tensor(np.asarray(x), dtype=dtype, device=device)  # noqa: E731
     return LinkMeshes(
         names=tuple(names),
@@ -162,8 +184,25 @@ def build_link_meshes(
         center_l=t(centers),
         radius=t(radii),
         box_l=t(boxes),
+        cluster_box_l=t(cbox),
         vertices=tuple(verts),
         faces=tuple(faces),
+    )
+
+
+def _median_split(faces: np.ndarray, centroids: np.ndarray, parts: int) -> list[np.ndarray]:
+    """Splits triangles into ``parts`` compact groups: recursive median cuts of the centroids
+    along their widest axis (a flat BVH). Compact groups matter because the camera looks down
+    the legs' long axis: slices along it would each be crossed by the same ray."""
+    if parts <= 1 or len(faces) <= 1:
+        return [faces] + [faces[:0]] * (parts - 1)
+    axis = int(np.argmax(centroids.max(0) - centroids.min(0)))
+    order = np.argsort(centroids[:, axis], kind="stable")
+    left = parts // 2
+    cut = int(round(len(faces) * left / parts))
+    a, b = order[:cut], order[cut:]
+    return _median_split(faces[a], centroids[a], left) + _median_split(
+        faces[b], centroids[b], parts - left
     )
 
 
@@ -384,40 +423,55 @@ def raycast_links(
         return out.view(B, N)
     li, o_l, d_l, tm = li[keep], o_l[keep], d_l[keep], tm[keep]
     flat = (bi * N + ni)[keep]
-    t_hit = torch.full_like(tm, float("inf"))
-    counts = torch.bincount(li, minlength=L).tolist()
-    F = meshes.max_faces
+    inv = inv[keep]
+    # Second level: the clusters' boxes (K, C); only entered clusters are intersected.
+    cb = meshes.cluster_box_l[li]  # (K, C, 2, 3)
+    ta = (cb[:, :, 0] - o_l[:, None]) * inv[:, None]
+    tb = (cb[:, :, 1] - o_l[:, None]) * inv[:, None]
+    c_in = torch.minimum(ta, tb).amax(-1).clamp(min=0.0)
+    c_out = torch.minimum(torch.maximum(ta, tb).amin(-1), tm[:, None])
+    C = meshes.num_clusters
+    pair = (c_in <= c_out).nonzero()  # (P, 2): candidate, cluster
+    if pair.shape[0] == 0:
+        return out.view(B, N)
+    k, c = pair[:, 0], pair[:, 1]
+    group = li[k] * C + c
+    order = torch.argsort(group, stable=True)
+    k, group = k[order], group[order]
+    counts = torch.bincount(group, minlength=L * C).tolist()
+    Wf = meshes.W.flatten(0, 1)
+    bf = meshes.bias.flatten(0, 1)
+    t_pair = torch.empty(k.shape[0], dtype=dtype, device=device)
     start = 0
-    for link, count in enumerate(counts):
+    for g, count in enumerate(counts):
         stop = start + count
-        Wl, bl = meshes.W[link], meshes.bias[link]
         for s in range(start, stop, chunk):
             e = min(s + chunk, stop)
-            t_hit[s:e] = _hit_triangles(o_l[s:e], d_l[s:e], Wl, bl, F)
+            t_pair[s:e] = _hit_triangles(o_l[k[s:e]], d_l[k[s:e]], Wf[g], bf[g])
         start = stop
-    t_hit = torch.where(t_hit <= tm, t_hit, torch.full_like(t_hit, float("inf")))
-    out.scatter_reduce_(0, flat, t_hit, reduce="amin")
+    t_pair = torch.where(t_pair <= tm[k], t_pair, torch.full_like(t_pair, float("inf")))
+    out.scatter_reduce_(0, flat[k], t_pair, reduce="amin")
     return out.view(B, N)
 
 
-def _hit_triangles(o: torch.Tensor, d: torch.Tensor, W: torch.Tensor, bias: torch.Tensor, F: int):
-    """Nearest two-sided hit (t >= 0) of K rays with one link's F triangles; inf if none.
+def _hit_triangles(o: torch.Tensor, d: torch.Tensor, W: torch.Tensor, bias: torch.Tensor):
+    """Nearest two-sided hit (t >= 0) of K rays with one cluster's Fc triangles; inf if none.
 
     Args:
         o: Ray origins, link frame. Shape: (K, 3).
         d: Ray directions, link frame. Shape: (K, 3).
-        W: ``[n | a_u | a_v]``. Shape: (3, 3F).
-        bias: ``[-n.v0 | b_u | b_v]``. Shape: (3F,).
-        F: Triangles (padded).
+        W: ``[n ; a_u ; a_v]``. Shape: (3, 3, Fc).
+        bias: ``[-n.v0 ; b_u ; b_v]``. Shape: (3, 1, Fc).
 
     Returns:
         Hit parameters. Shape: (K,).
     """
-    P = torch.addmm(bias, o, W)  # n.o - n.v0, a_u.o + b_u, a_v.o + b_v
-    Q = d @ W  # n.d, a_u.d, a_v.d
-    t = -P[:, :F] / Q[:, :F]
-    u = torch.addcmul(P[:, F : 2 * F], t, Q[:, F : 2 * F])
-    v = torch.addcmul(P[:, 2 * F :], t, Q[:, 2 * F :])
+    # Group-major products keep each of the three (K, Fc) blocks contiguous.
+    P = torch.baddbmm(bias, o[None].expand(3, -1, -1), W)  # n.o - n.v0, a_u.o + b_u, a_v.o + b_v
+    Q = torch.matmul(d[None], W)  # n.d, a_u.d, a_v.d
+    t = -P[0] / Q[0]
+    u = torch.addcmul(P[1], t, Q[1])
+    v = torch.addcmul(P[2], t, Q[2])
     eps = _BARY_EPS.get(t.dtype, 1e-3)
     viol = (
         (-u - eps).clamp_(min=0.0)
