@@ -27,8 +27,8 @@ from mujoco import rollout
 from training.config import EnvConfig, TerrainSetup, ours, rsl_rl_train_cfg
 from training.env import G1Env
 
-STEPS = 60
-WARMUP = 10
+STEPS = 30
+WARMUP = 5
 
 
 def _line(name, value, unit, baseline, baseline_value, speedup):
@@ -107,7 +107,7 @@ def measure(B: int, depth: bool):
 def main() -> None:
     torch.set_num_threads(2)
     try:
-        import torchref.render.depth  # noqa: F401
+        import training.depth  # noqa: F401  (needs torchref.render)
 
         depth = True
     except ImportError:

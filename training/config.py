@@ -134,7 +134,7 @@ class RewardConfig:
     """Weight of the joint-limit violation (rad beyond 95 % of the range)."""
     self_collision: float = -1.0
     """Weight of the number of self contacts."""
-    termination: float = -50.0
+    termination: float = -10.0
     """One-off penalty at a fall (not at timeouts)."""
 
 

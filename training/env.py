@@ -297,24 +297,21 @@ class G1Env(VecEnv):
             diverged = self.backend.step(targets).to(dev)
             out = self.read_outputs()
         self.episode_length_buf += 1
-        ref_timer = self._timed("reference")
-        ref_timer.__enter__()
-
-        # Gait: a stance switch lands the swing foot where it actually is.
-        stance_idx = (~self.gait.stance_left).long()  # 1 = right stance, so left swings
-        swing_idx = 1 - stance_idx
-        ar = torch.arange(B, device=dev)
-        swing_pos = out.sole_pos_w[ar, swing_idx]
-        swing_yaw = quat_yaw(out.sole_quat_w[ar, swing_idx])
-        switched = self.gait.phase_time + self.dt >= cfg.reference.T
-        self.gait = self.gait.advance(self.dt, cfg.reference, swing_pos, swing_yaw)
-        base_yaw = quat_yaw(out.base_quat_w)
-        self.command = cmds.update(
-            self.command_state, self.dt, out.base_pos_w[:, :2], base_yaw, cfg.commands, self.gen
-        )
-        self.commanded_m += self.command[:, :2].norm(dim=-1) * self.dt
-        self.ref = self.reference(out)
-        ref_timer.__exit__(None, None, None)
+        with self._timed("reference"):
+            # Gait: a stance switch lands the swing foot where it actually is.
+            stance_idx = (~self.gait.stance_left).long()  # 1 = right stance, so left swings
+            swing_idx = 1 - stance_idx
+            ar = torch.arange(B, device=dev)
+            swing_pos = out.sole_pos_w[ar, swing_idx]
+            swing_yaw = quat_yaw(out.sole_quat_w[ar, swing_idx])
+            switched = self.gait.phase_time + self.dt >= cfg.reference.T
+            self.gait = self.gait.advance(self.dt, cfg.reference, swing_pos, swing_yaw)
+            base_yaw = quat_yaw(out.base_quat_w)
+            self.command = cmds.update(
+                self.command_state, self.dt, out.base_pos_w[:, :2], base_yaw, cfg.commands, self.gen
+            )
+            self.commanded_m += self.command[:, :2].norm(dim=-1) * self.dt
+            self.ref = self.reference(out)
 
         # Terminations.
         ground = self.ground_height(out.base_pos_w[:, :2])
