@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import pytest
 import torch
 
-from torchref.angles import rotate_xy
+from torchref.ablation import random_step_starts
 from torchref.consistency import ConsistencyConfig, consistent_reference, make_consistent
 from torchref.consistency_metrics import step_metrics
 from torchref.gait import GaitState
@@ -24,29 +23,9 @@ def _terrain(kind, levels=2):
 
 
 def _random_starts(grid, idx, B, seed, level=1):
-    """Stance and lift-off feet on footholds around the hardest sub-terrain's platform."""
-    g = torch.Generator().manual_seed(seed)
-    cx, cy = grid.sub(level, 0).centre_xy_w
-    r = torch.rand(B, generator=g) * 2.2 + 1.0
-    th = torch.rand(B, generator=g) * 2 * math.pi
-    yaw = torch.rand(B, generator=g) * 2 * math.pi
-    p = torch.stack([cx + r * torch.cos(th), cy + r * torch.sin(th)], dim=-1)
+    """Stance and lift-off feet on footholds around the sub-terrain's platform."""
     cfg = ReferenceConfig()
-    stance = idx.project(p, yaw).pos_w
-    left = torch.rand(B, generator=g) < 0.5
-    side = torch.where(left, -1.0, 1.0) * cfg.step_width
-    off = torch.stack([torch.rand(B, generator=g) * 0.6 - 0.3, side], dim=-1)
-    swing = idx.project(stance[:, :2] + rotate_xy(yaw, off), yaw).pos_w
-    gait = GaitState(
-        phase_time=torch.zeros(B),
-        stance_left=left,
-        stance_pos_w=stance,
-        stance_yaw_w=yaw,
-        swing_start_pos_w=swing,
-        swing_start_yaw_w=yaw.clone(),
-    )
-    lo, hi = torch.tensor(cfg.cmd_min), torch.tensor(cfg.cmd_max)
-    cmd = lo + torch.rand(B, 3, generator=g) * (hi - lo)
+    cmd, gait = random_step_starts(grid, idx, B, seed, cfg, level=level)
     return cmd, gait, cfg
 
 
