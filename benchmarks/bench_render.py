@@ -186,7 +186,7 @@ def main() -> None:
             ).double().numpy().reshape(B, -1)  # fmt: skip
             both = np.isfinite(ref) & np.isfinite(t)
             mask_agree = float((np.isfinite(ref) == np.isfinite(t)).mean())
-            err_max = float(np.abs(ref - t)[both].max())
+            err_max = float(np.abs(ref[both] - t[both]).max())
     # MuJoCo's hfield ray test and trimesh are slow: time a few cameras (rays/s is per ray).
     Twc = camera_poses(hf64, 4)
     o4, d4 = camera_rays_w(Twc, pixel_directions_c(CAM, dtype=torch.float64))
