@@ -29,6 +29,7 @@ from training.env import G1Env
 
 STEPS = 30
 WARMUP = 5
+DEPTH_EVERY = 2  # 25 Hz at 50 Hz control, near a real 30-35 Hz depth camera
 
 
 def _line(name, value, unit, baseline, baseline_value, speedup):
@@ -74,6 +75,7 @@ def measure(B: int, depth: bool):
     cfg = EnvConfig(num_envs=B)
     cfg.terrain = TerrainSetup(kind="curriculum", num_levels=2)
     cfg.observations.depth = depth
+    cfg.observations.depth_every = DEPTH_EVERY
     cfg.reference_bank_size = 8
     env = G1Env(cfg)
     torch.manual_seed(0)
@@ -122,7 +124,11 @@ def main() -> None:
         ratio = (step - render) / raw
         _line("env_overhead_B64", ratio, "x raw physics time (env without rendering)",
               "raw mujoco.rollout", 1.0, 1.0 / ratio)  # fmt: skip
-        rate = "none (depth off: renderer not available)" if not depth else "every control step"
+        rate = (
+            "none (depth off: renderer not available)"
+            if not depth
+            else f"every {DEPTH_EVERY} control steps ({50 // DEPTH_EVERY} Hz)"
+        )
         _line("env_render_share_B64", render / step, f"fraction of env step; depth {rate}",
               "env step", 1.0, 1.0)  # fmt: skip
         fk = parts.get("fk", 0.0)

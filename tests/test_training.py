@@ -95,6 +95,14 @@ def test_checkpoint_errors(tmp_path):
         checkpoint.latest(tmp_path)
 
 
+def test_cli_configure_under_torchrun(monkeypatch):
+    monkeypatch.setenv("WORLD_SIZE", "4")
+    monkeypatch.setenv("LOCAL_RANK", "2")
+    cfg = configure(TrainArgs(device="cuda"))
+    assert cfg.env.device == "cuda:2" and cfg.env.sim.warp_device == "cuda:2"
+    assert cfg.env.sim.backend == "warp"
+
+
 def test_cli_configure():
     cfg = configure(TrainArgs(variant="unmod_ref", num_envs=8, device="cpu", terrain="flat"))
     assert cfg.env.sim.backend == "rollout" and cfg.env.num_envs == 8

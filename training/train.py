@@ -7,6 +7,7 @@ Examples::
     torchref-train --variant ours --num-envs 4096 --device cuda   # MuJoCo Warp backend
     torchref-train --variant ours --resume logs/ours/model_150.pt --max-iterations 100
     torchrun --nproc_per_node 4 -m training.train --variant ours --device cuda --num-envs 4096
+    (each rank takes cuda:<LOCAL_RANK>; rsl-rl all-reduces the gradients over NCCL)
 """
 
 from __future__ import annotations
@@ -119,9 +120,15 @@ def configure(args: TrainArgs) -> TrainConfig:
     """The run configuration of a command line."""
     cfg = variant(args.variant)
     cfg.env.num_envs = args.num_envs
-    cfg.env.device = args.device
+    device = args.device
+    if device == "cuda" and int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        # Under torchrun each rank drives its own GPU (rsl-rl checks cuda:<LOCAL_RANK>).
+        device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
+    cfg.env.device = device
+    if device.startswith("cuda"):
+        cfg.env.sim.warp_device = device
     cfg.env.seed = cfg.seed = args.seed
-    cfg.env.sim.backend = args.backend or ("warp" if args.device.startswith("cuda") else "rollout")
+    cfg.env.sim.backend = args.backend or ("warp" if device.startswith("cuda") else "rollout")
     cfg.env.observations.depth = args.depth
     if args.terrain is not None:
         cfg.env.terrain.kind = args.terrain
