@@ -17,6 +17,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import math
 import resource
 import statistics
+import sys
 import time
 
 import mujoco
@@ -221,6 +222,14 @@ def main() -> None:
         "raycast_B512_fixed_iters32", round(o.shape[0] / dt_fixed), "rays/s",
         "raycast_B512_compacting", round(ours[512]), round(o.shape[0] / dt_fixed / ours[512], 2),
     )  # fmt: skip
+    if "--compile" in sys.argv:  # opt-in: the one-off compile takes ~25 s on this CPU
+        fc = lambda: raycast_heightfield(scene.grid, o, d, CAM.far, compiled=True)  # noqa: E731
+        fc()
+        dt_c = median_time(fc, repeats=3)
+        emit(
+            "raycast_B512_compiled", round(o.shape[0] / dt_c), "rays/s",
+            "raycast_B512_eager", round(ours[512]), round(o.shape[0] / dt_c / ours[512], 2),
+        )  # fmt: skip
     emit("raycast_B512_max_error_vs_mujoco", err_max, "m", None, None, None)
     emit("raycast_B512_hit_mask_agreement", mask_agree, "fraction", None, None, None)
     emit("raycast_peak_rss_increase", round((rss1 - rss0) / 1024, 1), "MiB", None, None, None)

@@ -39,12 +39,14 @@ class RaycastConfig:
             (fixed work, CUDA-graph friendly); None: 4 on CPU, 0 on CUDA.
         skip_radii: Four increasing neighbourhood radii (cells) of the empty-space skip tables.
         link_chunk: Candidate rays per link-triangle GEMM (bounds memory).
+        compiled: Run the heightfield iteration through ``torch.compile`` (one-off compile).
     """
 
     max_iters: int = 96
     compact_every: int | None = None
     skip_radii: tuple[int, int, int, int] = (1, 3, 8, 24)
     link_chunk: int = 4096
+    compiled: bool = False
 
     def __post_init__(self) -> None:
         if self.max_iters < 1:
@@ -117,6 +119,7 @@ class DepthScene:
                 t_max,
                 max_iters=rc.max_iters,
                 compact_every=rc.compact_every,
+                compiled=rc.compiled,
             ).view(B, N)
         if self.links is not None and T_wl is not None:
             bound = torch.clamp(t, max=t_max)
