@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import logging
 import time
 from collections.abc import Iterator
 
@@ -39,6 +40,10 @@ def start_server(
     """
     if not isinstance(port, int) or not 0 <= port <= 65535:
         raise ConfigError(f"port must be an int in [0, 65535], got {port!r}")
+    if quiet:
+        # A browser's speculative pre-connections close before the websocket handshake; the
+        # websockets library logs each one as an ERROR traceback, which is noise here.
+        logging.getLogger("websockets.server").setLevel(logging.CRITICAL)
     sink = io.StringIO()
     with contextlib.redirect_stdout(sink) if quiet else contextlib.nullcontext():
         server = viser.ViserServer(host=host, port=port, verbose=not quiet)

@@ -11,8 +11,16 @@ import importlib
 import time
 from pathlib import Path
 
-# Pipeline order: references -> terrain-consistent references -> depth -> kinematics -> MPC.
-STAGES = ("viz.plots.reference",)
+# Pipeline order: flat references -> terrain-consistent references -> G1 kinematics ->
+# depth camera -> MPC course -> browser dashboard.
+STAGES = (
+    "viz.plots.reference",
+    "viz.plots.terrain",
+    "viz.plots.kinematics",
+    "viz.plots.depth",
+    "viz.plots.navigation",
+    "viz.plots.dashboard",
+)
 
 
 def main(argv: list[str] | None = None) -> None:
