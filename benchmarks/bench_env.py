@@ -2,6 +2,9 @@
 
 Prints JSON lines (keys: name, value, unit, baseline, baseline_value, speedup, device):
 
+Step times are means over the measured steps (rendering happens every ``DEPTH_EVERY``-th);
+the raw rollout baseline is a median.
+
 * ``env_steps_per_s_B{16,64}``: full env control steps per second (physics, FK, references,
   rewards, resets, observations, rendering when available; without the policy) against raw
   ``mujoco.rollout`` stepping the same envs with constant controls;
@@ -28,7 +31,7 @@ from training.config import EnvConfig, TerrainSetup, ours, rsl_rl_train_cfg
 from training.env import G1Env
 
 STEPS = 30
-WARMUP = 5
+WARMUP = 15  # the first renderer calls allocate and are seconds slow
 DEPTH_EVERY = 2  # 25 Hz at 50 Hz control, near a real 30-35 Hz depth camera
 
 
@@ -103,7 +106,9 @@ def measure(B: int, depth: bool):
     parts = {k: v / STEPS for k, v in env.timing.items()}
     raw = raw_rollout_step_s(env)
     env.close()
-    return statistics.median(step_times), statistics.median(policy_times), parts, raw
+    # Means, not medians: with depth every k-th step the step times alternate between render
+    # and non-render steps, and the per-part timings are means over the same steps.
+    return statistics.fmean(step_times), statistics.fmean(policy_times), parts, raw
 
 
 def main() -> None:
