@@ -27,7 +27,9 @@ test: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 bench: $(STAMP)
-	@for f in benchmarks/bench_*.py; do $(PY) $$f || exit 1; done
+	@# PASSIVE: idle OpenMP threads sleep instead of spinning, so 2 torch threads do not
+	@# starve each other when anything else runs on this 2-core machine.
+	@for f in benchmarks/bench_*.py; do OMP_WAIT_POLICY=PASSIVE $(PY) $$f || exit 1; done
 
 lint: $(STAMP)
 	$(PY) -m ruff check .

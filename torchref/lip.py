@@ -157,19 +157,21 @@ class LIP:
         _check_1d("dpsi", dpsi)
         c, s, lam = self._cosh_sinh(dpsi)
         C, S, _ = self._cosh_sinh(dpsi, periods=2)
-        u1 = torch.complex(u1_xy[:, 0], u1_xy[:, 1])
-        u2 = torch.complex(u2_xy[:, 0], u2_xy[:, 1])
+        # Views, not copies: (B, 2) real pairs as (B,) complex numbers.
+        u1 = torch.view_as_complex(u1_xy.contiguous())
+        u2 = torch.view_as_complex(u2_xy.contiguous())
         r = torch.polar(torch.ones_like(dpsi), -dpsi)
         q = r * r
         # (I - q A_d^2) x1 = q A_d B_d u1 + r B_d u2, with A_d^2 = [[C, S/lam], [lam S, C]].
-        rhs_p = -q * c * u1 - r * u2
-        rhs_v = -q * lam * s * u1
+        qu1 = q * u1
+        rhs_p = qu1 * -c - r * u2
+        rhs_v = qu1 * (-lam * s)
         diag = 1 - q * C
-        det = diag * diag - q * q * S * S
-        p1 = (diag * rhs_p + q * S / lam * rhs_v) / det
-        v1 = (q * lam * S * rhs_p + diag * rhs_v) / det
-        p2 = r * (c * p1 + s / lam * v1 - u1)
-        v2 = r * (lam * s * p1 + c * v1)
+        inv_det = 1 / (diag * diag - q * q * (S * S))
+        p1 = (diag * rhs_p + q * rhs_v * (S / lam)) * inv_det
+        v1 = (q * rhs_p * (lam * S) + diag * rhs_v) * inv_det
+        p2 = r * (p1 * c + v1 * (s / lam) - u1)
+        v2 = r * (p1 * (lam * s) + v1 * c)
         return _planar(p1, v1), _planar(p2, v2)
 
     # --- continuous flow ------------------------------------------------------------------
@@ -200,7 +202,7 @@ class LIP:
 
 
 def _planar(p: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    return torch.stack([p.real, p.imag, v.real, v.imag], dim=-1)
+    return torch.cat([torch.view_as_real(p), torch.view_as_real(v)], dim=-1)
 
 
 def _check_1d(name: str, t: torch.Tensor) -> None:

@@ -32,7 +32,7 @@ from torchref.angles import rotate_xy, wrap_to_pi
 from torchref.exceptions import ConfigError, DeviceError
 from torchref.gait import GaitState
 from torchref.lip import LIP
-from torchref.swing import cubic_blend, swing_lift
+from torchref.swing import blend_and_lift
 from torchref.validation import check_finite, check_tensor
 
 Param = float | torch.Tensor
@@ -90,6 +90,17 @@ class ReferenceConfig:
             cache[key] = tuple(
                 torch.tensor(v, dtype=like.dtype, device=like.device)
                 for v in (self.cmd_min, self.cmd_max)
+            )
+        return cache[key]
+
+    def sinusoid_phases(self, like: torch.Tensor) -> torch.Tensor:
+        """Phase offsets ``[pi, theta_0^l, theta_0^r]`` of the CoM-height and arm sinusoids as a
+        (3,) tensor in ``like``'s dtype and device (cached)."""
+        key = ("phases", like.dtype, like.device)
+        cache = self.__dict__.setdefault("_limit_cache", {})
+        if key not in cache:
+            cache[key] = torch.tensor(
+                [math.pi, *self.arm_phase], dtype=like.dtype, device=like.device
             )
         return cache[key]
 
@@ -196,7 +207,7 @@ def flat_reference(
     step_b = torch.where(first, u1, u2)
 
     p, v = cfg.lip.flow_pv(x0[:, :2], x0[:, 2:], t[:, None])
-    com_h, com_h_rate = _com_height(t, vx, cfg)
+    com_h, com_h_rate, arm, arm_rate = _sinusoids(t, vx, cfg)
     st_xy, st_z = gait.stance_pos_w[:, :2], gait.stance_pos_w[:, 2]
     com_pos = torch.cat([st_xy + rotate_xy(yaw_st, p), (st_z + com_h)[:, None]], dim=-1)
     com_vel = torch.cat([rotate_xy(yaw_st, v), com_h_rate[:, None]], dim=-1)
@@ -204,7 +215,6 @@ def flat_reference(
     target_pos = torch.cat([st_xy + rotate_xy(yaw_st, step_b), st_z[:, None]], dim=-1)
     target_yaw = yaw_st + wz * T
     swing = _swing(gait, target_pos, wz * T, t, cfg)
-    arm, arm_rate = _arms(t, vx, cfg)
     return Reference(
         com_pos_w=com_pos,
         com_vel_w=com_vel,
@@ -228,30 +238,30 @@ def flat_reference(
     )
 
 
-def _com_height(t: torch.Tensor, vx: torch.Tensor, cfg: ReferenceConfig):
+def _sinusoids(t: torch.Tensor, vx: torch.Tensor, cfg: ReferenceConfig):
+    """CoM height z^d(t) and the arm sinusoids with their rates, from one sin and one cos of
+    the three phases (2 pi t / T + pi, + theta_0^l, + theta_0^r)."""
     w = 2.0 * math.pi / cfg.T
-    amp = cfg.com_amplitude * vx.abs() / cfg.vx_max
-    return cfg.z0 + amp * (torch.sin(w * t + math.pi) - 1.0), amp * w * torch.cos(w * t + math.pi)
-
-
-def _arms(t: torch.Tensor, vx: torch.Tensor, cfg: ReferenceConfig):
-    w = 2.0 * math.pi / cfg.T
-    amp = (cfg.arm_amplitude * vx / cfg.vx_max)[:, None]
-    arg = torch.stack([w * t + cfg.arm_phase[0], w * t + cfg.arm_phase[1]], dim=-1)
-    return amp * torch.sin(arg), amp * w * torch.cos(arg)
+    arg = cfg.sinusoid_phases(t) + w * t[:, None]
+    sin, cos = torch.sin(arg), torch.cos(arg)
+    ratio = vx / cfg.vx_max
+    amp_z = cfg.com_amplitude * ratio.abs()
+    amp_a = (cfg.arm_amplitude * ratio)[:, None]
+    com_h = cfg.z0 + amp_z * (sin[:, 0] - 1.0)
+    com_rate = amp_z * w * cos[:, 0]
+    return com_h, com_rate, amp_a * sin[:, 1:], amp_a * w * cos[:, 1:]
 
 
 def _swing(gait: GaitState, target_pos: torch.Tensor, target_yaw_rel, t, cfg) -> dict:
     """Paper Eq. (9) for x, y (and z between lift-off and touchdown) plus the swing lift and
     the yaw blend psi_sw = omega T b + (1 - b) psi_sw0, relative to the stance yaw."""
-    b, b_dot = cubic_blend(t, cfg.T)
+    b, b_dot, lift, lift_rate = blend_and_lift(t, cfg.T, cfg.swing_height)
     start = gait.swing_start_pos_w
-    lift, lift_rate = swing_lift(t, cfg.T, cfg.swing_height)
     delta = target_pos - start
-    up = torch.zeros_like(delta)
-    up[:, 2] = 1.0
-    pos = start + b[:, None] * delta + lift[:, None] * up
-    vel = b_dot[:, None] * delta + lift_rate[:, None] * up
+    pos = torch.addcmul(start, b[:, None], delta)
+    vel = b_dot[:, None] * delta
+    pos[:, 2] += lift
+    vel[:, 2] += lift_rate
     yaw0 = wrap_to_pi(gait.swing_start_yaw_w - gait.stance_yaw_w)
     yaw = gait.stance_yaw_w + yaw0 + b * (target_yaw_rel - yaw0)
     yaw_rate = b_dot * (target_yaw_rel - yaw0)

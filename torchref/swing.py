@@ -37,8 +37,25 @@ def swing_lift(
     Returns:
         ``(z_sw, z_sw_dot)``, each of shape (B,).
     """
+    return blend_and_lift(t, T, height)[2:]
+
+
+def blend_and_lift(
+    t: torch.Tensor, T: float | torch.Tensor, height: float | torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``b(t), b'(t)`` and the swing lift ``z_sw(t), z_sw'(t)`` from one blend evaluation
+    (the reference's hot path: half the tensor ops of two separate calls).
+
+    Args:
+        t: Time since the start of the step in seconds. Shape: (B,).
+        T: Step period in seconds.
+        height: Apex height in metres (float or broadcastable tensor).
+
+    Returns:
+        ``(b, b_dot, z_sw, z_sw_dot)``, each of shape (B,).
+    """
     rising = t < 0.5 * T
     tau = torch.where(rising, 2.0 * t, 2.0 * (T - t))
-    b, b_dot = cubic_blend(tau, T)
+    blend, rate = cubic_blend(torch.stack([t, tau], dim=-1), T)
     sign = torch.where(rising, 2.0, -2.0).to(t.dtype)
-    return height * b, height * sign * b_dot
+    return blend[:, 0], rate[:, 0], height * blend[:, 1], height * sign * rate[:, 1]
