@@ -8,7 +8,6 @@ two threads wait on each other and small-tensor ops slow down by 10x or more; 1 
 
 from __future__ import annotations
 
-import json
 import os
 import statistics
 import time
@@ -17,6 +16,7 @@ import mujoco
 import numpy as np
 import scipy.optimize
 import torch
+from common import emit as _emit_json  # noqa: E402
 
 from torchref import clf
 from torchref.kinematics import G1Kinematics, IKConfig, IKTarget
@@ -39,20 +39,8 @@ def median_time(fn, repeats: int, warmup: int = 2) -> float:
 
 
 def emit(name, value, unit, baseline, baseline_value):
-    print(
-        json.dumps(
-            {
-                "name": name,
-                "value": round(value, 6),
-                "unit": unit,
-                "baseline": baseline,
-                "baseline_value": None if baseline_value is None else round(baseline_value, 6),
-                "speedup": None if baseline_value is None else round(baseline_value / value, 3),
-                "device": DEVICE,
-            }
-        ),
-        flush=True,
-    )
+    speedup = None if baseline_value is None else baseline_value / value
+    _emit_json(name, value, unit, baseline, baseline_value, speedup, DEVICE)
 
 
 def random_qpos(kin: G1Kinematics, n: int) -> torch.Tensor:

@@ -14,7 +14,6 @@ Run: ``.venv/bin/python benchmarks/bench_mpc.py``
 
 from __future__ import annotations
 
-import json
 import platform
 import sys
 import time
@@ -23,6 +22,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from common import emit as _emit_json  # noqa: E402
 
 from planners import NavMPC  # noqa: E402
 from planners.course import default_course, random_scene  # noqa: E402
@@ -33,20 +34,7 @@ MAX_OBS = 8
 
 
 def _line(name, value, unit, baseline, baseline_value, speedup):
-    print(
-        json.dumps(
-            {
-                "name": name,
-                "value": value,
-                "unit": unit,
-                "baseline": baseline,
-                "baseline_value": baseline_value,
-                "speedup": speedup,
-                "device": DEVICE,
-            }
-        ),
-        flush=True,
-    )
+    _emit_json(name, value, unit, baseline, baseline_value, speedup, DEVICE)
 
 
 def main() -> None:

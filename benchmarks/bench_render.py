@@ -9,7 +9,6 @@ trimesh's ``ray_triangle`` intersector. Prints one JSON object per line.
 
 from __future__ import annotations
 
-import json
 import os
 
 # Passive OpenMP waits: with busy-waiting threads a loaded 2-core machine slows eager torch 10x.
@@ -24,6 +23,7 @@ import mujoco
 import numpy as np
 import torch
 import trimesh
+from common import emit as _emit_json  # noqa: E402
 
 from torchref.render import (
     G1_SELF_SCAN_LINKS,
@@ -41,23 +41,11 @@ from torchref.terrain.mujoco_terrain import add_heightfield
 
 CAM = PinholeCameraConfig()
 DEVICE = "cpu"
+RENDER_DEVICE = "2-core x86-64 CPU, torch 2.13 CPU (2 threads); MuJoCo 1 thread"
 
 
 def emit(name, value, unit, baseline=None, baseline_value=None, speedup=None):
-    print(
-        json.dumps(
-            {
-                "name": name,
-                "value": value,
-                "unit": unit,
-                "baseline": baseline,
-                "baseline_value": baseline_value,
-                "speedup": speedup,
-                "device": "2-core x86-64 CPU, torch 2.13 CPU (2 threads); MuJoCo 1 thread",
-            }
-        ),
-        flush=True,
-    )
+    _emit_json(name, value, unit, baseline, baseline_value, speedup, RENDER_DEVICE)
 
 
 def scene_heights() -> HeightField:

@@ -6,7 +6,6 @@ Run: ``.venv/bin/python benchmarks/bench_terrain.py``.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
@@ -15,6 +14,7 @@ import numpy as np
 import shapely
 import shapely.ops
 import torch
+from common import emit as _emit_json  # noqa: E402
 
 from torchref.angles import rotate_xy
 from torchref.consistency import ConsistencyConfig, make_consistent
@@ -38,16 +38,7 @@ def _median_ms(fn, reps: int, warmup: int = 3) -> float:
 
 def _emit(name, value, unit, baseline, baseline_value, device="cpu"):
     speedup = baseline_value / value if value > 0 else float("nan")
-    line = {
-        "name": name,
-        "value": round(value, 4),
-        "unit": unit,
-        "baseline": baseline,
-        "baseline_value": round(baseline_value, 4),
-        "speedup": round(speedup, 2),
-        "device": device,
-    }
-    print(json.dumps(line), flush=True)
+    _emit_json(name, value, unit, baseline, baseline_value, speedup, device)
 
 
 def _random_states(idx, grid, B, gen):

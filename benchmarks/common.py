@@ -26,24 +26,32 @@ def median_seconds(fn: Callable[[], object], repeats: int, warmup: int = 3, sync
     return statistics.median(times)
 
 
+def _rounded(x, digits: int):
+    return round(x, digits) if isinstance(x, float) else x
+
+
 def emit(
     name: str,
     value: float,
     unit: str,
-    baseline: str,
-    baseline_value: float,
-    speedup: float,
-    device: str,
+    baseline: str | None = None,
+    baseline_value: float | None = None,
+    speedup: float | None = None,
+    device: str = "cpu",
     **extra,
 ) -> None:
-    """Print one benchmark result as a JSON line (speedup > 1 means ours is faster)."""
+    """Print one benchmark result as a JSON line (speedup > 1 means ours is faster).
+
+    Every benchmark writes its lines through this function, so they share one format:
+    ``name, value, unit, baseline, baseline_value, speedup, device`` (+ extra keys).
+    """
     row = {
         "name": name,
-        "value": round(value, 6),
+        "value": _rounded(value, 6),
         "unit": unit,
         "baseline": baseline,
-        "baseline_value": round(baseline_value, 6),
-        "speedup": round(speedup, 3),
+        "baseline_value": _rounded(baseline_value, 6),
+        "speedup": _rounded(speedup, 3),
         "device": device,
         **extra,
     }
