@@ -44,8 +44,13 @@ def load_actor(path: str | os.PathLike, num_envs: int = 1, device: str = "cpu"):
     cfg.env.device = device
     cfg.env.sim.backend = "rollout" if device == "cpu" else cfg.env.sim.backend
     env = G1Env(cfg.env)
+    return actor_for_env(ckpt, cfg, env, device), env, cfg
+
+
+def actor_for_env(ckpt: dict, cfg: TrainConfig, env: G1Env, device: str = "cpu"):
+    """The checkpoint's actor (eval mode), built for ``env``'s observation shapes."""
     train_cfg = rsl_rl_train_cfg(cfg, depth=cfg.env.observations.depth)
     cls, kw = resolve_class(train_cfg["actor"])
     actor = cls(env.get_observations(), train_cfg["obs_groups"], "actor", env.num_actions, **kw)
     actor.load_state_dict(ckpt["actor_state_dict"])
-    return actor.to(device).eval(), env, cfg
+    return actor.to(device).eval()
