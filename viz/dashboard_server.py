@@ -8,10 +8,12 @@ one place that creates and stops them, so tests and the demo shut servers down t
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import logging
 import time
-from collections.abc import Iterator
+import traceback
+from collections.abc import Callable, Iterator
 
 import viser
 
@@ -83,3 +85,32 @@ def serving(port: int = 0, host: str = DEFAULT_HOST) -> Iterator[viser.ViserServ
         yield server
     finally:
         stop_server(server)
+
+
+def wait_until_interrupted(poll_s: float = 1.0) -> None:
+    """Block the calling thread until Ctrl-C: dashboards serve from viser's own threads."""
+    try:
+        while True:
+            time.sleep(poll_s)
+    except KeyboardInterrupt:
+        pass
+
+
+def guarded(dashboard, fn: Callable[[], object]) -> Callable[[object], None]:
+    """Wrap a GUI callback so that an error goes to the dashboard's status line, never to the
+    server: appended to ``dashboard.errors`` and shown by ``dashboard._status``. Callbacks fired
+    while ``dashboard._syncing`` is set (programmatic GUI updates) are ignored."""
+
+    @functools.wraps(fn)
+    def wrapped(_event: object) -> None:
+        if getattr(dashboard, "_syncing", False):
+            return
+        try:
+            fn()
+            dashboard._status("ok")
+        except Exception as err:  # noqa: BLE001 - a GUI callback must never kill the server
+            msg = f"{type(err).__name__}: {err}"
+            dashboard.errors.append(msg + "\n" + traceback.format_exc(limit=3))
+            dashboard._status(f"**error** {msg}")
+
+    return wrapped

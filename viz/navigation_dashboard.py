@@ -16,11 +16,8 @@ Scene tree (all under ``/navigation``)::
 from __future__ import annotations
 
 import argparse
-import functools
 import math
 import threading
-import time
-import traceback
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,7 +29,13 @@ from planners.mpc import NavMPC
 from planners.obstacles import Ellipse, HalfPlane
 from planners.simulation import SimConfig, SimResult, run_closed_loop
 from torchref.exceptions import ConfigError
-from viz.dashboard_server import server_url, start_server, stop_server
+from viz.dashboard_server import (
+    guarded,
+    server_url,
+    start_server,
+    stop_server,
+    wait_until_interrupted,
+)
 
 ROOT = "/navigation"
 """Scene path of everything this view draws."""
@@ -365,19 +368,7 @@ class NavigationDashboard:
     # --- GUI ----------------------------------------------------------------------------
 
     def _guard(self, fn):
-        @functools.wraps(fn)
-        def wrapped(_event: object) -> None:
-            if getattr(self, "_syncing", False):
-                return
-            try:
-                fn()
-                self._status("ok")
-            except Exception as err:  # noqa: BLE001 - a GUI callback must never kill the server
-                msg = f"{type(err).__name__}: {err}"
-                self.errors.append(msg + "\n" + traceback.format_exc(limit=3))
-                self._status(f"**error** {msg}")
-
-        return wrapped
+        return guarded(self, fn)
 
     def _set_quiet(self, handle, value) -> None:
         self._syncing = True
@@ -473,8 +464,7 @@ def main(argv: list[str] | None = None) -> None:
     dash = NavigationDashboard(server, NavigationConfig(course=a.course, seed=a.seed, play=a.play))
     print(f"torchref navigation dashboard: {server_url(server)}", flush=True)
     try:
-        while True:
-            time.sleep(1.0)
+        wait_until_interrupted()
     except KeyboardInterrupt:
         pass
     finally:

@@ -24,12 +24,10 @@ Scene tree (all under ``/reference``)::
 from __future__ import annotations
 
 import argparse
-import functools
 import math
 import threading
 import time
 import traceback
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -49,7 +47,13 @@ from viz.dashboard_rollout import (
     roll_out,
     sanitize_command,
 )
-from viz.dashboard_server import server_url, start_server, stop_server
+from viz.dashboard_server import (
+    guarded,
+    server_url,
+    start_server,
+    stop_server,
+    wait_until_interrupted,
+)
 from viz.dashboard_terrain import TERRAIN_NAMES, DashboardTerrain, build_terrain
 from viz.dashboard_threads import acquire_single_thread, release_single_thread
 
@@ -504,22 +508,8 @@ class ReferenceDashboard:
 
     # --- GUI ----------------------------------------------------------------------------
 
-    def _guard(self, fn: Callable[..., object]) -> Callable[[object], None]:
-        """Wrap a GUI callback: any error goes to the status line, never to the server."""
-
-        @functools.wraps(fn)
-        def wrapped(_event: object) -> None:
-            if getattr(self, "_syncing", False):
-                return
-            try:
-                fn()
-                self._status("ok")
-            except Exception as err:  # noqa: BLE001 - a GUI callback must never kill the server
-                msg = f"{type(err).__name__}: {err}"
-                self.errors.append(msg + "\n" + traceback.format_exc(limit=3))
-                self._status(f"**error** {msg}")
-
-        return wrapped
+    def _guard(self, fn):
+        return guarded(self, fn)
 
     def _status(self, text: str) -> None:
         r = self.rollout
@@ -648,8 +638,7 @@ def run(
             shot = capture(server_url(server), screenshot, ready=lambda: bool(server.get_clients()))
             print(f"screenshot: {shot.path} (console errors: {len(shot.console_errors)})")
         if not exit_after_screenshot:
-            while True:
-                time.sleep(1.0)
+            wait_until_interrupted()
     except KeyboardInterrupt:
         pass
     finally:

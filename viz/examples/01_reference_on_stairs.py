@@ -15,11 +15,10 @@ Run: ``python viz/examples/01_reference_on_stairs.py`` and open the printed addr
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
 from viz.dashboard_rollout import ReferenceMode
-from viz.dashboard_server import server_url, start_server, stop_server
+from viz.dashboard_server import server_url, start_server, stop_server, wait_until_interrupted
 from viz.reference_dashboard import DashboardConfig, ReferenceDashboard
 
 
@@ -48,8 +47,7 @@ def main(argv: list[str] | None = None) -> None:
             capture(server_url(server), a.screenshot, ready=lambda: bool(server.get_clients()))
             print(f"screenshot: {a.screenshot}")
         elif not a.no_serve:
-            while True:
-                time.sleep(1.0)
+            wait_until_interrupted()
     except KeyboardInterrupt:
         pass
     finally:

@@ -13,10 +13,9 @@ Run: ``python viz/examples/02_navigation_plan.py`` and open the printed address
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
-from viz.dashboard_server import server_url, start_server, stop_server
+from viz.dashboard_server import server_url, start_server, stop_server, wait_until_interrupted
 from viz.navigation_dashboard import NavigationConfig, NavigationDashboard
 
 
@@ -40,8 +39,7 @@ def main(argv: list[str] | None = None) -> None:
             capture(server_url(server), a.screenshot, ready=lambda: bool(server.get_clients()))
             print(f"screenshot: {a.screenshot}")
         elif not a.no_serve:
-            while True:
-                time.sleep(1.0)
+            wait_until_interrupted()
     except KeyboardInterrupt:
         pass
     finally:

@@ -13,9 +13,8 @@ Run: ``python viz/examples/03_stepping_stones_turning.py`` and open the printed 
 from __future__ import annotations
 
 import argparse
-import time
 
-from viz.dashboard_server import server_url, start_server, stop_server
+from viz.dashboard_server import server_url, start_server, stop_server, wait_until_interrupted
 from viz.reference_dashboard import DashboardConfig, ReferenceDashboard
 
 
@@ -33,8 +32,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         dash.wait_idle(300)
         if not a.no_serve:
-            while True:
-                time.sleep(1.0)
+            wait_until_interrupted()
     except KeyboardInterrupt:
         pass
     finally:
