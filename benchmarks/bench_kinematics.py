@@ -9,14 +9,13 @@ two threads wait on each other and small-tensor ops slow down by 10x or more; 1 
 from __future__ import annotations
 
 import os
-import statistics
-import time
 
 import mujoco
 import numpy as np
 import scipy.optimize
 import torch
 from common import emit as _emit_json  # noqa: E402
+from common import median_seconds  # noqa: E402
 
 from torchref import clf
 from torchref.kinematics import G1Kinematics, IKConfig, IKTarget
@@ -28,14 +27,7 @@ FRAMES = ["left_sole", "right_sole", "camera", "pelvis"]
 
 
 def median_time(fn, repeats: int, warmup: int = 2) -> float:
-    for _ in range(warmup):
-        fn()
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
+    return median_seconds(fn, repeats, warmup)
 
 
 def emit(name, value, unit, baseline, baseline_value):

@@ -15,7 +15,6 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import math
 import resource
-import statistics
 import sys
 import time
 
@@ -24,6 +23,7 @@ import numpy as np
 import torch
 import trimesh
 from common import emit as _emit_json  # noqa: E402
+from common import median_seconds  # noqa: E402
 
 from torchref.render import (
     G1_SELF_SCAN_LINKS,
@@ -76,14 +76,7 @@ def camera_poses(hf: HeightField, B: int, seed: int = 1) -> torch.Tensor:
 
 
 def median_time(fn, repeats=5, warmup=1):
-    for _ in range(warmup):
-        fn()
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
+    return median_seconds(fn, repeats, warmup)
 
 
 def mj_models(hf: HeightField):

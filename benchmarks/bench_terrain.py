@@ -15,6 +15,7 @@ import shapely
 import shapely.ops
 import torch
 from common import emit as _emit_json  # noqa: E402
+from common import median_seconds  # noqa: E402
 
 from torchref.angles import rotate_xy
 from torchref.consistency import ConsistencyConfig, make_consistent
@@ -26,14 +27,7 @@ from torchref.terrain.index import build_index
 
 
 def _median_ms(fn, reps: int, warmup: int = 3) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times))
+    return 1e3 * median_seconds(fn, reps, warmup)
 
 
 def _emit(name, value, unit, baseline, baseline_value, device="cpu"):

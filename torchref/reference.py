@@ -85,7 +85,7 @@ class ReferenceConfig:
         """``(cmd_min, cmd_max)`` as (3,) tensors in ``like``'s dtype and device (cached, so the
         hot path makes no host-to-device copies)."""
         key = (like.dtype, like.device)
-        cache = self.__dict__.setdefault("_limit_cache", {})
+        cache = self.__dict__.setdefault("_tensor_cache", {})
         if key not in cache:
             cache[key] = tuple(
                 torch.tensor(v, dtype=like.dtype, device=like.device)
@@ -97,7 +97,7 @@ class ReferenceConfig:
         """Phase offsets ``[pi, theta_0^l, theta_0^r]`` of the CoM-height and arm sinusoids as a
         (3,) tensor in ``like``'s dtype and device (cached)."""
         key = ("phases", like.dtype, like.device)
-        cache = self.__dict__.setdefault("_limit_cache", {})
+        cache = self.__dict__.setdefault("_tensor_cache", {})
         if key not in cache:
             cache[key] = torch.tensor(
                 [math.pi, *self.arm_phase], dtype=like.dtype, device=like.device

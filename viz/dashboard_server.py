@@ -114,3 +114,36 @@ def guarded(dashboard, fn: Callable[[], object]) -> Callable[[object], None]:
             dashboard._status(f"**error** {msg}")
 
     return wrapped
+
+
+def serve_dashboard(
+    server: viser.ViserServer,
+    dashboard,
+    *,
+    screenshot=None,
+    serve: bool = True,
+    prepare: Callable[[], object] | None = None,
+) -> None:
+    """The common tail of a single-dashboard entry point (the numbered examples).
+
+    Runs ``prepare`` (e.g. wait for the first rollout), then either saves a headless-Chromium
+    screenshot or serves until Ctrl-C (or neither, with ``serve=False``); always closes the
+    dashboard and stops the server, and exits with an error if a GUI callback failed.
+    """
+    try:
+        if prepare is not None:
+            prepare()
+        if screenshot is not None:
+            from viz.dashboard_browser import capture
+
+            capture(server_url(server), screenshot, ready=lambda: bool(server.get_clients()))
+            print(f"screenshot: {screenshot}")
+        elif serve:
+            wait_until_interrupted()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        dashboard.close()
+        stop_server(server)
+    if dashboard.errors:
+        raise SystemExit(f"dashboard errors: {dashboard.errors}")

@@ -18,7 +18,7 @@ import argparse
 from pathlib import Path
 
 from viz.dashboard_rollout import ReferenceMode
-from viz.dashboard_server import server_url, start_server, stop_server, wait_until_interrupted
+from viz.dashboard_server import serve_dashboard, server_url, start_server
 from viz.reference_dashboard import DashboardConfig, ReferenceDashboard
 
 
@@ -39,22 +39,13 @@ def main(argv: list[str] | None = None) -> None:
     )
     dash = ReferenceDashboard(server, cfg)
     print(f"reference dashboard: {server_url(server)}", flush=True)
-    try:
-        dash.wait_idle(300)
-        if a.screenshot is not None:
-            from viz.dashboard_browser import capture
-
-            capture(server_url(server), a.screenshot, ready=lambda: bool(server.get_clients()))
-            print(f"screenshot: {a.screenshot}")
-        elif not a.no_serve:
-            wait_until_interrupted()
-    except KeyboardInterrupt:
-        pass
-    finally:
-        dash.close()
-        stop_server(server)
-    if dash.errors:
-        raise SystemExit(f"dashboard errors: {dash.errors}")
+    serve_dashboard(
+        server,
+        dash,
+        screenshot=a.screenshot,
+        serve=not a.no_serve,
+        prepare=lambda: dash.wait_idle(300),
+    )
 
 
 if __name__ == "__main__":

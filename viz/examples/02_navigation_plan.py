@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from viz.dashboard_server import server_url, start_server, stop_server, wait_until_interrupted
+from viz.dashboard_server import serve_dashboard, server_url, start_server
 from viz.navigation_dashboard import NavigationConfig, NavigationDashboard
 
 
@@ -31,22 +31,17 @@ def main(argv: list[str] | None = None) -> None:
     cfg = NavigationConfig(course=a.course, seed=a.seed, play=a.screenshot is None)
     dash = NavigationDashboard(server, cfg)
     print(f"navigation dashboard: {server_url(server)}", flush=True)
-    try:
-        if a.screenshot is not None:
-            from viz.dashboard_browser import capture
 
-            dash.set_time(0.5 * float(dash.result.t[-1]))
-            capture(server_url(server), a.screenshot, ready=lambda: bool(server.get_clients()))
-            print(f"screenshot: {a.screenshot}")
-        elif not a.no_serve:
-            wait_until_interrupted()
-    except KeyboardInterrupt:
-        pass
-    finally:
-        dash.close()
-        stop_server(server)
-    if dash.errors:
-        raise SystemExit(f"dashboard errors: {dash.errors}")
+    def half_way() -> None:
+        dash.set_time(0.5 * float(dash.result.t[-1]))
+
+    serve_dashboard(
+        server,
+        dash,
+        screenshot=a.screenshot,
+        serve=not a.no_serve,
+        prepare=half_way if a.screenshot is not None else None,
+    )
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import argparse
 
-from viz.dashboard_server import server_url, start_server, stop_server, wait_until_interrupted
+from viz.dashboard_server import serve_dashboard, server_url, start_server
 from viz.reference_dashboard import DashboardConfig, ReferenceDashboard
 
 
@@ -29,17 +29,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     dash = ReferenceDashboard(server, cfg)
     print(f"reference dashboard: {server_url(server)}", flush=True)
-    try:
-        dash.wait_idle(300)
-        if not a.no_serve:
-            wait_until_interrupted()
-    except KeyboardInterrupt:
-        pass
-    finally:
-        dash.close()
-        stop_server(server)
-    if dash.errors:
-        raise SystemExit(f"dashboard errors: {dash.errors}")
+    serve_dashboard(server, dash, serve=not a.no_serve, prepare=lambda: dash.wait_idle(300))
 
 
 if __name__ == "__main__":
