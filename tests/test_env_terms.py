@@ -71,6 +71,28 @@ def test_commands_resample_fractions():
     assert ((st.time_left >= lo) & (st.time_left <= hi)).all()
 
 
+def test_resampled_from_uniforms_golden():
+    cfg = CommandConfig()  # stand 0.1, position 0.3, vx (-0.5, 1), vy +/-0.3, wz +/-0.8
+    state = cmds.CommandState.zeros(2, "cpu")
+    # Env 0: u_mode 0.99 >= 0.1 + 0.3 -> VELOCITY at the range midpoints (0.25, 0, 0); bearing
+    # u 0.25 -> -pi/2, distance u 0 -> 1 m: target (0, -1) + base (1, 1) = (1, 0); hold u 1 -> 8 s.
+    # Env 1: u_mode 0.2 in [0.1, 0.4) -> POSITION, zero held velocity; not in the mask.
+    u = torch.tensor([[0.99, 0.5, 0.5, 0.5, 0.25, 0.0, 1.0], [0.2, 0.5, 0.5, 0.5, 0.0, 0.0, 0.0]])
+    new = cmds.resampled(state, torch.tensor([True, False]), torch.ones(2, 2), cfg, u)
+    assert new.mode.tolist() == [cmds.VELOCITY, cmds.STAND]  # env 1 keeps its mode
+    assert torch.allclose(new.velocity[0], torch.tensor([0.25, 0.0, 0.0]))
+    assert torch.allclose(new.target_xy_w[0], torch.tensor([1.0, 0.0]), atol=1e-6)
+    assert new.time_left.tolist() == [8.0, 0.0]
+    # The in-place API draws from a generator and gives the same as resampled on those draws.
+    g1, g2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+    st = cmds.CommandState.zeros(5, "cpu")
+    cmds.resample(st, torch.ones(5, dtype=torch.bool), torch.zeros(5, 2), cfg, g1)
+    u = torch.rand(5, cmds.COMMAND_UNIFORMS, generator=g2)
+    ref = cmds.resampled(cmds.CommandState.zeros(5, "cpu"), torch.ones(5, dtype=torch.bool),
+                         torch.zeros(5, 2), cfg, u)  # fmt: skip
+    assert torch.equal(st.mode, ref.mode) and torch.allclose(st.velocity, ref.velocity)
+
+
 def test_curriculum_rule_golden():
     g = torch.Generator().manual_seed(0)
     levels = torch.tensor([0, 3, 3, 9, 5])

@@ -157,6 +157,10 @@ class LIP:
         _check_1d("dpsi", dpsi)
         c, s, lam = self._cosh_sinh(dpsi)
         C, S, _ = self._cosh_sinh(dpsi, periods=2)
+        if torch.compiler.is_compiling():
+            # Inductor generates no code for complex tensors (each op would fall back to eager
+            # ATen); the same closed form in real pairs fuses into the surrounding kernels.
+            return _turning_orbit_real(u1_xy, u2_xy, dpsi, c, s, lam, C, S)
         # Views, not copies: (B, 2) real pairs as (B,) complex numbers.
         u1 = torch.view_as_complex(u1_xy.contiguous())
         u2 = torch.view_as_complex(u2_xy.contiguous())
@@ -199,6 +203,39 @@ class LIP:
         lam = self.lam(t)
         ch, sh = torch.cosh(lam * t), torch.sinh(lam * t)
         return ch * p0 + sh / lam * v0, lam * sh * p0 + ch * v0
+
+
+def _cmul(a, b):
+    """Product of complex numbers held as (real, imaginary) tensor pairs."""
+    return a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0]
+
+
+def _cscale(k, a):
+    return k * a[0], k * a[1]
+
+
+def _cadd(a, b):
+    return a[0] + b[0], a[1] + b[1]
+
+
+def _turning_orbit_real(u1_xy, u2_xy, dpsi, c, s, lam, C, S):
+    """:meth:`LIP.turning_orbit`'s closed form in real (re, im) pairs (for ``torch.compile``)."""
+    u1, u2 = u1_xy.unbind(-1), u2_xy.unbind(-1)
+    r = (torch.cos(dpsi), -torch.sin(dpsi))
+    q = _cmul(r, r)
+    qu1 = _cmul(q, u1)
+    rhs_p = _cadd(_cscale(-c, qu1), _cscale(-1.0, _cmul(r, u2)))
+    rhs_v = _cscale(-lam * s, qu1)
+    diag = (1 - C * q[0], -C * q[1])
+    q2 = _cmul(q, q)
+    det = _cadd(_cmul(diag, diag), _cscale(-(S * S), q2))
+    den = det[0] * det[0] + det[1] * det[1]
+    inv_det = (det[0] / den, -det[1] / den)
+    p1 = _cmul(_cadd(_cmul(diag, rhs_p), _cscale(S / lam, _cmul(q, rhs_v))), inv_det)
+    v1 = _cmul(_cadd(_cscale(lam * S, _cmul(q, rhs_p)), _cmul(diag, rhs_v)), inv_det)
+    p2 = _cmul(r, _cadd(_cadd(_cscale(c, p1), _cscale(s / lam, v1)), _cscale(-1.0, u1)))
+    v2 = _cmul(r, _cadd(_cscale(lam * s, p1), _cscale(c, v1)))
+    return (torch.stack([*p1, *v1], dim=-1), torch.stack([*p2, *v2], dim=-1))
 
 
 def _planar(p: torch.Tensor, v: torch.Tensor) -> torch.Tensor:

@@ -8,6 +8,7 @@ target's bearing), clipped to the velocity ranges; ``STAND`` is the zero command
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -43,8 +44,55 @@ class CommandState:
         )
 
 
-def _uniform(lo: float, hi: float, n: int, gen: torch.Generator, device) -> torch.Tensor:
-    return lo + (hi - lo) * torch.rand(n, generator=gen, device=device)
+COMMAND_UNIFORMS = 7
+"""Uniform draws a resample uses per env: mode, v_x, v_y, omega_z, bearing, distance, hold."""
+
+
+def _lerp(lo: float, hi: float, u: torch.Tensor) -> torch.Tensor:
+    return lo + (hi - lo) * u
+
+
+def resampled(
+    state: CommandState,
+    mask: torch.Tensor,
+    base_xy_w: torch.Tensor,
+    cfg: CommandConfig,
+    u: torch.Tensor,
+) -> CommandState:
+    """New commands where ``mask`` is True, from uniform draws (pure: no generator inside, so
+    the step graph compiles; the env draws ``u`` beforehand).
+
+    Args:
+        state: Command buffers.
+        mask: Envs to resample. Shape: (B,), bool.
+        base_xy_w: Base position, world frame (targets are placed around it). Shape: (B, 2).
+        cfg: Command ranges and fractions.
+        u: Uniform numbers in [0, 1). Shape: (B, COMMAND_UNIFORMS).
+
+    Returns:
+        The updated state.
+    """
+    um, uvx, uvy, uwz, uang, udist, uhold = u.unbind(-1)
+    mode = torch.where(
+        um < cfg.standing_fraction,
+        STAND,
+        torch.where(um < cfg.standing_fraction + cfg.position_fraction, POSITION, VELOCITY),
+    )
+    vel = (
+        torch.stack([_lerp(*cfg.vx, uvx), _lerp(*cfg.vy, uvy), _lerp(*cfg.wz, uwz)], dim=-1)
+        * (mode == VELOCITY)[:, None]
+    )
+    ang = _lerp(-math.pi, math.pi, uang)
+    target = base_xy_w + _lerp(*cfg.target_distance_m, udist)[:, None] * torch.stack(
+        [ang.cos(), ang.sin()], dim=-1
+    )
+    m = mask
+    return CommandState(
+        mode=torch.where(m, mode, state.mode),
+        velocity=torch.where(m[:, None], vel, state.velocity),
+        target_xy_w=torch.where(m[:, None], target, state.target_xy_w),
+        time_left=torch.where(m, _lerp(*cfg.resample_s, uhold), state.time_left),
+    )
 
 
 def resample(
@@ -54,35 +102,22 @@ def resample(
     cfg: CommandConfig,
     gen: torch.Generator,
 ) -> None:
-    """Draw new commands where ``mask`` is True (in place).
+    """Draw new commands where ``mask`` is True (in place; see :func:`resampled`).
 
     Args:
         state: Command buffers.
         mask: Envs to resample. Shape: (B,), bool.
-        base_xy_w: Base position, world frame (targets are placed around it). Shape: (B, 2).
+        base_xy_w: Base position, world frame. Shape: (B, 2).
         cfg: Command ranges and fractions.
         gen: Random generator on the env device.
     """
-    B, dev = mask.shape[0], mask.device
-    u = torch.rand(B, generator=gen, device=dev)
-    mode = torch.where(
-        u < cfg.standing_fraction,
-        STAND,
-        torch.where(u < cfg.standing_fraction + cfg.position_fraction, POSITION, VELOCITY),
-    )
-    vel = (
-        torch.stack([_uniform(*r, B, gen, dev) for r in (cfg.vx, cfg.vy, cfg.wz)], dim=-1)
-        * (mode == VELOCITY)[:, None]
-    )
-    ang = _uniform(-math.pi, math.pi, B, gen, dev)
-    dist = _uniform(*cfg.target_distance_m, B, gen, dev)
-    target = base_xy_w + dist[:, None] * torch.stack([ang.cos(), ang.sin()], dim=-1)
-    hold = _uniform(*cfg.resample_s, B, gen, dev)
-    m = mask
-    state.mode = torch.where(m, mode, state.mode)
-    state.velocity = torch.where(m[:, None], vel, state.velocity)
-    state.target_xy_w = torch.where(m[:, None], target, state.target_xy_w)
-    state.time_left = torch.where(m, hold, state.time_left)
+    u = torch.rand(mask.shape[0], COMMAND_UNIFORMS, generator=gen, device=mask.device)
+    _assign(state, resampled(state, mask, base_xy_w, cfg, u))
+
+
+def _assign(state: CommandState, new: CommandState) -> None:
+    state.mode, state.velocity = new.mode, new.velocity
+    state.target_xy_w, state.time_left = new.target_xy_w, new.time_left
 
 
 def position_command(
@@ -117,6 +152,27 @@ def position_command(
     return torch.clamp(cmd, lo, hi)
 
 
+def updated(
+    state: CommandState,
+    dt: float,
+    base_xy_w: torch.Tensor,
+    base_yaw_w: torch.Tensor,
+    cfg: CommandConfig,
+    u: torch.Tensor,
+) -> tuple[CommandState, torch.Tensor]:
+    """Advance hold timers, resample expired commands from ``u`` (Shape: (B, COMMAND_UNIFORMS))
+    and return the new state and the current commands (pure).
+
+    Returns:
+        ``(state, command)``; command [v_x, v_y, omega_z] per env (base frame). Shape: (B, 3).
+    """
+    state = dataclasses.replace(state, time_left=state.time_left - dt)
+    state = resampled(state, state.time_left <= 0, base_xy_w, cfg, u)
+    pos = position_command(base_xy_w, base_yaw_w, state.target_xy_w, cfg)
+    cmd = torch.where((state.mode == POSITION)[:, None], pos, state.velocity)
+    return state, cmd * (state.mode != STAND)[:, None]
+
+
 def update(
     state: CommandState,
     dt: float,
@@ -125,13 +181,12 @@ def update(
     cfg: CommandConfig,
     gen: torch.Generator,
 ) -> torch.Tensor:
-    """Advance hold timers, resample expired commands and return the current commands.
+    """In-place :func:`updated` with draws from ``gen``.
 
     Returns:
         [v_x, v_y, omega_z] per env (base frame). Shape: (B, 3).
     """
-    state.time_left = state.time_left - dt
-    resample(state, state.time_left <= 0, base_xy_w, cfg, gen)
-    pos = position_command(base_xy_w, base_yaw_w, state.target_xy_w, cfg)
-    cmd = torch.where((state.mode == POSITION)[:, None], pos, state.velocity)
-    return cmd * (state.mode != STAND)[:, None]
+    u = torch.rand(base_xy_w.shape[0], COMMAND_UNIFORMS, generator=gen, device=base_xy_w.device)
+    new, cmd = updated(state, dt, base_xy_w, base_yaw_w, cfg, u)
+    _assign(state, new)
+    return cmd

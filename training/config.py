@@ -203,6 +203,11 @@ class EnvConfig:
     """Excessive tilt: angle between the base z axis and the world z axis."""
     seed: int = 0
     """Seed of the env's random streams."""
+    compile: bool = False
+    """Run the per-step tensor program (outputs, gait, commands, reference, FK, CLF rewards,
+    terminations, observations) as ``torch.compile`` graphs: ~4x less env overhead at 64 CPU
+    envs, at the price of a one-off compile (about a minute on 2 cores, cached on disk after).
+    The training CLIs turn it on; tests and notebooks leave it off (same code, eager)."""
     sim: SimConfig = field(default_factory=SimConfig)
     """Physics."""
     terrain: TerrainSetup = field(default_factory=TerrainSetup)

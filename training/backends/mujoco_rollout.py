@@ -135,7 +135,7 @@ class MujocoRolloutBackend:
     def step(self, targets: torch.Tensor) -> torch.Tensor:
         if targets.shape != (self.num_envs, self.nu):
             raise ShapeError(f"targets must be ({self.num_envs}, {self.nu}), got {targets.shape}")
-        self._ctrl[:] = targets.detach().cpu().double().numpy()[:, None]
+        self._ctrl[:] = targets.detach().cpu().numpy()[:, None]  # numpy casts to float64
         t0 = self._state[:, 0].copy()
         self._roll.rollout(
             self._models,
@@ -151,10 +151,13 @@ class MujocoRolloutBackend:
         advanced = (
             np.abs(new[:, 0] - t0 - self.decimation * self.physics_dt) < 0.5 * self.physics_dt
         )
-        finite = np.isfinite(new).all(axis=1)
-        ok = advanced & finite
-        self._state[ok] = new[ok]
-        self._sens[ok] = self._sens_out[ok, -1]
+        ok = advanced & np.isfinite(new.sum(axis=1))  # a sum is non-finite iff an entry is
+        if ok.all():  # the common case: plain copies, no fancy indexing
+            np.copyto(self._state, new)
+            np.copyto(self._sens, self._sens_out[:, -1])
+        else:
+            self._state[ok] = new[ok]
+            self._sens[ok] = self._sens_out[ok, -1]
         return torch.from_numpy(~ok)
 
 

@@ -1,0 +1,650 @@
+"""The per-control-step tensor program of :class:`~training.env.G1Env`, as pure functions that
+``torch.compile`` turns into a few fused graphs.
+
+Why: at 64 envs on the CPU the eager step is ~900 small torch ops (FK and Jacobians, CLF,
+reference, footstep projection, swing-path hull, observations) whose dispatch overhead (~5-10 us
+each) costs about as much as the physics itself. Inductor fuses each graph into a handful of C++
+(CPU) or Triton (CUDA) kernels. The functions are pure - state in, state out, random numbers
+drawn by the env beforehand and passed in - so the compiled and the eager program are the same
+code, and a test compares them.
+
+Graphs (each one ``torch.compile`` call when ``EnvConfig.compile``):
+
+* :func:`post_physics`: simulated outputs -> gait and commands -> reference -> terminations,
+  tracking errors, rewards and the per-step logs;
+* :func:`outputs_and_reference`: the same outputs and reference after some envs were reset;
+* :func:`observe`: the observation groups (without the depth images, rendered separately).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+from torchref.angles import rotate_xy, wrap_to_pi
+from torchref.clf import G1CLFReward, g1_objective_outputs
+from torchref.consistency import ConsistencyConfig, make_consistent
+from torchref.gait import GaitState
+from torchref.kinematics import G1Kinematics
+from torchref.reference import Reference, flat_reference
+from torchref.rotations import quat_mul
+from torchref.terrain.heightfield import HeightField
+from torchref.terrain.index import FootholdIndex
+from training import commands as cmds
+from training import observations, rewards, terminations
+from training.backends.model import FRAME_BODIES
+from training.config import EnvConfig
+
+SHOULDER_PITCH = (15, 22)
+"""Indices of the left/right shoulder-pitch joints among the 29 hinges."""
+
+SINGLE_THREAD_ENVS = 1024
+"""Up to this many CPU envs the compiled step kernels are single-threaded."""
+
+RESET_UNIFORMS = 7 + cmds.COMMAND_UNIFORMS + 29 + 1
+"""Uniform draws per env of a reset: spawn x, y, yaw, phase, side, bank index, (spare), the
+command, joint offsets, push timer."""
+
+OBS_NOISE_SIZES = (3, 3, 29, 29)
+"""Uniform draws per env for the noised actor terms: angular velocity, gravity, joint
+positions, joint velocities."""
+
+
+@dataclass
+class SimOutputs:
+    """Measured outputs of the simulation after a control step (world frame unless ``_b``)."""
+
+    base_pos_w: torch.Tensor
+    """Pelvis position. Shape: (B, 3)."""
+    base_quat_w: torch.Tensor
+    """Pelvis orientation, wxyz. Shape: (B, 4)."""
+    base_lin_vel_w: torch.Tensor
+    """Pelvis linear velocity. Shape: (B, 3)."""
+    base_ang_vel_b: torch.Tensor
+    """Pelvis angular velocity in the pelvis frame. Shape: (B, 3)."""
+    joint_pos: torch.Tensor
+    """Hinge angles. Shape: (B, 29)."""
+    joint_vel: torch.Tensor
+    """Hinge rates. Shape: (B, 29)."""
+    sole_pos_w: torch.Tensor
+    """Sole positions (left, right). Shape: (B, 2, 3)."""
+    sole_quat_w: torch.Tensor
+    """Sole orientations (left, right), wxyz. Shape: (B, 2, 4)."""
+    sole_vel_w: torch.Tensor
+    """Sole linear velocities (left, right). Shape: (B, 2, 3)."""
+    com_pos_w: torch.Tensor
+    """Whole-body CoM. Shape: (B, 3)."""
+    com_vel_w: torch.Tensor
+    """Whole-body CoM velocity. Shape: (B, 3)."""
+    body_pos_w: torch.Tensor
+    """Positions of ``FRAME_BODIES`` (torso first). Shape: (B, 9, 3)."""
+    body_quat_w: torch.Tensor
+    """Orientations of ``FRAME_BODIES``, wxyz. Shape: (B, 9, 4)."""
+    foot_contact: torch.Tensor
+    """Whether each foot touches the ground (left, right). Shape: (B, 2), bool."""
+    self_contacts: torch.Tensor
+    """Number of self contacts. Shape: (B,)."""
+
+
+@dataclass(frozen=True)
+class StepConstants:
+    """What the step program reads but never changes (one per env)."""
+
+    cfg: EnvConfig
+    """The env configuration."""
+    kin: G1Kinematics
+    """FK of the G1 on the env device (float32)."""
+    clf: G1CLFReward
+    """The CLF objectives."""
+    heightfield: HeightField | None
+    """The terrain (None: the plane z = 0)."""
+    index: FootholdIndex | None
+    """Foothold index for the terrain-consistent reference (None: flat reference)."""
+    consistency: ConsistencyConfig
+    """Consistency switches."""
+    sensor_slices: dict
+    """Column slices of the sensor block, by sensor name."""
+    default_joint_pos: torch.Tensor
+    """Nominal joint angles (action zero). Shape: (29,)."""
+    kp: torch.Tensor
+    """Actuator stiffness. Shape: (29,)."""
+    kd: torch.Tensor
+    """Actuator damping. Shape: (29,)."""
+    torque_limit: torch.Tensor
+    """Actuator torque limits. Shape: (29,)."""
+    joint_lower: torch.Tensor
+    """Lower joint limits. Shape: (29,)."""
+    joint_upper: torch.Tensor
+    """Upper joint limits. Shape: (29,)."""
+    scan_points_b: torch.Tensor
+    """Height-scan points in the yaw frame. Shape: (N, 2)."""
+    default_qpos: torch.Tensor
+    """Nominal MuJoCo qpos (free joint at the origin). Shape: (36,)."""
+    standing_height: float
+    """Pelvis height above the soles in the nominal pose (m)."""
+    origins_w: torch.Tensor | None
+    """Spawn origin of each terrain tile. Shape: (levels, columns, 3); None on the plane."""
+    cols: torch.Tensor
+    """Terrain column of each env. Shape: (B,), long."""
+    bank: dict | None
+    """Start states on the reference (``phase``, ``side``, ``cmd``, ``qpos``, ``qvel``; K
+    each), for a stance frame at the origin with zero yaw; None: the nominal standing pose."""
+
+
+@dataclass
+class StepState:
+    """The env buffers one control step reads and replaces."""
+
+    gait: GaitState
+    """Gait phase and feet."""
+    command_state: cmds.CommandState
+    """Command modes, held velocities, targets, timers."""
+    command: torch.Tensor
+    """Current SE(2) command. Shape: (B, 3)."""
+    commanded_m: torch.Tensor
+    """Distance commanded since the reset (curriculum). Shape: (B,)."""
+    episode_length: torch.Tensor
+    """Control steps since the reset. Shape: (B,), long."""
+    V_prev: dict
+    """CLF values of the previous step, by objective. Shape: (B,) each."""
+    has_prev: torch.Tensor
+    """Whether ``V_prev`` is valid. Shape: (B,), bool."""
+    episode_sums: dict
+    """Per-term reward sums of the running episodes. Shape: (B,) each."""
+
+
+@dataclass
+class PostPhysics:
+    """Results of :func:`post_physics`."""
+
+    state: StepState
+    """The buffers after this step."""
+    out: SimOutputs
+    """Measured outputs."""
+    ref: Reference
+    """Reference at the new phase."""
+    reward: torch.Tensor
+    """Total reward (0 where the physics diverged). Shape: (B,)."""
+    dones: torch.Tensor
+    """Episode ended (failure, divergence or timeout). Shape: (B,), bool."""
+    time_outs: torch.Tensor
+    """Ended by the time limit only. Shape: (B,), bool."""
+    bad: torch.Tensor
+    """Diverged or non-finite physics. Shape: (B,), bool."""
+    tracking_error: torch.Tensor
+    """Batch-mean swing-foot and pelvis position errors (m). Shape: (2,)."""
+    episode_log: dict
+    """Per-term episode sums averaged over the finished envs (scalars)."""
+    step_log: dict
+    """Per-step means: CLF values and rewards, tracking errors, divergence (scalars)."""
+
+
+def _section(timer, name: str):
+    return contextlib.nullcontext() if timer is None else timer(name)
+
+
+def quat_yaw(quat_wxyz: torch.Tensor) -> torch.Tensor:
+    """Yaw of wxyz quaternions of any leading shape (rad)."""
+    w, x, y, z = quat_wxyz.unbind(-1)
+    return torch.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def read_outputs(
+    c: StepConstants, qpos: torch.Tensor, qvel: torch.Tensor, sensordata: torch.Tensor
+) -> SimOutputs:
+    """The measured outputs from the backend's state and sensors, as float32.
+
+    Args:
+        c: Step constants.
+        qpos: Shape: (B, 36). qvel: Shape: (B, 35). sensordata: Shape: (B, nsensordata).
+    """
+    qpos, qvel = qpos.to(torch.float32), qvel.to(torch.float32)
+    s, sl = sensordata.to(torch.float32), c.sensor_slices
+
+    def pair(fmt):
+        return torch.stack([s[:, sl[fmt.format(side)]] for side in ("left", "right")], dim=1)
+
+    contact = torch.cat([s[:, sl["left_foot_contact"]], s[:, sl["right_foot_contact"]]], dim=-1)
+    return SimOutputs(
+        base_pos_w=qpos[:, :3],
+        base_quat_w=qpos[:, 3:7],
+        base_lin_vel_w=qvel[:, :3],
+        base_ang_vel_b=qvel[:, 3:6],
+        joint_pos=qpos[:, 7:],
+        joint_vel=qvel[:, 6:],
+        sole_pos_w=pair("{}_foot_pos"),
+        sole_quat_w=pair("{}_foot_quat"),
+        sole_vel_w=pair("{}_foot_linvel"),
+        com_pos_w=s[:, sl["com_pos"]],
+        com_vel_w=s[:, sl["com_linvel"]],
+        body_pos_w=torch.stack([s[:, sl[f"{b}_pos"]] for b in FRAME_BODIES], dim=1),
+        body_quat_w=torch.stack([s[:, sl[f"{b}_quat"]] for b in FRAME_BODIES], dim=1),
+        foot_contact=contact > 0,
+        self_contacts=s[:, sl["self_contact"]][:, 0],
+    )
+
+
+def reference(c: StepConstants, command: torch.Tensor, gait: GaitState) -> Reference:
+    """The flat LIP reference, made terrain-consistent when the env has a foothold index."""
+    ref = flat_reference(command, gait, c.cfg.reference)
+    if c.index is not None:
+        ref, _ = make_consistent(ref, c.index, c.cfg.reference.T, c.consistency)
+    return ref
+
+
+def outputs_and_reference(
+    c: StepConstants, qpos, qvel, sensordata, command: torch.Tensor, gait: GaitState
+) -> tuple[SimOutputs, Reference]:
+    """:func:`read_outputs` and :func:`reference` (after resets)."""
+    return read_outputs(c, qpos, qvel, sensordata), reference(c, command, gait)
+
+
+def ground_height(c: StepConstants, xy_w: torch.Tensor) -> torch.Tensor:
+    """Terrain height under points. Shape: (N, 2) -> (N,)."""
+    if c.heightfield is None:
+        return torch.zeros_like(xy_w[:, 0])
+    return c.heightfield.height_at(xy_w)
+
+
+def tracking_errors(out: SimOutputs, ref: Reference, gait: GaitState) -> torch.Tensor:
+    """Position errors (m) of the swing sole and the pelvis against the reference (the paper's
+    Table III metric). Shape: (B, 2)."""
+    ar = torch.arange(out.base_pos_w.shape[0], device=out.base_pos_w.device)
+    swing = out.sole_pos_w[ar, gait.stance_left.long()]
+    return torch.stack(
+        [(ref.swing_pos_w - swing).norm(dim=-1), (ref.com_pos_w - out.base_pos_w).norm(dim=-1)],
+        dim=-1,
+    )
+
+
+def _advance(c: StepConstants, s: StepState, out: SimOutputs, u_cmd: torch.Tensor):
+    """Gait (a stance switch lands the swing foot where it actually is) and commands."""
+    cfg = c.cfg
+    ar = torch.arange(out.base_pos_w.shape[0], device=out.base_pos_w.device)
+    swing_idx = s.gait.stance_left.long()  # left stance -> the right foot (1) swings
+    swing_pos = out.sole_pos_w[ar, swing_idx]
+    swing_yaw = quat_yaw(out.sole_quat_w[ar, swing_idx])
+    switched = s.gait.phase_time + cfg.control_dt >= cfg.reference.T
+    gait = s.gait.advance(cfg.control_dt, cfg.reference, swing_pos, swing_yaw)
+    cstate, command = cmds.updated(
+        s.command_state, cfg.control_dt, out.base_pos_w[:, :2], quat_yaw(out.base_quat_w),
+        cfg.commands, u_cmd,
+    )  # fmt: skip
+    commanded = s.commanded_m + command[:, :2].norm(dim=-1) * cfg.control_dt
+    return gait, cstate, command, commanded, switched
+
+
+def _terminations(c: StepConstants, out: SimOutputs, diverged, episode_length):
+    cfg = c.cfg
+    ground = ground_height(c, out.base_pos_w[:, :2])
+    grav_b = observations.projected_gravity_b(out.base_quat_w)
+    bad = diverged | terminations.non_finite(out.base_pos_w, out.joint_vel)
+    failed = (
+        terminations.fell(out.base_pos_w[:, 2] - ground, cfg.fall_height_m)
+        | terminations.tilted(grav_b, cfg.max_tilt_rad)
+    ) & ~bad
+    time_outs = terminations.timed_out(episode_length, cfg.max_episode_length)
+    time_outs = time_outs & ~(failed | bad)
+    return failed, bad, time_outs
+
+
+def reward_terms(
+    c: StepConstants,
+    out: SimOutputs,
+    ref: Reference,
+    qpos: torch.Tensor,
+    qvel: torch.Tensor,
+    targets: torch.Tensor,
+    actions: torch.Tensor,
+    last_actions: torch.Tensor,
+    failed: torch.Tensor,
+    V_prev: dict,
+    has_prev: torch.Tensor,
+):
+    """Weighted reward terms (each (B,), times dt) and the CLF diagnostics.
+
+    Returns:
+        ``(terms, clf)``: dict of weighted terms, dict of :class:`~torchref.clf.CLFTerms`.
+    """
+    rc = c.cfg.rewards
+    tau = rewards.pd_torques(targets, out.joint_pos, out.joint_vel, c.kp, c.kd, c.torque_limit)
+    terms = {
+        "action_rate": rc.action_rate * rewards.action_rate(actions, last_actions),
+        "torques": rc.torques * rewards.torques_sq(tau),
+        "joint_limits": rc.joint_limits
+        * rewards.joint_limit_violation(out.joint_pos, c.joint_lower, c.joint_upper),
+        "self_collision": rc.self_collision * rewards.self_collision(out.self_contacts),
+    }
+    outputs = g1_objective_outputs(ref, c.kin, qpos.to(torch.float32), qvel.to(torch.float32))
+    clf = c.clf.terms(outputs, V_prev, has_prev)
+    for name, t in clf.items():
+        terms[f"clf_{name}"] = rc.clf_scale * t.r
+    terms = {k: v * c.cfg.control_dt for k, v in terms.items()}
+    terms["termination"] = rc.termination * rewards.termination(failed)
+    return terms, clf
+
+
+def post_physics(
+    c: StepConstants,
+    s: StepState,
+    qpos: torch.Tensor,
+    qvel: torch.Tensor,
+    sensordata: torch.Tensor,
+    diverged: torch.Tensor,
+    targets: torch.Tensor,
+    actions: torch.Tensor,
+    last_actions: torch.Tensor,
+    u_cmd: torch.Tensor,
+    timer: Callable | None = None,
+) -> PostPhysics:
+    """Everything of a control step between the physics and the resets.
+
+    Args:
+        c: Step constants.
+        s: Buffers before the step.
+        qpos, qvel, sensordata: Backend state after the physics (any float dtype).
+        diverged: Backend's divergence flags. Shape: (B,), bool.
+        targets: Joint position targets of the step. Shape: (B, 29).
+        actions, last_actions: This and the previous action. Shape: (B, 29).
+        u_cmd: Uniform draws for command resampling. Shape: (B, COMMAND_UNIFORMS).
+        timer: ``timer(name)`` context manager for per-section timings (eager only):
+            ``outputs``, ``reference`` (gait, commands, reference), ``rewards`` (FK, CLF and
+            regularisers).
+    """
+    with _section(timer, "outputs"):
+        out = read_outputs(c, qpos, qvel, sensordata)
+    with _section(timer, "reference"):
+        gait, cstate, command, commanded, switched = _advance(c, s, out, u_cmd)
+        ref = reference(c, command, gait)
+    episode_length = s.episode_length + 1
+    failed, bad, time_outs = _terminations(c, out, diverged, episode_length)
+    dones = failed | bad | time_outs
+    # The reference jumps at a stance switch: no backward difference across it.
+    has_prev = s.has_prev & ~switched
+    with _section(timer, "rewards"):
+        terms, clf = reward_terms(
+            c, out, ref, qpos, qvel, targets, actions, last_actions, failed, s.V_prev, has_prev
+        )
+    total = torch.stack(list(terms.values())).sum(0)
+    reward = torch.where(bad, torch.zeros_like(total), torch.nan_to_num(total))
+    sums = {k: (s.episode_sums[k] + v).contiguous() for k, v in terms.items()}
+    n_done = dones.to(torch.float32).sum().clamp(min=1.0)
+    err = tracking_errors(out, ref, gait).mean(0)
+    step_log = {"/diverged": bad.to(torch.float32).mean()}
+    for name, t in clf.items():
+        step_log[f"/clf/{name}_V"] = t.V.mean()
+        step_log[f"/clf/{name}_r_v"] = t.r_v.mean()
+        step_log[f"/clf/{name}_r_vdot"] = t.r_vdot.mean()
+    step_log["/tracking/swing_foot_m"] = err[0]
+    step_log["/tracking/pelvis_m"] = err[1]
+    state = StepState(
+        gait=gait,
+        command_state=cstate,
+        command=command,
+        commanded_m=commanded,
+        episode_length=episode_length,
+        # Contiguous like the buffers they replace: a stride change would recompile the graph.
+        V_prev={name: t.V.contiguous() for name, t in clf.items()},
+        has_prev=torch.ones_like(has_prev),
+        episode_sums=sums,
+    )
+    return PostPhysics(
+        state=state,
+        out=out,
+        ref=ref,
+        reward=reward,
+        dones=dones,
+        time_outs=time_outs,
+        bad=bad,
+        tracking_error=err,
+        episode_log={f"/reward/{k}": (v * dones).sum() / n_done for k, v in sums.items()},
+        step_log=step_log,
+    )
+
+
+def _to_yaw_frame(p_w: torch.Tensor, base_pos_w: torch.Tensor, yaw: torch.Tensor):
+    d = p_w - base_pos_w
+    co, si = yaw.cos(), yaw.sin()
+    return torch.stack([co * d[:, 0] + si * d[:, 1], -si * d[:, 0] + co * d[:, 1], d[:, 2]], -1)
+
+
+def _actor_terms(c: StepConstants, out: SimOutputs, actions, command, phase, offset, u_noise):
+    """Clean and noised actor terms (the ``policy`` layout of :meth:`G1Env.policy_layout`)."""
+    oc = c.cfg.observations
+    grav = observations.projected_gravity_b(out.base_quat_w)
+    jpos = out.joint_pos - c.default_joint_pos
+    clean = [out.base_ang_vel_b * oc.ang_vel_scale, grav, jpos,
+             out.joint_vel * oc.joint_vel_scale, actions, command, phase]  # fmt: skip
+    if not oc.noise:
+        return clean, clean
+    u_w, u_g, u_q, u_qd = u_noise.split(OBS_NOISE_SIZES, dim=-1)
+    noisy = [
+        observations.with_noise(out.base_ang_vel_b, oc.ang_vel_noise, u_w) * oc.ang_vel_scale,
+        observations.with_noise(grav, oc.gravity_noise, u_g),
+        observations.with_noise(jpos + offset, oc.joint_pos_noise, u_q),
+        observations.with_noise(out.joint_vel, oc.joint_vel_noise, u_qd) * oc.joint_vel_scale,
+        actions,
+        command,
+        phase,
+    ]
+    return clean, noisy
+
+
+def observe(
+    c: StepConstants,
+    out: SimOutputs,
+    ref: Reference,
+    gait: GaitState,
+    actions: torch.Tensor,
+    command: torch.Tensor,
+    joint_offset: torch.Tensor,
+    u_noise: torch.Tensor,
+) -> dict:
+    """The ``policy`` (noised) and ``critic`` (noise-free + privileged) observation vectors.
+
+    Args:
+        c: Step constants.
+        out: Measured outputs. ref: The reference. gait: Gait state.
+        actions: Last action. Shape: (B, 29). command: Shape: (B, 3).
+        joint_offset: Per-env joint-encoder offsets (randomisation). Shape: (B, 29).
+        u_noise: Uniform draws for the noise. Shape: (B, sum(OBS_NOISE_SIZES)).
+
+    Returns:
+        ``{"policy": (B, 98), "critic": (B, 241)}`` (sizes for the default config).
+    """
+    phase = observations.gait_phase(gait.phase_time, gait.stance_left, float(c.cfg.reference.T))
+    clean, noisy = _actor_terms(c, out, actions, command, phase, joint_offset, u_noise)
+    base_yaw = quat_yaw(out.base_quat_w)
+    ar = torch.arange(out.base_pos_w.shape[0], device=out.base_pos_w.device)
+    swing_idx = gait.stance_left.long()  # left stance -> right (1) swings
+    desired_contact = torch.stack([gait.stance_left, ~gait.stance_left], -1)
+    ground = ground_height(c, out.base_pos_w[:, :2])
+    scan = observations.height_scan(c.heightfield, out.base_pos_w, base_yaw, c.scan_points_b)
+    critic = clean + [
+        observations.base_lin_vel_b(out.base_quat_w, out.base_lin_vel_w),
+        (out.base_pos_w[:, 2] - ground)[:, None],
+        _to_yaw_frame(ref.com_pos_w, out.base_pos_w, base_yaw),
+        _to_yaw_frame(ref.swing_pos_w, out.base_pos_w, base_yaw),
+        _to_yaw_frame(out.sole_pos_w[ar, swing_idx], out.base_pos_w, base_yaw),
+        wrap_to_pi(ref.pelvis_yaw_w - base_yaw)[:, None],
+        ref.arm_pitch,
+        out.joint_pos[:, list(SHOULDER_PITCH)],
+        desired_contact.to(torch.float32),
+        out.foot_contact.to(torch.float32),
+        scan,
+    ]
+    return {"policy": torch.cat(noisy, -1), "critic": torch.cat(critic, -1)}
+
+
+@dataclass
+class ResetResult:
+    """Results of :func:`reset_state` (every env; only the masked ones changed)."""
+
+    state: StepState
+    """Buffers with the reset envs restarted."""
+    qpos: torch.Tensor
+    """Start positions (the backend takes those of the reset envs). Shape: (B, 36)."""
+    qvel: torch.Tensor
+    """Start velocities. Shape: (B, 35)."""
+    spawn_xy: torch.Tensor
+    """Spawn positions (curriculum). Shape: (B, 2)."""
+    actions: torch.Tensor
+    """Actions (zero for the reset envs). Shape: (B, 29)."""
+    last_actions: torch.Tensor
+    """Previous actions (zero for the reset envs). Shape: (B, 29)."""
+    joint_offset: torch.Tensor
+    """Joint-encoder offsets. Shape: (B, 29)."""
+    push_timer: torch.Tensor
+    """Seconds to the next push. Shape: (B,)."""
+
+
+def place_bank_state(bank: dict, k, xy, yaw, ground):
+    """Bank states ``k`` moved rigidly: stance frame at (xy, ground) with heading ``yaw``."""
+    qpos, qvel = bank["qpos"][k].clone(), bank["qvel"][k].clone()
+    qpos[:, :2] = xy + rotate_xy(yaw, qpos[:, :2])
+    qpos[:, 2] += ground
+    half = 0.5 * yaw
+    zero = torch.zeros_like(half)
+    qpos[:, 3:7] = quat_mul(torch.stack([half.cos(), zero, zero, half.sin()], -1), qpos[:, 3:7])
+    qvel[:, :2] = rotate_xy(yaw, qvel[:, :2])  # world linear velocity; angular is body frame
+    return qpos, qvel
+
+
+def _start_pose(c: StepConstants, xy, yaw, ground, u_bank, phase, side):
+    """Start qpos/qvel and gait phase/side: a bank state, else the nominal standing pose."""
+    if c.bank is not None:
+        n = c.bank["phase"].shape[0]
+        k = (u_bank * n).long().clamp(max=n - 1)
+        qpos, qvel = place_bank_state(c.bank, k, xy, yaw, ground)
+        return qpos, qvel, c.bank["phase"][k], c.bank["side"][k], c.bank["cmd"][k]
+    qpos = c.default_qpos.expand(xy.shape[0], -1).clone()
+    qpos[:, :2] = xy
+    qpos[:, 2] = ground + c.standing_height
+    qpos[:, 3] = torch.cos(0.5 * yaw)
+    qpos[:, 6] = torch.sin(0.5 * yaw)
+    qvel = torch.zeros(xy.shape[0], qpos.shape[1] - 1, dtype=qpos.dtype, device=qpos.device)
+    return qpos, qvel, phase, side, None
+
+
+def reset_state(
+    c: StepConstants,
+    s: StepState,
+    mask: torch.Tensor,
+    levels: torch.Tensor,
+    spawn_xy: torch.Tensor,
+    actions: torch.Tensor,
+    last_actions: torch.Tensor,
+    joint_offset: torch.Tensor,
+    push_timer: torch.Tensor,
+    u: torch.Tensor,
+) -> ResetResult:
+    """Restart the envs where ``mask`` is True: spawn on their terrain tile at a random pose, on
+    the reference (a bank state at its phase and command) or standing; fresh gait, command,
+    randomised joint offsets and push timer; cleared episode sums and CLF history.
+
+    Args:
+        c: Step constants. s: Buffers before the reset.
+        mask: Envs to reset. Shape: (B,), bool.
+        levels: Terrain level of each env (after the curriculum update). Shape: (B,), long.
+        spawn_xy, actions, last_actions, joint_offset, push_timer: Per-env buffers (see
+            :class:`ResetResult`).
+        u: Uniform draws. Shape: (B, RESET_UNIFORMS).
+    """
+    cfg, B = c.cfg, mask.shape[0]
+    u_xy, u_yaw, u_phase, u_side, u_bank, _, u_cmd, u_off, u_push = u.split(
+        (2, 1, 1, 1, 1, 1, cmds.COMMAND_UNIFORMS, 29, 1), dim=-1
+    )
+    if c.origins_w is not None:
+        origin_xy = c.origins_w[levels, c.cols][:, :2]
+    else:
+        origin_xy = torch.zeros(B, 2, dtype=u.dtype, device=u.device)
+    xy = origin_xy + (2.0 * u_xy - 1.0) * 0.5
+    yaw = (2.0 * u_yaw[:, 0] - 1.0) * math.pi
+    ground = ground_height(c, xy)
+    qpos, qvel, phase, side, bank_cmd = _start_pose(
+        c, xy, yaw, ground, u_bank[:, 0], u_phase[:, 0] * (0.999 * cfg.reference.T),
+        u_side[:, 0] < 0.5,
+    )  # fmt: skip
+    fresh = GaitState.standing(B, cfg.reference, base_xy_w=xy, base_yaw_w=yaw, ground_z_w=ground,
+                               stance_left=side, phase_time=phase, device=u.device)  # fmt: skip
+    cstate = cmds.resampled(s.command_state, mask, xy, cfg.commands, u_cmd)
+    if bank_cmd is not None:
+        # The first command of an episode is the one the start state was solved for.
+        cstate = dataclasses.replace(
+            cstate,
+            mode=torch.where(mask, cmds.VELOCITY, cstate.mode),
+            velocity=torch.where(mask[:, None], bank_cmd, cstate.velocity),
+        )
+    command = torch.where(mask[:, None], cstate.velocity, s.command)
+    command = command * (cstate.mode != cmds.STAND)[:, None]
+    m1, r = mask[:, None], cfg.randomization
+    if r.enabled:
+        joint_offset = torch.where(m1, (2.0 * u_off - 1.0) * r.joint_offset, joint_offset)
+        lo, hi = r.push_interval_s
+        push_timer = torch.where(mask, lo + (hi - lo) * u_push[:, 0], push_timer)
+    state = StepState(
+        gait=s.gait.reset(mask, fresh),
+        command_state=cstate,
+        command=command,
+        commanded_m=torch.where(mask, 0.0, s.commanded_m),
+        episode_length=torch.where(mask, 0, s.episode_length),
+        V_prev=s.V_prev,
+        has_prev=s.has_prev & ~mask,
+        episode_sums={k: torch.where(mask, 0.0, v) for k, v in s.episode_sums.items()},
+    )
+    return ResetResult(
+        state=state,
+        qpos=qpos,
+        qvel=qvel,
+        spawn_xy=torch.where(m1, xy, spawn_xy),
+        actions=torch.where(m1, 0.0, actions),
+        last_actions=torch.where(m1, 0.0, last_actions),
+        joint_offset=joint_offset,
+        push_timer=push_timer,
+    )
+
+
+def compiled(fn: Callable, enabled: bool, device: torch.device, num_envs: int) -> Callable:
+    """``torch.compile(fn)`` (static shapes) when ``enabled``, else ``fn``.
+
+    On the CPU the graph's wrapper is C++ too (``cpp_wrapper``: a Python wrapper spends about
+    1 ms per call allocating the ~1000 buffers of the step graph, as much as its kernels), and
+    up to ``SINGLE_THREAD_ENVS`` envs the kernels run on one thread (waking OpenMP workers for
+    kernels of a few microseconds costs more than it saves; measured 1.7 vs 2.8 ms per step).
+
+    A backend that cannot compile here (no C++ compiler, an unsupported device) warns once and
+    falls back to the eager function: same results, only slower. Errors of ``fn`` itself (bad
+    shapes, ...) propagate unchanged.
+    """
+    if not enabled:
+        return fn
+    options = {}
+    if torch.device(device).type == "cpu":
+        options["cpp_wrapper"] = True
+        if num_envs <= SINGLE_THREAD_ENVS:
+            options["cpp.threads"] = 1
+    graph = torch.compile(fn, dynamic=False, options=options)
+    use_graph = [True]
+
+    def call(*args, **kwargs):
+        if use_graph[0]:
+            try:
+                return graph(*args, **kwargs)
+            except torch._dynamo.exc.BackendCompilerFailed as e:  # the compiler, not fn
+                use_graph[0] = False
+                warnings.warn(f"torch.compile failed, running {fn.__name__} eagerly: {e}",
+                              stacklevel=2)  # fmt: skip
+        return fn(*args, **kwargs)
+
+    return call
+
+
+def replace_state(s: StepState, **changes) -> StepState:
+    """A copy of ``s`` with fields replaced."""
+    return dataclasses.replace(s, **changes)
