@@ -107,5 +107,7 @@ def test_cli_configure():
     cfg = configure(TrainArgs(variant="unmod_ref", num_envs=8, device="cpu", terrain="flat"))
     assert cfg.env.sim.backend == "rollout" and cfg.env.num_envs == 8
     assert cfg.env.terrain.kind == "flat" and not cfg.env.consistent_reference
+    assert cfg.env.compile  # the CLI trains with the compiled step; --no-compile turns it off
+    assert not configure(TrainArgs(compile=False)).env.compile
     with pytest.raises(ConfigError):
         configure(TrainArgs(variant="ours_attn", depth=False))

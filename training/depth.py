@@ -24,6 +24,7 @@ from torchref.render import (
     sample_bias_planes,
 )
 from torchref.render.mesh_raycast import G1_SELF_SCAN_LINKS
+from torchref.render.scene import RaycastConfig
 from torchref.rotations import quat_to_matrix
 from torchref.terrain.heightfield import HeightField
 from training.randomization import scale_range
@@ -53,6 +54,8 @@ class DepthCamera:
         intrinsics_range: Per-episode focal/principal-point scale range.
         noise: Depth noise ranges.
         gen: Random generator on ``device``.
+        compiled: Heightfield ray-march iteration through ``torch.compile`` (~25 % faster per
+            frame at 64 envs on the CPU; a one-off compile).
     """
 
     def __init__(
@@ -64,6 +67,7 @@ class DepthCamera:
         intrinsics_range: tuple[float, float],
         noise: DepthNoiseConfig | None = None,
         gen: torch.Generator | None = None,
+        compiled: bool = False,
     ) -> None:
         if heightfield is None:
             h = torch.zeros(2, 2, device=device)
@@ -77,6 +81,7 @@ class DepthCamera:
             camera=self.camera,
             terrain=heightfield.to(device, torch.float32),
             links=load_g1_link_meshes(tuple(link_names), device=device),
+            raycast=RaycastConfig(compiled=compiled),
         )
         self.noise = noise or DepthNoiseConfig()
         self.post = DepthPostprocessConfig()

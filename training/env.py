@@ -128,6 +128,7 @@ class G1Env(VecEnv):
                 dev,
                 cfg.randomization.intrinsics_scale if cfg.randomization.enabled else (1.0, 1.0),
                 gen=self.gen,
+                compiled=cfg.compile,
             )
         self.timing: dict[str, float] | None = None
         """Seconds per step section, accumulated when set to a dict (benchmarks; on CUDA it

@@ -38,6 +38,9 @@ class GpuRunArgs:
     """Variant to train."""
     depth: bool = True
     """Render depth (needs the torch depth renderer)."""
+    compile: bool = False
+    """Compile the env's step graphs (Triton on CUDA). Off by default in this unattended run:
+    the compiled step is verified on the CPU only; no GPU has run it yet."""
 
 
 def export_scalars(run_dir: Path) -> dict:
@@ -73,6 +76,7 @@ def run(args: GpuRunArgs) -> dict:
                 device="cuda",
                 backend="warp",
                 depth=args.depth,
+                compile=args.compile,
                 max_iterations=100000,
                 save_interval=100,
             )

@@ -112,6 +112,9 @@ class TrainArgs:
     """Render the depth camera (the actors need it; False for MLP-only quick checks)."""
     seed: int = 0
     """Seed."""
+    compile: bool = True
+    """Compile the env's per-step tensor program (``EnvConfig.compile``): about a minute once
+    (cached on disk after), then ~4x less env overhead on the CPU."""
     quiet: bool = False
     """Suppress rsl-rl's per-iteration console report (the progress bar remains)."""
 
@@ -130,6 +133,7 @@ def configure(args: TrainArgs) -> TrainConfig:
     cfg.env.seed = cfg.seed = args.seed
     cfg.env.sim.backend = args.backend or ("warp" if device.startswith("cuda") else "rollout")
     cfg.env.observations.depth = args.depth
+    cfg.env.compile = args.compile
     if args.terrain is not None:
         cfg.env.terrain.kind = args.terrain
     cfg.ppo.save_interval = args.save_interval
