@@ -18,6 +18,7 @@ from common import emit as _emit_json  # noqa: E402
 from common import median_seconds  # noqa: E402
 
 from torchref import clf
+from torchref.compiling import compiled  # noqa: E402
 from torchref.kinematics import G1Kinematics, IKConfig, IKTarget
 from torchref.robots import g1
 
@@ -206,6 +207,9 @@ def main() -> None:
         "same terms with dense eta^T P eta (einsum)",
         t_dense * 1e3,
     )
+    fast = compiled(reward.terms, device="cpu", batch=B)
+    t_fast = median_time(lambda: fast(outs, V_prev, has), 30, 5)
+    emit("clf_reward_B4096_compiled", t_fast * 1e3, "ms", "clf_reward_B4096 eager", t_clf * 1e3)
 
 
 def _model_with_frame_sites():

@@ -12,6 +12,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import device_name, emit, median_seconds  # noqa: E402
 from numpy_reference import reference_loop  # noqa: E402
 
+from torchref.compiling import compiled  # noqa: E402
 from torchref.gait import GaitState  # noqa: E402
 from torchref.reference import ReferenceConfig, flat_reference  # noqa: E402
 
@@ -62,6 +63,13 @@ def main() -> None:
             device_name(device),
             num_envs=B,
         )
+        # The same function through torch.compile (fused kernels), vs eager in the same run.
+        fast = compiled(flat_reference, device=device, batch=B)
+        t_c = median_seconds(
+            lambda c=cmd, g=gait, f=fast: f(c, g, cfg), repeats=50, warmup=3, sync=sync
+        )
+        emit(f"reference_flat_B{B}_compiled", t_c * 1e3, "ms", f"reference_flat_B{B} eager",
+             ours * 1e3, ours / t_c, device_name(device), num_envs=B)  # fmt: skip
 
 
 if __name__ == "__main__":

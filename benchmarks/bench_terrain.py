@@ -18,6 +18,7 @@ from common import emit as _emit_json  # noqa: E402
 from common import median_seconds  # noqa: E402
 
 from torchref.angles import rotate_xy
+from torchref.compiling import compiled
 from torchref.consistency import ConsistencyConfig, make_consistent
 from torchref.gait import GaitState
 from torchref.reference import ReferenceConfig, flat_reference
@@ -124,6 +125,19 @@ def main() -> None:
             "reference_flat_B4096" + suffix,
             flat_ms,
         )
+    torch.set_num_threads(int(os.environ.get("BENCH_THREADS", 2)))
+    # The same step through torch.compile (one fused graph; how the training env runs it),
+    # against the eager step of the same run; at 4096 and at the env's 64 envs.
+    for b in (4096, 64):
+        c, g, _, _, _ = _random_states(idx, grid, b, gen)
+
+        def eager(c=c, g=g):
+            return make_consistent(flat_reference(c, g, cfg), idx, cfg.T, ccfg)[0]
+
+        fast = compiled(eager, device="cpu", batch=b)
+        eager_ms = _median_ms(eager, reps=30)
+        _emit(f"reference_consistent_B{b}_compiled", _median_ms(fast, reps=30), "ms",
+              f"reference_consistent_B{b} eager", eager_ms)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from tests.test_env import small_cfg
-from training import step_graphs as sg
+from torchref.compiling import compiled
 from training.env import G1Env
 
 
@@ -63,12 +63,12 @@ def test_compiler_failure_falls_back_to_eager(monkeypatch):
         return raise_
 
     monkeypatch.setattr(torch, "compile", broken_compile)
-    fn = sg.compiled(lambda x: 2 * x, True, torch.device("cpu"), 4)
+    fn = compiled(lambda x: 2 * x, device="cpu", batch=4)
     with pytest.warns(UserWarning, match="torch.compile failed"):
         assert fn(torch.ones(2)).tolist() == [2.0, 2.0]
     assert fn(torch.ones(1)).tolist() == [2.0]  # no second attempt, no second warning
     # Errors of the function itself are not swallowed.
     monkeypatch.setattr(torch, "compile", lambda fn, **kw: fn)
-    bad = sg.compiled(lambda x: x.view(3), True, torch.device("cpu"), 4)
+    bad = compiled(lambda x: x.view(3), device="cpu", batch=4)
     with pytest.raises(RuntimeError):
         bad(torch.ones(2))

@@ -90,6 +90,20 @@ def test_turning_orbit_closes_with_rotation_and_reduces_without(device):
     assert torch.allclose(y1[:, [1, 3]], lat1, atol=1e-12)
 
 
+def test_turning_orbit_compiles_to_the_same_closed_form():
+    # Under torch.compile the orbit takes its real-pair form (inductor has no complex code);
+    # both forms must agree, while turning too (float64: to rounding).
+    lip = LIP(z0=0.7, T=0.4)
+    g = torch.Generator().manual_seed(4)
+    u1 = 0.3 * torch.randn(64, 2, generator=g, dtype=torch.float64)
+    u2 = 0.3 * torch.randn(64, 2, generator=g, dtype=torch.float64)
+    dpsi = 0.4 * torch.randn(64, generator=g, dtype=torch.float64)
+    eager = lip.turning_orbit(u1, u2, dpsi)
+    graph = torch.compile(lip.turning_orbit, dynamic=False)(u1, u2, dpsi)
+    for a, b in zip(eager, graph):
+        assert torch.allclose(a, b, atol=1e-12, rtol=0)
+
+
 def test_flow_solves_the_lip_ode():
     lip = LIP(z0=0.7, T=0.4)
     lam2 = 9.81 / 0.7

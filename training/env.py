@@ -29,6 +29,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from torchref.clf import G1CLFReward, g1_objective_outputs, reference_state
+from torchref.compiling import compiled
 from torchref.consistency import ConsistencyConfig
 from torchref.gait import GaitState
 from torchref.kinematics import G1Kinematics
@@ -160,7 +161,7 @@ class G1Env(VecEnv):
         self.episode_sums = {k: torch.zeros(B, **f32) for k in self._reward_names()}
         graphs = (sg.post_physics, sg.reset_state, sg.outputs_and_reference, sg.observe)
         (self._post_physics, self._reset_state, self._outputs_and_reference, self._observe) = (
-            sg.compiled(fn, cfg.compile, dev, B) for fn in graphs
+            compiled(fn, device=dev, batch=B, enabled=cfg.compile) for fn in graphs
         )
         self.reset()
 

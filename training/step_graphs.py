@@ -21,7 +21,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -43,9 +42,6 @@ from training.config import EnvConfig
 
 SHOULDER_PITCH = (15, 22)
 """Indices of the left/right shoulder-pitch joints among the 29 hinges."""
-
-SINGLE_THREAD_ENVS = 1024
-"""Up to this many CPU envs the compiled step kernels are single-threaded."""
 
 RESET_UNIFORMS = 7 + cmds.COMMAND_UNIFORMS + 29 + 1
 """Uniform draws per env of a reset: spawn x, y, yaw, phase, side, bank index, (spare), the
@@ -608,43 +604,3 @@ def reset_state(
         joint_offset=joint_offset,
         push_timer=push_timer,
     )
-
-
-def compiled(fn: Callable, enabled: bool, device: torch.device, num_envs: int) -> Callable:
-    """``torch.compile(fn)`` (static shapes) when ``enabled``, else ``fn``.
-
-    On the CPU the graph's wrapper is C++ too (``cpp_wrapper``: a Python wrapper spends about
-    1 ms per call allocating the ~1000 buffers of the step graph, as much as its kernels), and
-    up to ``SINGLE_THREAD_ENVS`` envs the kernels run on one thread (waking OpenMP workers for
-    kernels of a few microseconds costs more than it saves; measured 1.7 vs 2.8 ms per step).
-
-    A backend that cannot compile here (no C++ compiler, an unsupported device) warns once and
-    falls back to the eager function: same results, only slower. Errors of ``fn`` itself (bad
-    shapes, ...) propagate unchanged.
-    """
-    if not enabled:
-        return fn
-    options = {}
-    if torch.device(device).type == "cpu":
-        options["cpp_wrapper"] = True
-        if num_envs <= SINGLE_THREAD_ENVS:
-            options["cpp.threads"] = 1
-    graph = torch.compile(fn, dynamic=False, options=options)
-    use_graph = [True]
-
-    def call(*args, **kwargs):
-        if use_graph[0]:
-            try:
-                return graph(*args, **kwargs)
-            except torch._dynamo.exc.BackendCompilerFailed as e:  # the compiler, not fn
-                use_graph[0] = False
-                warnings.warn(f"torch.compile failed, running {fn.__name__} eagerly: {e}",
-                              stacklevel=2)  # fmt: skip
-        return fn(*args, **kwargs)
-
-    return call
-
-
-def replace_state(s: StepState, **changes) -> StepState:
-    """A copy of ``s`` with fields replaced."""
-    return dataclasses.replace(s, **changes)
