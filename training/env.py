@@ -14,6 +14,10 @@ One control step (50 Hz by default):
    resets of the finished envs only;
 5. observations as a TensorDict: ``policy`` (noised proprioception, command, phase), ``critic``
    (noise-free + privileged), and the depth images when enabled.
+
+The tensor work of 2-5 is pure functions in :mod:`training.step_graphs` (random numbers drawn
+here and passed in), run as ``torch.compile`` graphs when ``EnvConfig.compile``; this class
+keeps the buffers, the backend, the renderer and the host-side decisions (whether to reset).
 """
 
 from __future__ import annotations
@@ -114,7 +118,6 @@ class G1Env(VecEnv):
         self.clf = G1CLFReward(clf_cfg, device=dev, dtype=torch.float32)
         self.V_prev = {k: torch.zeros(B, **f32) for k in self.clf.objectives}
         self.has_prev = torch.zeros(B, dtype=torch.bool, device=dev)
-        self.clf_log: dict[str, torch.Tensor] = {}
         self.bank = self._reference_bank() if cfg.init_on_reference else None
         self.depth_camera = None
         self._depth = self._depth_clean = None
@@ -269,7 +272,6 @@ class G1Env(VecEnv):
                 self._reset_envs(r.dones)
                 self._refresh_after_reset()
         extras["log"].update(r.step_log)
-        self.clf_log = {k: v for k, v in r.step_log.items() if k.startswith("/clf/")}
         with self._timed("observations"):
             self._obs = self._observations(self._out, self.ref)
         return self._obs, r.reward, r.dones, extras
@@ -477,8 +479,3 @@ def _compiled_model(terrain_key: tuple, timestep: float, grid):
         hf = grid.heightfield if grid is not None else None
         _MODEL_CACHE[key] = build_model(hf, timestep=timestep)
     return copy.copy(_MODEL_CACHE[key])
-
-
-def ref_T(env: G1Env) -> float:
-    """Step period of the env's reference."""
-    return float(env.cfg.reference.T)
