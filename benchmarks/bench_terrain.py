@@ -126,6 +126,9 @@ def main() -> None:
             flat_ms,
         )
     torch.set_num_threads(int(os.environ.get("BENCH_THREADS", 2)))
+    project = compiled(idx.project, device="cpu", batch=B)
+    _emit("projection_B4096_compiled", _median_ms(lambda: project(xy, yaw), reps=30), "ms",
+          "shapely_strtree_loop", base_ms)  # fmt: skip
     # The same step through torch.compile (one fused graph; how the training env runs it),
     # against the eager step of the same run; at 4096 and at the env's 64 envs.
     for b in (4096, 64):
