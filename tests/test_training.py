@@ -83,6 +83,13 @@ def test_smoke_train_and_resume(tmp_path, factory):
     assert len(side["joint_names"]) == 29 and side["control_dt"] == pytest.approx(0.02)
     assert sum(t["size"] for t in side["observation_layout"]) == obs["policy"].shape[1]
     env.close()
+    # A torchref-train checkpoint stores compile=True; play/export envs still run eagerly.
+    ck = checkpoint.load(tmp_path / "model_3.pt")
+    ck["config"]["env"]["compile"] = True
+    checkpoint.save_atomic(ck, tmp_path / "compiled_cfg.pt")
+    _, env, cfg = load_actor(tmp_path / "compiled_cfg.pt")
+    assert not cfg.env.compile and not env.cfg.compile
+    env.close()
 
 
 def test_checkpoint_errors(tmp_path):

@@ -56,6 +56,7 @@ def evaluate_checkpoint(
     steps: int = 250,
     num_levels: int = 3,
     device: str = "cpu",
+    compile_env: bool = False,
 ) -> TrackingResult:
     """Run a checkpoint's actor (mean action) on one Table III terrain.
 
@@ -66,6 +67,8 @@ def evaluate_checkpoint(
         steps: Control steps (50 Hz); episodes that end are reset by the env.
         num_levels: Difficulty levels of the evaluation terrain (envs start on all of them).
         device: Torch device.
+        compile_env: Compile the env's step (one compile per terrain; pays off for long
+            evaluations only).
     """
     ckpt = checkpoint.load(path, map_location=device)
     cfg = config_from_checkpoint(ckpt)
@@ -73,6 +76,7 @@ def evaluate_checkpoint(
     cfg.env.sim.backend = "rollout" if device == "cpu" else cfg.env.sim.backend
     kind = TABLE_TERRAINS[terrain]
     cfg.env.terrain = TerrainSetup(kind=kind, num_levels=num_levels, max_init_level=num_levels - 1)
+    cfg.env.compile = compile_env
     env = G1Env(cfg.env)
     actor = actor_for_env(ckpt, cfg, env, device)
     obs = env.get_observations()

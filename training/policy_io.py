@@ -33,16 +33,21 @@ def _update(obj, d: dict) -> None:
             setattr(obj, f.name, new)
 
 
-def load_actor(path: str | os.PathLike, num_envs: int = 1, device: str = "cpu"):
+def load_actor(
+    path: str | os.PathLike, num_envs: int = 1, device: str = "cpu", compile_env: bool = False
+):
     """``(actor, env, cfg)``: the checkpoint's actor (eval mode) and a small env of its config.
 
-    The env provides the observation shapes the actor was built with (and can run it).
+    The env provides the observation shapes the actor was built with (and can run it). It runs
+    eagerly unless ``compile_env`` (training checkpoints store ``compile=True``; compiling a
+    small, short-lived env costs minutes and saves little).
     """
     ckpt = checkpoint.load(path, map_location=device)
     cfg = config_from_checkpoint(ckpt)
     cfg.env.num_envs = num_envs
     cfg.env.device = device
     cfg.env.sim.backend = "rollout" if device == "cpu" else cfg.env.sim.backend
+    cfg.env.compile = compile_env
     env = G1Env(cfg.env)
     return actor_for_env(ckpt, cfg, env, device), env, cfg
 
