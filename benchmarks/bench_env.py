@@ -23,7 +23,6 @@ Terrain: a 2-level curriculum grid (all 7 types) compiled as an hfield, as in tr
 
 from __future__ import annotations
 
-import json
 import os
 import statistics
 import time
@@ -31,6 +30,7 @@ import time
 import mujoco
 import numpy as np
 import torch
+from common import emit
 from mujoco import rollout
 
 from training.config import EnvConfig, TerrainSetup, ours, rsl_rl_train_cfg
@@ -42,19 +42,8 @@ DEPTH_EVERY = 2  # 25 Hz at 50 Hz control, near a real 30-35 Hz depth camera
 
 
 def _line(name, value, unit, baseline, baseline_value, speedup):
-    print(
-        json.dumps(
-            {
-                "name": name,
-                "value": value,
-                "unit": unit,
-                "baseline": baseline,
-                "baseline_value": baseline_value,
-                "speedup": speedup,
-                "device": "cpu (2-core x86-64, torch 2.13 CPU)",
-            }
-        ),
-        flush=True,
+    emit(
+        name, value, unit, baseline, baseline_value, speedup, "cpu (2-core x86-64, torch 2.13 CPU)"
     )
 
 

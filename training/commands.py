@@ -171,22 +171,3 @@ def updated(
     pos = position_command(base_xy_w, base_yaw_w, state.target_xy_w, cfg)
     cmd = torch.where((state.mode == POSITION)[:, None], pos, state.velocity)
     return state, cmd * (state.mode != STAND)[:, None]
-
-
-def update(
-    state: CommandState,
-    dt: float,
-    base_xy_w: torch.Tensor,
-    base_yaw_w: torch.Tensor,
-    cfg: CommandConfig,
-    gen: torch.Generator,
-) -> torch.Tensor:
-    """In-place :func:`updated` with draws from ``gen``.
-
-    Returns:
-        [v_x, v_y, omega_z] per env (base frame). Shape: (B, 3).
-    """
-    u = torch.rand(base_xy_w.shape[0], COMMAND_UNIFORMS, generator=gen, device=base_xy_w.device)
-    new, cmd = updated(state, dt, base_xy_w, base_yaw_w, cfg, u)
-    _assign(state, new)
-    return cmd

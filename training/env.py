@@ -212,10 +212,6 @@ class G1Env(VecEnv):
 
     # --- helpers ------------------------------------------------------------------------------
 
-    def ground_height(self, xy_w: torch.Tensor) -> torch.Tensor:
-        """Terrain height under points. Shape: (N, 2) -> (N,)."""
-        return sg.ground_height(self.consts, xy_w)
-
     def read_outputs(self) -> SimOutputs:
         """The measured outputs after the last physics step, on the env device (float32)."""
         be = self.backend

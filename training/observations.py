@@ -102,14 +102,6 @@ def height_scan(
     return base_pos_w[:, 2:3] - h
 
 
-def uniform_noise(x: torch.Tensor, half_range: float, gen: torch.Generator) -> torch.Tensor:
-    """``x`` plus uniform noise in ``[-half_range, half_range]``."""
-    if half_range == 0.0:
-        return x
-    u = torch.rand(x.shape, generator=gen, device=x.device, dtype=x.dtype)
-    return x + (2.0 * u - 1.0) * half_range
-
-
 def with_noise(x: torch.Tensor, half_range: float, u: torch.Tensor) -> torch.Tensor:
     """``x`` plus uniform noise in ``[-half_range, half_range]`` from pre-drawn ``u`` in [0, 1)
     of x's shape (pure, so the observation graph compiles)."""

@@ -12,6 +12,8 @@ Graphs (each one ``torch.compile`` call when ``EnvConfig.compile``):
 
 * :func:`post_physics`: simulated outputs -> gait and commands -> reference -> terminations,
   tracking errors, rewards and the per-step logs;
+* :func:`reset_state`: the masked restart of the finished envs (the backend then takes the
+  reset envs' start states);
 * :func:`outputs_and_reference`: the same outputs and reference after some envs were reset;
 * :func:`observe`: the observation groups (without the depth images, rendered separately).
 """
@@ -317,7 +319,7 @@ def reward_terms(
         * rewards.joint_limit_violation(out.joint_pos, c.joint_lower, c.joint_upper),
         "self_collision": rc.self_collision * rewards.self_collision(out.self_contacts),
     }
-    outputs = g1_objective_outputs(ref, c.kin, qpos.to(torch.float32), qvel.to(torch.float32))
+    outputs = g1_objective_outputs(ref, c.kin, qpos, qvel)
     clf = c.clf.terms(outputs, V_prev, has_prev)
     for name, t in clf.items():
         terms[f"clf_{name}"] = rc.clf_scale * t.r
@@ -353,6 +355,7 @@ def post_physics(
             ``outputs``, ``reference`` (gait, commands, reference), ``rewards`` (FK, CLF and
             regularisers).
     """
+    qpos, qvel = qpos.to(torch.float32), qvel.to(torch.float32)
     with _section(timer, "outputs"):
         out = read_outputs(c, qpos, qvel, sensordata)
     with _section(timer, "reference"):
