@@ -45,8 +45,8 @@ from training.config import EnvConfig
 SHOULDER_PITCH = (15, 22)
 """Indices of the left/right shoulder-pitch joints among the 29 hinges."""
 
-RESET_UNIFORMS = 7 + cmds.COMMAND_UNIFORMS + 29 + 1
-"""Uniform draws per env of a reset: spawn x, y, yaw, phase, side, bank index, (spare), the
+RESET_UNIFORMS = 6 + cmds.COMMAND_UNIFORMS + 29 + 1
+"""Uniform draws per env of a reset: spawn x, y, yaw, phase, side, bank index, the
 command, joint offsets, push timer."""
 
 OBS_NOISE_SIZES = (3, 3, 29, 29)
@@ -556,8 +556,8 @@ def reset_state(
         u: Uniform draws. Shape: (B, RESET_UNIFORMS).
     """
     cfg, B = c.cfg, mask.shape[0]
-    u_xy, u_yaw, u_phase, u_side, u_bank, _, u_cmd, u_off, u_push = u.split(
-        (2, 1, 1, 1, 1, 1, cmds.COMMAND_UNIFORMS, 29, 1), dim=-1
+    u_xy, u_yaw, u_phase, u_side, u_bank, u_cmd, u_off, u_push = u.split(
+        (2, 1, 1, 1, 1, cmds.COMMAND_UNIFORMS, 29, 1), dim=-1
     )
     if c.origins_w is not None:
         origin_xy = c.origins_w[levels, c.cols][:, :2]
