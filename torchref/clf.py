@@ -139,8 +139,21 @@ class ObjectiveConfig:
     """Weight of r_V in the objective's reward; > 0."""
     w2: float = 1.0
     """Weight of r_Vdot; > 0."""
+    eta_max: float | None = None
+    """When set, sigma1 and sigma2 are derived from the Lyapunov function's own size instead of
+    taken as given: ``sigma1^2 = lambda_max(P) eta_max^2`` (V of an error of norm ``eta_max``
+    along P's stiffest direction) and ``sigma2^2 = 2 ||P|| eta_max eta_dot_max + alpha
+    lambda_max(P) eta_max^2`` (a bound of ``V_dot + alpha V`` at those sizes), so the rewards
+    pay at ordinary early-training errors whatever the CARE weights (the scaling of the paper's
+    co-author's public code; ``eta_max`` 0.25-0.3 there)."""
+    eta_dot_max: float = 0.3
+    """Error-rate norm of the ``sigma2`` bound when ``eta_max`` is set; > 0."""
 
     def __post_init__(self) -> None:
+        if self.eta_max is not None and not (self.eta_max > 0 and self.eta_dot_max > 0):
+            raise ConfigError(
+                f"eta_max and eta_dot_max must be > 0, got {self.eta_max}, {self.eta_dot_max}"
+            )
         if self.dim < 1:
             raise ConfigError(f"dim must be >= 1, got {self.dim}")
         for name in ("q_pos", "q_vel", "r"):
@@ -196,6 +209,26 @@ def joint_objective_config() -> ObjectiveConfig:
     return ObjectiveConfig(
         dim=17, **_weights([0.1] * 17, [1.0] * 17), sigma1=4.5, sigma2=6.5, alpha=2.0
     )
+
+
+def _scaled(dim: int, n_rot: int) -> ObjectiveConfig:
+    """An objective with position-dominated CARE weights and sigmas from ``eta_max``.
+
+    Per coordinate ``Q = diag(100, 10)``, ``R = 0.05``: the scalar CARE gives
+    ``p12 = sqrt(q_p r) = 2.236``, ``p22 = sqrt(r (q_v + 2 p12)) = 0.851``,
+    ``p11 = p12 p22 / r = 38.05``: a 0.1 m error costs 0.38, a 0.5 m/s one 0.21 (velocity
+    errors no longer dominate V, as they did with Bryson weights at R = 1). Rotation coordinates
+    (the last ``n_rot``) take the same weights: 0.1 m ~ 0.1 rad.
+    """
+    del n_rot  # same weights for rotations; kept in the signature to document the layout
+    return ObjectiveConfig(dim=dim, q_pos=100.0, q_vel=10.0, r=0.05, alpha=1.0, eta_max=0.25)
+
+
+def scaled_clf_config() -> CLFConfig:
+    """The three objectives with self-scaled rewards (``eta_max`` 0.25, ``eta_dot_max`` 0.3,
+    alpha 1): r_V lies in [0.05, 0.6] at errors of 0.1 m, 0.2 rad and 0.5 m/s
+    (tests/test_clf_scaling.py), so the CLF rewards pay from the first iteration."""
+    return CLFConfig(pelvis=_scaled(6, 3), swing_foot=_scaled(6, 3), joints=_scaled(17, 0))
 
 
 @dataclass
@@ -274,6 +307,8 @@ class CLFObjective:
         self.p11, self.p12, self.p22 = (
             torch.as_tensor(b, dtype=dtype, device=device) for b in blocks
         )
+        self.sigma1_sq, self.sigma2_sq = reward_scales(cfg, self.P)
+        """Effective ``sigma1^2`` and ``sigma2^2`` (from ``eta_max`` when set)."""
 
     def value(self, e: torch.Tensor, e_dot: torch.Tensor) -> torch.Tensor:
         """``V = eta^T P eta``. Shapes: (B, n), (B, n) -> (B,)."""
@@ -306,11 +341,22 @@ class CLFObjective:
         V = self.value(e, e_dot)
         V_dot = lyapunov_rate(V, V_prev, has_prev, dt)
         c = self.cfg
-        r_v = reward_v(V, c.sigma1)
-        r_vdot = reward_vdot(V_dot, V, c.alpha, c.sigma2)
+        r_v = reward_v(V, self.sigma1_sq**0.5)
+        r_vdot = reward_vdot(V_dot, V, c.alpha, self.sigma2_sq**0.5)
         return CLFTerms(
             V=V, V_dot=V_dot, r_v=r_v, r_vdot=r_vdot, r=clf_reward(r_v, r_vdot, c.w1, c.w2)
         )
+
+
+def reward_scales(cfg: ObjectiveConfig, P: np.ndarray) -> tuple[float, float]:
+    """``(sigma1^2, sigma2^2)`` of an objective: the configured sigmas, or with ``eta_max`` set
+    ``lambda_max(P) eta_max^2`` and ``2 ||P|| eta_max eta_dot_max + alpha lambda_max(P)
+    eta_max^2`` (||P|| = lambda_max(P) for a symmetric positive definite P)."""
+    if cfg.eta_max is None:
+        return cfg.sigma1**2, cfg.sigma2**2
+    lam = float(np.linalg.eigvalsh(P).max())
+    s1 = lam * cfg.eta_max**2
+    return s1, 2.0 * lam * cfg.eta_max * cfg.eta_dot_max + cfg.alpha * s1
 
 
 @dataclass
@@ -508,8 +554,8 @@ class G1CLFReward:
         bounds = np.cumsum([0] + [o.cfg.dim for o in objs])
         self._slices = list(zip(bounds[:-1].tolist(), bounds[1:].tolist()))
         t = lambda vals: torch.tensor(vals, dtype=dtype, device=device)  # noqa: E731
-        self._inv_s1 = t([1.0 / o.cfg.sigma1**2 for o in objs])
-        self._inv_s2 = t([1.0 / o.cfg.sigma2**2 for o in objs])
+        self._inv_s1 = t([1.0 / o.sigma1_sq for o in objs])
+        self._inv_s2 = t([1.0 / o.sigma2_sq for o in objs])
         self._alpha = t([o.cfg.alpha for o in objs])
         self._w1 = t([o.cfg.w1 for o in objs])
         self._w2 = t([o.cfg.w2 for o in objs])
