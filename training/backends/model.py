@@ -71,6 +71,8 @@ def build_model(
     *,
     timestep: float = 0.005,
     iterations: int | None = None,
+    ls_iterations: int | None = None,
+    contacts: str = "full",
 ) -> mujoco.MjModel:
     """Compile the G1 (primitive collisions) on ``terrain`` (None: the flat plane).
 
@@ -79,6 +81,11 @@ def build_model(
             the scene's contact pairs.
         timestep: Physics step in seconds (0.005 s = 200 Hz).
         iterations: Solver iterations (None keeps the scene's).
+        ls_iterations: Line-search iterations (None keeps the scene's).
+        contacts: ``"full"`` keeps every contact pair of the scene; ``"feet_only"`` keeps the
+            feet-ground, feet-feet, feet-shin and hand-thigh/hip pairs (MuJoCo Playground's
+            ``g1_mjx_feetonly.xml`` choice): falls are then detected by the env's height and tilt
+            terminations, not by a knee or a hand hitting the ground.
 
     Returns:
         The compiled model.
@@ -91,6 +98,14 @@ def build_model(
     spec.option.timestep = timestep
     if iterations is not None:
         spec.option.iterations = iterations
+    if ls_iterations is not None:
+        spec.option.ls_iterations = ls_iterations
+    if contacts == "feet_only":
+        for pair in list(spec.pairs):
+            if not _feet_only_pair(pair.geomname1, pair.geomname2):
+                spec.delete(pair)
+    elif contacts != "full":
+        raise RobotModelError(f"contacts must be 'full' or 'feet_only', got {contacts!r}")
     ground = "floor"
     if terrain is not None:
         add_heightfield(spec, terrain, name="terrain", contype=0, conaffinity=0)
@@ -128,6 +143,18 @@ def build_model(
         return spec.compile()
     except Exception as err:
         raise RobotModelError(f"cannot compile the G1 scene: {err}") from err
+
+
+def _feet_only_pair(geom1: str, geom2: str) -> bool:
+    """Whether a contact pair survives ``contacts="feet_only"``: a foot against the ground or
+    the other leg, the shins against each other, a hand against its thigh or hip."""
+    names = {geom1, geom2}
+    foot = any("foot" in g for g in names)
+    if foot:
+        return True
+    if names == {"left_shin_collision", "right_shin_collision"}:
+        return True
+    return any("hand" in g for g in names) and any(("thigh" in g or "hip" in g) for g in names)
 
 
 def _add_frame_sensors(spec: mujoco.MjSpec) -> None:
