@@ -13,7 +13,15 @@ import torch
 
 from torchref.exceptions import CheckpointError, ConfigError
 from training import checkpoint
-from training.config import TerrainSetup, ours, ours_attn, rsl_rl_train_cfg, unmod_ref, variant
+from training.config import (
+    TerrainSetup,
+    cpu_walk,
+    ours,
+    ours_attn,
+    rsl_rl_train_cfg,
+    unmod_ref,
+    variant,
+)
 from training.export import onnx_actions
 from training.export_cli import export_checkpoint
 from training.gpu_run import export_scalars
@@ -52,7 +60,14 @@ def _tiny(cfg):
     return cfg
 
 
-@pytest.mark.parametrize("factory", [ours, unmod_ref, ours_attn])
+def cpu_walk_symmetric():
+    """The CPU recipe with the mirror augmentation (PPO's update goes through it)."""
+    cfg = cpu_walk()
+    cfg.ppo.symmetry = True
+    return cfg
+
+
+@pytest.mark.parametrize("factory", [ours, unmod_ref, ours_attn, cpu_walk_symmetric])
 def test_smoke_train_and_resume(tmp_path, factory):
     cfg = _tiny(factory())
     s1 = train(cfg, tmp_path, quiet=True, progress=False)
@@ -80,7 +95,8 @@ def test_smoke_train_and_resume(tmp_path, factory):
     with torch.no_grad():
         np.testing.assert_allclose(got, actor(obs).numpy(), atol=1e-5, rtol=0)
     side = json.loads(onnx_path.with_suffix(".json").read_text())
-    assert len(side["joint_names"]) == 29 and side["control_dt"] == pytest.approx(0.02)
+    assert len(side["joint_names"]) == env.num_actions and side["control_dt"] == 0.02
+    assert side["joint_names"] == list(env.actuated_joint_names)
     assert sum(t["size"] for t in side["observation_layout"]) == obs["policy"].shape[1]
     env.close()
     # A torchref-train checkpoint stores compile=True; play/export envs still run eagerly.

@@ -13,9 +13,17 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-from torchref.clf import CLFConfig
+from torchref.clf import CLFConfig, scaled_clf_config
 from torchref.exceptions import ConfigError
 from torchref.reference import ReferenceConfig
+from torchref.robots import g1
+
+ACTUATED_SETS: dict[str, tuple[str, ...]] = {
+    "legs": g1.JOINT_NAMES[:12],
+    "legs_waist": g1.JOINT_NAMES[:15],
+    "all": g1.JOINT_NAMES,
+}
+"""Joint names the policy drives, per ``EnvConfig.actuated_joints`` (MuJoCo hinge order)."""
 
 
 @dataclass
@@ -38,6 +46,21 @@ class SimConfig:
     """Warp contacts allocated per world."""
     warp_njmax: int | None = 256
     """Warp constraint rows allocated per world."""
+    contacts: str = "full"
+    """``"full"``: every contact pair of ``scene_mjx.xml`` (49); ``"feet_only"``: feet-ground,
+    feet-feet/shin and hand-thigh pairs (CPU training; falls are caught by the terminations)."""
+    iterations: int | None = None
+    """Constraint solver iterations (None: the scene's 5; CPU training uses 3)."""
+    ls_iterations: int | None = None
+    """Solver line-search iterations (None: the scene's 8; CPU training uses 5)."""
+
+    def __post_init__(self) -> None:
+        if self.contacts not in ("full", "feet_only"):
+            raise ConfigError(f"sim.contacts must be 'full' or 'feet_only', got {self.contacts!r}")
+        for name in ("iterations", "ls_iterations"):
+            v = getattr(self, name)
+            if v is not None and v < 1:
+                raise ConfigError(f"sim.{name} must be >= 1 or None, got {v}")
 
 
 @dataclass
@@ -136,6 +159,22 @@ class RewardConfig:
     """Weight of the number of self contacts."""
     termination: float = -10.0
     """One-off penalty at a fall (not at timeouts)."""
+    stance_pos: float = 0.0
+    """Weight of ``exp(-||p_stance - p_landed||^2 / stance_pos_sigma_m^2)``: the stance sole
+    stays where it landed (the measured sole at the last stance switch)."""
+    stance_pos_sigma_m: float = 0.05
+    """Length scale of the stance-position kernel (m)."""
+    stance_vel: float = 0.0
+    """Weight of ``exp(-||v_stance||^2 / stance_vel_sigma^2)``: the stance sole does not slip."""
+    stance_vel_sigma: float = 0.2
+    """Velocity scale of the no-slip kernel (m/s)."""
+    track_lin_vel: float = 0.0
+    """Weight of ``exp(-||v_xy,yaw frame - cmd_xy||^2 / track_sigma^2)`` (0: the CLF pelvis
+    objective alone tracks the command, as in the paper)."""
+    track_yaw_rate: float = 0.0
+    """Weight of ``exp(-(omega_z - cmd_wz)^2 / track_sigma^2)``."""
+    track_sigma: float = 0.5
+    """Scale of the two velocity-tracking kernels (m/s, rad/s)."""
 
 
 @dataclass
@@ -186,8 +225,18 @@ class EnvConfig:
     """Torch device of observations, rewards and the renderer."""
     episode_s: float = 20.0
     """Episode length in seconds (timeout)."""
-    action_scale: float = 0.25
-    """Joint target = default + action_scale * action (rad)."""
+    action_scale: float | tuple[float, ...] = 0.25
+    """Joint target = default + action_scale * action (rad): one value, or one per actuated
+    joint (in ``torchref.robots.g1.JOINT_NAMES`` order of the actuated set)."""
+    actuated_joints: str = "all"
+    """Joints the policy drives: ``"legs"`` (12), ``"legs_waist"`` (15: legs and the three
+    waist joints) or ``"all"`` (29). The others are PD-held at their reference: the shoulder
+    pitch joints follow the reference's arm sinusoids, every other held joint its default (the
+    waist and arms at zero), so the joint CLF objective still measures tracking."""
+    standing_start_fraction: float = 0.0
+    """Fraction of resets that start from the nominal standing pose at phase 0 (the rest start
+    on the reference from the IK bank when ``init_on_reference``): a deployed policy starts
+    standing."""
     action_clip: float = 10.0
     """Actions are clipped to +/- this before scaling."""
     consistent_reference: bool = True
@@ -242,6 +291,19 @@ class EnvConfig:
             raise ConfigError(f"sim.backend must be 'rollout' or 'warp', got {self.sim.backend!r}")
         if self.observations.depth_every < 1:
             raise ConfigError("observations.depth_every must be >= 1")
+        if self.actuated_joints not in ACTUATED_SETS:
+            raise ConfigError(
+                f"actuated_joints must be one of {sorted(ACTUATED_SETS)}, got "
+                f"{self.actuated_joints!r}"
+            )
+        scale = self.action_scale
+        n = len(ACTUATED_SETS[self.actuated_joints])
+        if isinstance(scale, tuple) and len(scale) != n:
+            raise ConfigError(f"action_scale needs 1 or {n} values, got {len(scale)}")
+        if not all(v > 0 for v in (scale if isinstance(scale, tuple) else (scale,))):
+            raise ConfigError(f"action_scale must be > 0, got {scale}")
+        if not 0.0 <= self.standing_start_fraction <= 1.0:
+            raise ConfigError("standing_start_fraction must lie in [0, 1]")
 
 
 @dataclass
@@ -265,7 +327,7 @@ class PolicyConfig:
     activation: str = "elu"
     """Activation (rsl-rl name)."""
     init_std: float = 1.0
-    """Initial action standard deviation."""
+    """Initial action standard deviation (in action units, times ``action_scale`` in rad)."""
     obs_normalization: bool = True
     """Running observation normalisation in actor and critic."""
 
@@ -298,6 +360,9 @@ class PPOConfig:
     """Gradient clipping."""
     save_interval: int = 50
     """Iterations between checkpoints."""
+    symmetry: bool = False
+    """Left/right mirror augmentation of every PPO batch (rsl-rl ``symmetry_cfg``, the G1
+    mirror of :mod:`training.symmetry`)."""
 
 
 @dataclass
@@ -337,7 +402,48 @@ def ours_attn() -> TrainConfig:
     return cfg
 
 
-VARIANTS = {"ours": ours, "unmod_ref": unmod_ref, "ours_attn": ours_attn}
+def cpu_walk() -> TrainConfig:
+    """A flat-ground walking recipe a 2-core CPU can train (docs/training.md, "CPU recipe").
+
+    Flat plane, no depth image, the 12 leg joints driven (waist and arms PD-held on their
+    reference), feet-only contacts with 3 / 5 solver iterations, CLF rewards scaled by each
+    Lyapunov function's own size (:func:`torchref.clf.scaled_clf_config`), dense stance-foot
+    terms and velocity-tracking kernels, no fall penalty (positive rewards make living longer
+    pay) and early termination of hopeless episodes, smaller networks, milder pushes, half the
+    starts standing. The experiments that chose these settings: :mod:`training.experiments`.
+    """
+    cfg = TrainConfig(variant="cpu_walk", max_iterations=3000)
+    e = cfg.env
+    e.num_envs = 256
+    e.consistent_reference = False
+    e.terrain.kind = "flat"
+    e.observations.depth = False
+    e.actuated_joints = "legs"
+    e.standing_start_fraction = 0.5
+    e.fall_height_m = 0.5
+    e.max_tilt_rad = 0.8
+    e.sim.contacts = "feet_only"
+    e.sim.iterations, e.sim.ls_iterations = 3, 5
+    e.commands.position_fraction = 0.0
+    e.commands.vx, e.commands.vy, e.commands.wz = (-0.4, 0.8), (-0.3, 0.3), (-0.6, 0.6)
+    e.randomization.push_velocity = 0.3
+    e.randomization.push_interval_s = (3.0, 6.0)
+    r = e.rewards
+    r.clf = scaled_clf_config()
+    r.termination = 0.0
+    r.stance_pos, r.stance_vel = 4.0, 2.0
+    r.track_lin_vel, r.track_yaw_rate = 1.0, 0.5
+    r.joint_limits = -1.0
+    p = cfg.policy
+    p.actor_hidden, p.critic_hidden = (256, 128, 64), (256, 128, 64)
+    p.init_std = 0.5
+    # 256 x 24 = 6,144 samples per iteration in 2 mini-batches: the update's fixed Python cost
+    # per gradient step is amortised (4 x 5 small steps took 40 % of each CPU iteration).
+    cfg.ppo.num_learning_epochs, cfg.ppo.num_mini_batches = 4, 2
+    return cfg
+
+
+VARIANTS = {"ours": ours, "unmod_ref": unmod_ref, "ours_attn": ours_attn, "cpu_walk": cpu_walk}
 """Variant factories by name."""
 
 
@@ -385,9 +491,12 @@ def rsl_rl_train_cfg(cfg: TrainConfig, depth: bool = True) -> dict:
         "actor": ACTOR_GROUPS if depth else ACTOR_GROUPS[:1],
         "critic": CRITIC_GROUPS if depth else CRITIC_GROUPS[:1],
     }
+    from training.symmetry import rsl_rl_symmetry_cfg  # deferred: config stays light to import
+
     return {
         "algorithm": {
             "class_name": "PPO",
+            "symmetry_cfg": rsl_rl_symmetry_cfg(o.symmetry),
             "num_learning_epochs": o.num_learning_epochs,
             "num_mini_batches": o.num_mini_batches,
             "clip_param": o.clip_param,

@@ -47,8 +47,9 @@ from training import randomization as dr
 from training import step_graphs as sg
 from training.backends.model import FRAME_BODIES, build_model, model_info, sensor_slices
 from training.backends.mujoco_rollout import MujocoRolloutBackend, model_pool
-from training.config import EnvConfig
+from training.config import ACTUATED_SETS, EnvConfig
 from training.step_graphs import SHOULDER_PITCH, SimOutputs, quat_yaw
+from training.symmetry import G1Symmetry
 
 __all__ = ["SHOULDER_PITCH", "G1Env", "SimOutputs", "quat_yaw"]
 
@@ -73,15 +74,27 @@ class G1Env(VecEnv):
         self.gen = torch.Generator(device=dev)
         self.gen.manual_seed(cfg.seed)
         self._build_terrain()
-        model = _compiled_model(dataclasses.astuple(cfg.terrain), cfg.sim.physics_dt, self.grid)
+        sim = cfg.sim
+        physics = (sim.physics_dt, sim.contacts, sim.iterations, sim.ls_iterations)
+        model = _compiled_model(dataclasses.astuple(cfg.terrain), physics, self.grid)
         self.model = model
         self.info = model_info(model)
         self.slices = sensor_slices(model)
         pool = model_pool(model, cfg.sim.num_model_variants if cfg.randomization.enabled else 1)
         self.dr_draws = dr.randomize_model_pool(pool, cfg.randomization, seed=cfg.seed)
         self.backend = self._make_backend(pool)
-        self.num_actions = model.nu
         f32 = {"dtype": torch.float32, "device": dev}
+        self.actuated_joint_names = ACTUATED_SETS[cfg.actuated_joints]
+        """The joints the policy drives, in action order."""
+        names = list(self.info.joint_names)
+        self.actuated_ids = torch.tensor(
+            [names.index(j) for j in self.actuated_joint_names], device=dev
+        )
+        self.num_actions = len(self.actuated_joint_names)
+        scale = cfg.action_scale
+        scale = scale if isinstance(scale, tuple) else (scale,) * self.num_actions
+        self.action_scale = torch.tensor(scale, **f32)
+        """Action scale of each driven joint (rad). Shape: (n_a,)."""
         self.default_qpos = torch.tensor(self.info.default_qpos, **f32)
         # The CLF joint objective references the waist and arms to zero (shoulder pitch swings
         # about zero): a zero action holds that nominal upper body, the legs keep the keyframe.
@@ -100,7 +113,7 @@ class G1Env(VecEnv):
         self.episode_length_buf = torch.zeros(B, dtype=torch.long, device=dev)
         self.actions = torch.zeros(B, self.num_actions, **f32)
         self.last_actions = torch.zeros_like(self.actions)
-        self.joint_offset = torch.zeros(B, self.num_actions, **f32)
+        self.joint_offset = torch.zeros(B, model.nu, **f32)  # every hinge's encoder
         self.push_timer = torch.zeros(B, **f32)
         self.spawn_xy = torch.zeros(B, 2, **f32)
         self.commanded_m = torch.zeros(B, **f32)
@@ -160,8 +173,15 @@ class G1Env(VecEnv):
             origins_w=self.origins_w if self.grid is not None else None,
             cols=self.cols,
             bank=self.bank,
+            actuated_ids=self.actuated_ids,
+            action_scale=self.action_scale,
+            held_arm_pitch=not set(self.actuated_joint_names) & set(_SHOULDER_PITCH_NAMES),
         )
         self.episode_sums = {k: torch.zeros(B, **f32) for k in self._reward_names()}
+        with torch.inference_mode(False):  # PPO's update differentiates through the mirror
+            self.symmetry = self._symmetry()
+        """Left/right mirror of every observation group and the actions (rsl-rl's symmetry
+        augmentation reads it as ``env.symmetry``)."""
         graphs = (sg.post_physics, sg.reset_state, sg.outputs_and_reference, sg.observe)
         (self._post_physics, self._reset_state, self._outputs_and_reference, self._observe) = (
             compiled(fn, device=dev, batch=B, enabled=cfg.compile) for fn in graphs
@@ -244,7 +264,7 @@ class G1Env(VecEnv):
             self.episode_length_buf = self.episode_length_buf.clone()
         a = actions.to(self.device, torch.float32).clamp(-cfg.action_clip, cfg.action_clip)
         self.last_actions, self.actions = self.actions, a
-        targets = self.default_joint_pos + cfg.action_scale * a
+        targets = sg.joint_targets(self.consts, self.ref, a)
         with self._timed("physics"):
             self._apply_pushes()
             diverged = self.backend.step(targets).to(self.device)
@@ -393,7 +413,7 @@ class G1Env(VecEnv):
             self.depth_camera.reset(ids)
 
     def _observations(self, out: SimOutputs, ref: Reference) -> TensorDict:
-        u = self._uniforms(sum(sg.OBS_NOISE_SIZES))
+        u = self._uniforms(sum(sg.obs_noise_sizes(self.num_actions)))
         groups = self._observe(
             self.consts, out, ref, self.gait, self.actions, self.command, self.joint_offset, u
         )
@@ -411,7 +431,10 @@ class G1Env(VecEnv):
 
     def _reward_names(self) -> list[str]:
         regularisers = ["action_rate", "torques", "joint_limits", "self_collision"]
-        return regularisers + [f"clf_{k}" for k in self.clf.objectives] + ["termination"]
+        rc = self.cfg.rewards
+        dense = [n for n in ("stance_pos", "stance_vel", "track_lin_vel", "track_yaw_rate")
+                 if getattr(rc, n) != 0.0]  # fmt: skip
+        return regularisers + [f"clf_{k}" for k in self.clf.objectives] + dense + ["termination"]
 
     def _step_state(self) -> sg.StepState:
         return sg.StepState(
@@ -437,22 +460,63 @@ class G1Env(VecEnv):
         )
 
     def policy_layout(self) -> list[dict]:
-        """The ``policy`` observation terms in order: name, size and scale (for deployment)."""
+        """The ``policy`` observation terms in order, for deployment and the mirror: name,
+        size, scale, frame, formula (of the noise-free value) and mirror kind
+        (:mod:`training.symmetry`)."""
         oc = self.cfg.observations
-        n = self.num_actions
+        n, T = self.num_actions, float(self.cfg.reference.T)
+
+        def term(name, size, scale, frame, formula, mirror):
+            return {"name": name, "size": size, "scale": scale, "frame": frame,
+                    "formula": formula, "mirror": mirror}  # fmt: skip
+
         return [
-            {"name": "base_ang_vel_b", "size": 3, "scale": oc.ang_vel_scale},
-            {"name": "projected_gravity_b", "size": 3, "scale": 1.0},
-            {"name": "joint_pos_minus_default", "size": n, "scale": 1.0},
-            {"name": "joint_vel", "size": n, "scale": oc.joint_vel_scale},
-            {"name": "last_action", "size": n, "scale": 1.0},
-            {"name": "command_vx_vy_wz", "size": 3, "scale": 1.0},
-            {"name": "gait_phase_sin_cos", "size": 2, "scale": 1.0},
-        ]
+            term("base_ang_vel_b", 3, oc.ang_vel_scale, "pelvis",
+                 "qvel[3:6] (MuJoCo free-joint angular velocity, pelvis frame) * scale", "axial"),
+            term("projected_gravity_b", 3, 1.0, "pelvis",
+                 "R(qpos[3:7])^T (0, 0, -1), qpos[3:7] wxyz", "polar"),
+            term("joint_pos_minus_default", n, 1.0, "joint",
+                 "q[joint_names] - default_joint_pos[joint_names]", "joints"),
+            term("joint_vel", n, oc.joint_vel_scale, "joint", "qd[joint_names] * scale",
+                 "joints"),
+            term("last_action", n, 1.0, "joint",
+                 "previous policy output clipped to +-action_clip (0 after a reset)", "joints"),
+            term("command_vx_vy_wz", 3, 1.0, "yaw",
+                 "SE(2) command: forward and lateral velocity (m/s), yaw rate (rad/s)",
+                 "command"),
+            term("gait_phase_sin_cos", 2, 1.0, "clock",
+                 f"a = 2 pi (phase_time + T stance_left) / (2 T), T = {T}: (sin a, cos a)",
+                 "phase"),
+        ]  # fmt: skip
+
+    def _symmetry(self) -> G1Symmetry:
+        layouts = {"policy": self.policy_layout(), "critic": self.critic_layout()}
+        if self.cfg.observations.depth:
+            image = [{"name": "depth", "size": 26 * 30, "mirror": "image:26,30"}]
+            layouts["depth"] = layouts["depth_clean"] = image
+        return G1Symmetry(layouts, self.actuated_joint_names)
+
+    def critic_layout(self) -> list[dict]:
+        """The ``critic`` terms in order (name, size, mirror): the noise-free policy terms,
+        then the privileged ones of :func:`training.step_graphs.observe`."""
+        nx, ny = self.cfg.observations.height_scan_size
+        extra = [
+            ("base_lin_vel_b", 3, "polar"), ("base_height", 1, "none"),
+            ("ref_com_yaw_frame", 3, "polar"), ("ref_swing_yaw_frame", 3, "polar"),
+            ("swing_sole_yaw_frame", 3, "polar"), ("yaw_error", 1, "negate"),
+            ("ref_arm_pitch", 2, "swap"), ("shoulder_pitch_pos", 2, "swap"),
+            ("desired_contact", 2, "swap"), ("foot_contact", 2, "swap"),
+            ("stance_sole_yaw_frame", 3, "polar"), ("height_scan", nx * ny, f"scan:{nx},{ny}"),
+        ]  # fmt: skip
+        policy = [{k: t[k] for k in ("name", "size", "mirror")} for t in self.policy_layout()]
+        return policy + [{"name": a, "size": b, "mirror": m} for a, b, m in extra]
 
     def close(self) -> None:
         """Release the backend."""
         self.backend.close()
+
+
+_SHOULDER_PITCH_NAMES = ("left_shoulder_pitch_joint", "right_shoulder_pitch_joint")
 
 
 @functools.lru_cache(maxsize=4)
@@ -465,13 +529,18 @@ def _kinematics(device: str) -> G1Kinematics:
 _MODEL_CACHE: dict = {}
 
 
-def _compiled_model(terrain_key: tuple, timestep: float, grid):
-    """The compiled scene for a terrain configuration, compiled once per process and handed
-    out as copies (envs randomise their own copies)."""
-    key = (terrain_key, timestep)
+def _compiled_model(terrain_key: tuple, physics: tuple, grid):
+    """The compiled scene for a terrain and physics configuration (timestep, contacts, solver
+    iterations), compiled once per process and handed out as copies (envs randomise their own
+    copies)."""
+    key = (terrain_key, physics)
     if key not in _MODEL_CACHE:
         if len(_MODEL_CACHE) >= 8:
             _MODEL_CACHE.clear()
         hf = grid.heightfield if grid is not None else None
-        _MODEL_CACHE[key] = build_model(hf, timestep=timestep)
+        timestep, contacts, iterations, ls_iterations = physics
+        _MODEL_CACHE[key] = build_model(
+            hf, timestep=timestep, contacts=contacts, iterations=iterations,
+            ls_iterations=ls_iterations,
+        )  # fmt: skip
     return copy.copy(_MODEL_CACHE[key])

@@ -46,6 +46,20 @@ def base_lin_vel_b(quat_wxyz: torch.Tensor, lin_vel_w: torch.Tensor) -> torch.Te
     return quat_rotate_inverse(quat_wxyz, lin_vel_w)
 
 
+def yaw_rate_w(quat_wxyz: torch.Tensor, ang_vel_b: torch.Tensor) -> torch.Tensor:
+    """World-frame yaw rate (z of ``R(q) omega_b``) from the body-frame angular velocity.
+
+    Args:
+        quat_wxyz: Shape: (B, 4).
+        ang_vel_b: Shape: (B, 3).
+
+    Returns:
+        Shape: (B,).
+    """
+    conj = quat_wxyz * quat_wxyz.new_tensor([1.0, -1.0, -1.0, -1.0])
+    return quat_rotate_inverse(conj, ang_vel_b)[:, 2]
+
+
 def base_yaw(quat_wxyz: torch.Tensor) -> torch.Tensor:
     """Yaw of the base x axis in the world (rad). Shape: (B,)."""
     w, x, y, z = quat_wxyz.unbind(-1)

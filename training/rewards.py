@@ -66,3 +66,29 @@ def self_collision(num_self_contacts: torch.Tensor) -> torch.Tensor:
 def termination(terminated: torch.Tensor) -> torch.Tensor:
     """1 where the episode ended by a failure (not a timeout). Shape: (B,)."""
     return terminated.to(torch.get_default_dtype())
+
+
+def kernel(error: torch.Tensor, sigma: float) -> torch.Tensor:
+    """``exp(-||error||^2 / sigma^2)`` in (0, 1]. Shape: (B, k) -> (B,)."""
+    return torch.exp(-error.square().sum(-1) / sigma**2)
+
+
+def stance_position(
+    stance_sole_w: torch.Tensor, landed_sole_w: torch.Tensor, sigma_m: float
+) -> torch.Tensor:
+    """The stance sole stays where it landed: ``exp(-||p - p_landed||^2 / sigma^2)``.
+
+    Args:
+        stance_sole_w: Measured stance sole. Shape: (B, 3).
+        landed_sole_w: The sole where the stance began (the gait's stance foot). Shape: (B, 3).
+        sigma_m: Length scale (m).
+
+    Returns:
+        Shape: (B,).
+    """
+    return kernel(stance_sole_w - landed_sole_w, sigma_m)
+
+
+def stance_velocity(stance_sole_vel_w: torch.Tensor, sigma: float) -> torch.Tensor:
+    """The stance sole does not slip: ``exp(-||v||^2 / sigma^2)``. Shape: (B, 3) -> (B,)."""
+    return kernel(stance_sole_vel_w, sigma)

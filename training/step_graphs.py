@@ -45,13 +45,15 @@ from training.config import EnvConfig
 SHOULDER_PITCH = (15, 22)
 """Indices of the left/right shoulder-pitch joints among the 29 hinges."""
 
-RESET_UNIFORMS = 6 + cmds.COMMAND_UNIFORMS + 29 + 1
+RESET_UNIFORMS = 6 + cmds.COMMAND_UNIFORMS + 29 + 1 + 1
 """Uniform draws per env of a reset: spawn x, y, yaw, phase, side, bank index, the
-command, joint offsets, push timer."""
+command, joint offsets, push timer, standing-or-bank start."""
 
-OBS_NOISE_SIZES = (3, 3, 29, 29)
-"""Uniform draws per env for the noised actor terms: angular velocity, gravity, joint
-positions, joint velocities."""
+
+def obs_noise_sizes(num_actuated: int) -> tuple[int, int, int, int]:
+    """Uniform draws per env for the noised actor terms: angular velocity, gravity, joint
+    positions and joint velocities of the actuated joints."""
+    return (3, 3, num_actuated, num_actuated)
 
 
 @dataclass
@@ -130,6 +132,12 @@ class StepConstants:
     """Spawn origin of each terrain tile. Shape: (levels, columns, 3); None on the plane."""
     cols: torch.Tensor
     """Terrain column of each env. Shape: (B,), long."""
+    actuated_ids: torch.Tensor
+    """Indices of the policy-driven joints among the 29 hinges. Shape: (n_a,), long."""
+    action_scale: torch.Tensor
+    """Action scale of each driven joint (rad). Shape: (n_a,)."""
+    held_arm_pitch: bool
+    """Whether the shoulder pitch joints are held (they then follow the arm sinusoids)."""
     bank: dict | None
     """Start states on the reference (``phase``, ``side``, ``cmd``, ``qpos``, ``qvel``; K
     each), for a stance frame at the origin with zero yaw; None: the nominal standing pose."""
@@ -261,6 +269,15 @@ def tracking_errors(out: SimOutputs, ref: Reference, gait: GaitState) -> torch.T
     )
 
 
+def velocity_errors(out: SimOutputs, command: torch.Tensor):
+    """``||v_xy - cmd_xy||`` in the yaw frame (m/s) and ``|omega_z - cmd|`` (rad/s), (B,) each:
+    instantaneous, so the LIP's lateral sway is part of them."""
+    yaw = quat_yaw(out.base_quat_w)
+    v_yaw = rotate_xy(-yaw, out.base_lin_vel_w[:, :2])
+    wz = observations.yaw_rate_w(out.base_quat_w, out.base_ang_vel_b)
+    return (v_yaw - command[:, :2]).norm(dim=-1), (wz - command[:, 2]).abs()
+
+
 def _advance(c: StepConstants, s: StepState, out: SimOutputs, u_cmd: torch.Tensor):
     """Gait (a stance switch lands the swing foot where it actually is) and commands."""
     cfg = c.cfg
@@ -292,6 +309,51 @@ def _terminations(c: StepConstants, out: SimOutputs, diverged, episode_length):
     return failed, bad, time_outs
 
 
+def joint_targets(c: StepConstants, ref: Reference, actions: torch.Tensor) -> torch.Tensor:
+    """PD targets of all 29 hinges: the driven joints at ``default + scale * a``, the held ones
+    at their reference (shoulder pitch on the arm sinusoids, the rest at the default).
+
+    Args:
+        c: Step constants. ref: Reference of the step (its ``arm_pitch``, (B, 2)).
+        actions: Clipped policy actions. Shape: (B, n_a).
+
+    Returns:
+        Shape: (B, 29).
+    """
+    hold = c.default_joint_pos.expand(actions.shape[0], -1)
+    if c.held_arm_pitch:
+        hold = hold.index_copy(1, _shoulder_ids(hold), ref.arm_pitch)
+    driven = c.default_joint_pos[c.actuated_ids] + c.action_scale * actions
+    return hold.index_copy(1, c.actuated_ids, driven)
+
+
+def _shoulder_ids(like: torch.Tensor) -> torch.Tensor:
+    return torch.tensor(SHOULDER_PITCH, device=like.device)
+
+
+def _stance_and_tracking(c: StepConstants, out: SimOutputs, gait: GaitState, command):
+    """Stance-foot hold and no-slip kernels, velocity-tracking kernels (unweighted, (B,))."""
+    rc = c.cfg.rewards
+    ar = torch.arange(out.base_pos_w.shape[0], device=out.base_pos_w.device)
+    stance_idx = (~gait.stance_left).long()  # left stance -> the left sole (0)
+    terms = {}
+    if rc.stance_pos != 0.0:
+        p = out.sole_pos_w[ar, stance_idx]
+        terms["stance_pos"] = rewards.stance_position(p, gait.stance_pos_w, rc.stance_pos_sigma_m)
+    if rc.stance_vel != 0.0:
+        v = out.sole_vel_w[ar, stance_idx]
+        terms["stance_vel"] = rewards.stance_velocity(v, rc.stance_vel_sigma)
+    if rc.track_lin_vel != 0.0 or rc.track_yaw_rate != 0.0:
+        yaw = quat_yaw(out.base_quat_w)
+        v_yaw = rotate_xy(-yaw, out.base_lin_vel_w[:, :2])
+        wz = observations.yaw_rate_w(out.base_quat_w, out.base_ang_vel_b)
+        if rc.track_lin_vel != 0.0:
+            terms["track_lin_vel"] = rewards.kernel(v_yaw - command[:, :2], rc.track_sigma)
+        if rc.track_yaw_rate != 0.0:
+            terms["track_yaw_rate"] = rewards.kernel((wz - command[:, 2])[:, None], rc.track_sigma)
+    return terms
+
+
 def reward_terms(
     c: StepConstants,
     out: SimOutputs,
@@ -304,6 +366,8 @@ def reward_terms(
     failed: torch.Tensor,
     V_prev: dict,
     has_prev: torch.Tensor,
+    gait: GaitState,
+    command: torch.Tensor,
 ):
     """Weighted reward terms (each (B,), times dt) and the CLF diagnostics.
 
@@ -323,6 +387,8 @@ def reward_terms(
     clf = c.clf.terms(outputs, V_prev, has_prev)
     for name, t in clf.items():
         terms[f"clf_{name}"] = rc.clf_scale * t.r
+    for name, t in _stance_and_tracking(c, out, gait, command).items():
+        terms[name] = getattr(rc, name) * t
     terms = {k: v * c.cfg.control_dt for k, v in terms.items()}
     terms["termination"] = rc.termination * rewards.termination(failed)
     return terms, clf
@@ -349,7 +415,7 @@ def post_physics(
         qpos, qvel, sensordata: Backend state after the physics (any float dtype).
         diverged: Backend's divergence flags. Shape: (B,), bool.
         targets: Joint position targets of the step. Shape: (B, 29).
-        actions, last_actions: This and the previous action. Shape: (B, 29).
+        actions, last_actions: This and the previous action. Shape: (B, n_a).
         u_cmd: Uniform draws for command resampling. Shape: (B, COMMAND_UNIFORMS).
         timer: ``timer(name)`` context manager for per-section timings (eager only):
             ``outputs``, ``reference`` (gait, commands, reference), ``rewards`` (FK, CLF and
@@ -368,8 +434,9 @@ def post_physics(
     has_prev = s.has_prev & ~switched
     with _section(timer, "rewards"):
         terms, clf = reward_terms(
-            c, out, ref, qpos, qvel, targets, actions, last_actions, failed, s.V_prev, has_prev
-        )
+            c, out, ref, qpos, qvel, targets, actions, last_actions, failed, s.V_prev, has_prev,
+            gait, command,
+        )  # fmt: skip
     total = torch.stack(list(terms.values())).sum(0)
     reward = torch.where(bad, torch.zeros_like(total), torch.nan_to_num(total))
     sums = {k: (s.episode_sums[k] + v).contiguous() for k, v in terms.items()}
@@ -380,8 +447,12 @@ def post_physics(
         step_log[f"/clf/{name}_V"] = t.V.mean()
         step_log[f"/clf/{name}_r_v"] = t.r_v.mean()
         step_log[f"/clf/{name}_r_vdot"] = t.r_vdot.mean()
+    step_log["/clf/r_per_step"] = torch.stack([t.r for t in clf.values()]).sum(0).mean()
     step_log["/tracking/swing_foot_m"] = err[0]
     step_log["/tracking/pelvis_m"] = err[1]
+    v_err, wz_err = velocity_errors(out, command)
+    step_log["/tracking/vel_xy_mps"] = v_err.mean()
+    step_log["/tracking/yaw_rate_radps"] = wz_err.mean()
     state = StepState(
         gait=gait,
         command_state=cstate,
@@ -417,17 +488,19 @@ def _actor_terms(c: StepConstants, out: SimOutputs, actions, command, phase, off
     """Clean and noised actor terms (the ``policy`` layout of :meth:`G1Env.policy_layout`)."""
     oc = c.cfg.observations
     grav = observations.projected_gravity_b(out.base_quat_w)
-    jpos = out.joint_pos - c.default_joint_pos
+    ids = c.actuated_ids
+    jpos = (out.joint_pos - c.default_joint_pos)[:, ids]
+    jvel = out.joint_vel[:, ids]
     clean = [out.base_ang_vel_b * oc.ang_vel_scale, grav, jpos,
-             out.joint_vel * oc.joint_vel_scale, actions, command, phase]  # fmt: skip
+             jvel * oc.joint_vel_scale, actions, command, phase]  # fmt: skip
     if not oc.noise:
         return clean, clean
-    u_w, u_g, u_q, u_qd = u_noise.split(OBS_NOISE_SIZES, dim=-1)
+    u_w, u_g, u_q, u_qd = u_noise.split(obs_noise_sizes(ids.shape[0]), dim=-1)
     noisy = [
         observations.with_noise(out.base_ang_vel_b, oc.ang_vel_noise, u_w) * oc.ang_vel_scale,
         observations.with_noise(grav, oc.gravity_noise, u_g),
-        observations.with_noise(jpos + offset, oc.joint_pos_noise, u_q),
-        observations.with_noise(out.joint_vel, oc.joint_vel_noise, u_qd) * oc.joint_vel_scale,
+        observations.with_noise(jpos + offset[:, ids], oc.joint_pos_noise, u_q),
+        observations.with_noise(jvel, oc.joint_vel_noise, u_qd) * oc.joint_vel_scale,
         actions,
         command,
         phase,
@@ -450,12 +523,13 @@ def observe(
     Args:
         c: Step constants.
         out: Measured outputs. ref: The reference. gait: Gait state.
-        actions: Last action. Shape: (B, 29). command: Shape: (B, 3).
+        actions: Last action. Shape: (B, n_a). command: Shape: (B, 3).
         joint_offset: Per-env joint-encoder offsets (randomisation). Shape: (B, 29).
-        u_noise: Uniform draws for the noise. Shape: (B, sum(OBS_NOISE_SIZES)).
+        u_noise: Uniform draws for the noise. Shape: (B, sum(obs_noise_sizes(n_a))).
 
     Returns:
-        ``{"policy": (B, 98), "critic": (B, 241)}`` (sizes for the default config).
+        ``{"policy": (B, 98), "critic": (B, 244)}`` (sizes for the default config; the layouts
+        are :meth:`G1Env.policy_layout` and :meth:`G1Env.critic_layout`).
     """
     phase = observations.gait_phase(gait.phase_time, gait.stance_left, float(c.cfg.reference.T))
     clean, noisy = _actor_terms(c, out, actions, command, phase, joint_offset, u_noise)
@@ -476,6 +550,7 @@ def observe(
         out.joint_pos[:, list(SHOULDER_PITCH)],
         desired_contact.to(torch.float32),
         out.foot_contact.to(torch.float32),
+        _to_yaw_frame(out.sole_pos_w[ar, 1 - swing_idx], out.base_pos_w, base_yaw),
         scan,
     ]
     return {"policy": torch.cat(noisy, -1), "critic": torch.cat(critic, -1)}
@@ -515,13 +590,31 @@ def place_bank_state(bank: dict, k, xy, yaw, ground):
     return qpos, qvel
 
 
-def _start_pose(c: StepConstants, xy, yaw, ground, u_bank, phase, side):
-    """Start qpos/qvel and gait phase/side: a bank state, else the nominal standing pose."""
-    if c.bank is not None:
-        n = c.bank["phase"].shape[0]
-        k = (u_bank * n).long().clamp(max=n - 1)
-        qpos, qvel = place_bank_state(c.bank, k, xy, yaw, ground)
+def _start_pose(c: StepConstants, xy, yaw, ground, u_bank, phase, side, u_stand):
+    """Start qpos/qvel, gait phase/side and the bank's command (None: keep the sampled one):
+    a bank state, or the nominal standing pose at phase 0 for ``standing_start_fraction`` of
+    the resets (and always without a bank)."""
+    stand_q, stand_v, _, _, _ = _standing_pose(c, xy, yaw, ground, phase, side)
+    if c.bank is None:
+        return stand_q, stand_v, phase, side, None
+    n = c.bank["phase"].shape[0]
+    k = (u_bank * n).long().clamp(max=n - 1)
+    qpos, qvel = place_bank_state(c.bank, k, xy, yaw, ground)
+    if c.cfg.standing_start_fraction <= 0.0:
         return qpos, qvel, c.bank["phase"][k], c.bank["side"][k], c.bank["cmd"][k]
+    st = u_stand < c.cfg.standing_start_fraction
+    # Standing starts keep their freshly sampled command: the bank's first.
+    return (
+        torch.where(st[:, None], stand_q, qpos),
+        torch.where(st[:, None], stand_v, qvel),
+        torch.where(st, torch.zeros_like(phase), c.bank["phase"][k]),
+        torch.where(st, side, c.bank["side"][k]),
+        (c.bank["cmd"][k], ~st),
+    )
+
+
+def _standing_pose(c: StepConstants, xy, yaw, ground, phase, side):
+    """The nominal standing pose on the ground at heading ``yaw``."""
     qpos = c.default_qpos.expand(xy.shape[0], -1).clone()
     qpos[:, :2] = xy
     qpos[:, 2] = ground + c.standing_height
@@ -556,8 +649,8 @@ def reset_state(
         u: Uniform draws. Shape: (B, RESET_UNIFORMS).
     """
     cfg, B = c.cfg, mask.shape[0]
-    u_xy, u_yaw, u_phase, u_side, u_bank, u_cmd, u_off, u_push = u.split(
-        (2, 1, 1, 1, 1, cmds.COMMAND_UNIFORMS, 29, 1), dim=-1
+    u_xy, u_yaw, u_phase, u_side, u_bank, u_cmd, u_off, u_push, u_stand = u.split(
+        (2, 1, 1, 1, 1, cmds.COMMAND_UNIFORMS, 29, 1, 1), dim=-1
     )
     if c.origins_w is not None:
         origin_xy = c.origins_w[levels, c.cols][:, :2]
@@ -568,17 +661,19 @@ def reset_state(
     ground = ground_height(c, xy)
     qpos, qvel, phase, side, bank_cmd = _start_pose(
         c, xy, yaw, ground, u_bank[:, 0], u_phase[:, 0] * (0.999 * cfg.reference.T),
-        u_side[:, 0] < 0.5,
+        u_side[:, 0] < 0.5, u_stand[:, 0],
     )  # fmt: skip
     fresh = GaitState.standing(B, cfg.reference, base_xy_w=xy, base_yaw_w=yaw, ground_z_w=ground,
                                stance_left=side, phase_time=phase, device=u.device)  # fmt: skip
     cstate = cmds.resampled(s.command_state, mask, xy, cfg.commands, u_cmd)
     if bank_cmd is not None:
         # The first command of an episode is the one the start state was solved for.
+        bank_cmd, on_bank = bank_cmd if isinstance(bank_cmd, tuple) else (bank_cmd, mask)
+        take = mask & on_bank
         cstate = dataclasses.replace(
             cstate,
-            mode=torch.where(mask, cmds.VELOCITY, cstate.mode),
-            velocity=torch.where(mask[:, None], bank_cmd, cstate.velocity),
+            mode=torch.where(take, cmds.VELOCITY, cstate.mode),
+            velocity=torch.where(take[:, None], bank_cmd, cstate.velocity),
         )
     command = torch.where(mask[:, None], cstate.velocity, s.command)
     command = command * (cstate.mode != cmds.STAND)[:, None]

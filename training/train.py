@@ -87,9 +87,9 @@ class TrainArgs:
     """Command line of ``torchref-train``."""
 
     variant: str = "ours"
-    """Variant: ours, unmod_ref or ours_attn."""
-    num_envs: int = 4096
-    """Parallel environments."""
+    """Variant: ours, unmod_ref, ours_attn or cpu_walk."""
+    num_envs: int | None = None
+    """Parallel environments (default: the variant's; 4096 for the paper's variants)."""
     device: str = "cpu"
     """Torch device (cpu or cuda[:i])."""
     backend: str | None = None
@@ -108,8 +108,8 @@ class TrainArgs:
     """Rollout length per iteration (default: the variant's)."""
     terrain: str | None = None
     """Terrain kind override: flat, curriculum or a terrain type name."""
-    depth: bool = True
-    """Render the depth camera (the actors need it; False for MLP-only quick checks)."""
+    depth: bool | None = None
+    """Render the depth camera (default: the variant's; the paper's actors need it)."""
     seed: int = 0
     """Seed."""
     compile: bool = True
@@ -117,12 +117,18 @@ class TrainArgs:
     (cached on disk after), then ~4x less env overhead on the CPU."""
     quiet: bool = False
     """Suppress rsl-rl's per-iteration console report (the progress bar remains)."""
+    experiment: str | None = None
+    """A named change of :mod:`training.experiments` applied to the variant's config."""
+    set: tuple[str, ...] = ()
+    """Config overrides ``path=value`` on the TrainConfig, e.g. ``policy.init_std=0.8`` or
+    ``env.rewards.stance_pos=0.0`` (values parsed as Python literals)."""
 
 
 def configure(args: TrainArgs) -> TrainConfig:
     """The run configuration of a command line."""
     cfg = variant(args.variant)
-    cfg.env.num_envs = args.num_envs
+    if args.num_envs is not None:
+        cfg.env.num_envs = args.num_envs
     device = args.device
     if device == "cuda" and int(os.environ.get("WORLD_SIZE", "1")) > 1:
         # Under torchrun each rank drives its own GPU (rsl-rl checks cuda:<LOCAL_RANK>).
@@ -132,7 +138,8 @@ def configure(args: TrainArgs) -> TrainConfig:
         cfg.env.sim.warp_device = device
     cfg.env.seed = cfg.seed = args.seed
     cfg.env.sim.backend = args.backend or ("warp" if device.startswith("cuda") else "rollout")
-    cfg.env.observations.depth = args.depth
+    if args.depth is not None:
+        cfg.env.observations.depth = args.depth
     cfg.env.compile = args.compile
     if args.terrain is not None:
         cfg.env.terrain.kind = args.terrain
@@ -140,9 +147,42 @@ def configure(args: TrainArgs) -> TrainConfig:
     if args.num_steps_per_env is not None:
         cfg.ppo.num_steps_per_env = args.num_steps_per_env
     cfg.max_iterations = args.max_iterations
-    if cfg.policy.actor == "attention" and not args.depth:
+    if args.experiment is not None:
+        from training.experiments import EXPERIMENTS
+
+        if args.experiment not in EXPERIMENTS:
+            raise ConfigError(f"unknown experiment {args.experiment!r}; one of {list(EXPERIMENTS)}")
+        EXPERIMENTS[args.experiment](cfg)
+        cfg.env.__post_init__()
+    for item in args.set:
+        apply_override(cfg, item)
+    if cfg.policy.actor == "attention" and not cfg.env.observations.depth:
         raise ConfigError("the attention actor needs the depth image (depth=True)")
     return cfg
+
+
+def apply_override(cfg: TrainConfig, item: str) -> None:
+    """Set ``a.b.c=value`` on a config (value a Python literal, else the raw string)."""
+    import ast
+
+    path, sep, raw = item.partition("=")
+    if not sep or not path:
+        raise ConfigError(f"--set expects path=value, got {item!r}")
+    *parents, leaf = path.strip().split(".")
+    obj = cfg
+    for name in parents:
+        obj = getattr(obj, name, None)
+        if obj is None:
+            raise ConfigError(f"--set: no config section {name!r} in {path!r}")
+    if not hasattr(obj, leaf):
+        raise ConfigError(f"--set: {type(obj).__name__} has no field {leaf!r}")
+    try:
+        value = ast.literal_eval(raw)
+    except (ValueError, SyntaxError):
+        value = raw
+    setattr(obj, leaf, value)
+    if hasattr(obj, "__post_init__"):
+        obj.__post_init__()
 
 
 def train(
@@ -188,14 +228,17 @@ def train(
     chunk = max(1, min(cfg.ppo.save_interval, cfg.max_iterations))
     done = 0
     t_train = time.time()
+    t_steady, steady_from = None, 0  # throughput after the first iteration (compilation)
     while done < cfg.max_iterations:
         n = min(chunk, cfg.max_iterations - done)
-        if time_limit_s is not None:
-            n = 1  # check the budget after every iteration
+        if time_limit_s is not None or t_steady is None:
+            n = 1  # check the budget after every iteration; time the first one apart
         with contextlib.redirect_stdout(sink) if quiet else contextlib.nullcontext():
             runner.learn(n)
         runner.current_learning_iteration += 1  # learn() leaves it at its last iteration
         done += n
+        if t_steady is None:
+            t_steady, steady_from = time.time(), done
         if bar is not None:
             bar.update(n)
         if time_limit_s is not None and time.time() - t0 > time_limit_s:
@@ -209,7 +252,9 @@ def train(
     runner.save(str(ckpt), force=True)
     runner.current_learning_iteration = last + 1
     rew = list(runner.logger.rewbuffer)
-    steps = done * cfg.ppo.num_steps_per_env * cfg.env.num_envs
+    per_it = cfg.ppo.num_steps_per_env * cfg.env.num_envs
+    steps = done * per_it
+    steady_s = time.time() - t_steady if t_steady is not None else 0.0
     summary = {
         "variant": cfg.variant,
         "start_iteration": start,
@@ -218,6 +263,9 @@ def train(
         "num_envs": cfg.env.num_envs,
         "env_steps": steps,
         "env_steps_per_s": steps / max(elapsed, 1e-9),
+        "steady_env_steps_per_s": (done - steady_from) * per_it / steady_s
+        if done > steady_from
+        else None,
         "wall_s": time.time() - t0,
         "mean_episode_reward": sum(rew) / len(rew) if rew else None,
         "losses": runner.last_losses,
@@ -240,7 +288,7 @@ def main() -> None:
 
     args = tyro.cli(TrainArgs)
     cfg = configure(args)
-    run_dir = Path(args.log_dir) / cfg.variant
+    run_dir = Path(args.log_dir) / (args.experiment or cfg.variant)
     summary = train(
         cfg, run_dir, resume=args.resume, time_limit_s=args.time_limit_s, quiet=args.quiet
     )

@@ -1,0 +1,138 @@
+"""The CPU walking recipe: feet-only physics, the actuated-joint choice, standing starts and the
+stance-foot terms."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from torchref.robots import g1
+from torchref.terrain.generator import TerrainType, generate, single_config
+from training import rewards, step_graphs
+from training.backends.model import build_model, model_info
+from training.backends.mujoco_rollout import MujocoRolloutBackend
+from training.config import ACTUATED_SETS, EnvConfig, cpu_walk
+from training.env import G1Env
+from training.train import apply_override
+
+
+def test_feet_only_keeps_foot_and_leg_pairs():
+    full, feet = build_model(), build_model(contacts="feet_only", iterations=3, ls_iterations=5)
+    assert full.npair == 49
+    names = [feet.pair(i).name for i in range(feet.npair)]
+    # 6 foot-floor, foot-foot, 2 foot-shin, 2 foot-brace, shin-shin, 4 hand-hip/thigh.
+    assert len(names) == 16
+    assert "left_foot1_floor" in names and "left_shin_right_shin" in names
+    assert "pelvis_floor" not in names and "left_hand_floor" not in names
+    assert (feet.opt.iterations, feet.opt.ls_iterations) == (3, 5)
+
+
+@pytest.mark.parametrize("kind", ["flat", "rough"])
+def test_feet_only_physics_stable_over_1000_random_steps(kind):
+    hf = None
+    if kind == "rough":
+        hf = generate(single_config(TerrainType.ROUGH, num_levels=1, size_m=4.0)).heightfield
+    m = build_model(hf, contacts="feet_only", iterations=3, ls_iterations=5)
+    info = model_info(m)
+    B = 4
+    be = MujocoRolloutBackend(m, B, decimation=4, nthread=2)
+    q = torch.tensor(info.default_qpos).repeat(B, 1)
+    q[:, 2] = info.standing_height + (0.3 if hf is not None else 0.0)
+    be.set_state(torch.arange(B), q, torch.zeros(B, 35, dtype=torch.float64))
+    g = torch.Generator().manual_seed(0)
+    diverged = 0
+    for _ in range(1000):
+        a = 0.25 * (2 * torch.rand(B, 29, generator=g, dtype=torch.float64) - 1)
+        diverged += int(be.step(q[:, 7:] + a).sum())
+    assert diverged == 0
+    assert torch.isfinite(be.qpos).all() and torch.isfinite(be.qvel).all()
+    be.close()
+
+
+def _legs_env(**kw) -> G1Env:
+    cfg = cpu_walk().env
+    cfg.num_envs = 4
+    cfg.sim.num_model_variants, cfg.sim.nthread = 1, 2
+    cfg.reference_bank_size = 2
+    for k, v in kw.items():
+        setattr(cfg, k, v)
+    return G1Env(cfg)
+
+
+@pytest.fixture(scope="module")
+def legs_env():
+    env = _legs_env()
+    yield env
+    env.close()
+
+
+def test_legs_policy_sizes_and_layout(legs_env):
+    env = legs_env
+    assert env.num_actions == 12 and env.actuated_joint_names == g1.JOINT_NAMES[:12]
+    obs = env.get_observations()
+    # 3 + 3 + 12 + 12 + 12 + 3 + 2 = 47
+    assert obs["policy"].shape == (4, 47)
+    assert sum(t["size"] for t in env.policy_layout()) == 47
+    assert sum(t["size"] for t in env.critic_layout()) == obs["critic"].shape[1]
+    assert all({"frame", "formula", "mirror"} <= set(t) for t in env.policy_layout())
+
+
+def test_held_joints_follow_their_reference(legs_env):
+    env = legs_env
+    a = torch.ones(4, 12)
+    with torch.inference_mode():
+        targets = step_graphs.joint_targets(env.consts, env.ref, a)
+    d = env.default_joint_pos
+    assert torch.allclose(targets[:, :12], d[:12] + 0.25)  # driven: default + scale * a
+    names = list(g1.JOINT_NAMES)
+    lsp, rsp = names.index("left_shoulder_pitch_joint"), names.index("right_shoulder_pitch_joint")
+    assert torch.allclose(targets[:, lsp], env.ref.arm_pitch[:, 0])
+    assert torch.allclose(targets[:, rsp], env.ref.arm_pitch[:, 1])
+    others = [i for i in range(12, 29) if i not in (lsp, rsp)]
+    assert torch.allclose(targets[:, others], d[others].expand(4, -1))
+    assert torch.allclose(d[12:], torch.zeros(17))  # waist and arms nominally at zero
+
+
+def test_stance_terms_are_logged_and_pay(legs_env):
+    env = legs_env
+    for _ in range(5):
+        _, r, _, extras = env.step(torch.zeros(4, 12))
+    assert {"stance_pos", "stance_vel", "termination"} <= set(env.episode_sums)
+    assert torch.isfinite(r).all() and (r > 0).all()  # positive kernels, no fall penalty
+
+
+def test_standing_starts_begin_at_phase_zero():
+    env = _legs_env(standing_start_fraction=1.0)
+    assert torch.all(env.gait.phase_time == 0)
+    base = env.backend.qpos[:, 7:19].to(torch.float32)
+    assert torch.allclose(base, env.default_joint_pos[:12].expand(4, -1), atol=1e-6)
+    env.close()
+
+
+def test_stance_kernels_golden():
+    p = torch.tensor([[0.03, 0.04, 0.0]])
+    # ||(0.03, 0.04, 0)||^2 = 0.0025; exp(-0.0025 / 0.05^2) = exp(-1) = 0.3679
+    assert torch.allclose(rewards.stance_position(p, torch.zeros(1, 3), 0.05),
+                          torch.tensor([math.exp(-1.0)]))  # fmt: skip
+    v = torch.tensor([[0.2, 0.0, 0.0]])
+    # exp(-0.04 / 0.2^2) = exp(-1)
+    assert torch.allclose(rewards.stance_velocity(v, 0.2), torch.tensor([math.exp(-1.0)]))
+
+
+def test_actuated_sets_and_validation():
+    assert [len(ACTUATED_SETS[k]) for k in ("legs", "legs_waist", "all")] == [12, 15, 29]
+    with pytest.raises(Exception, match="actuated_joints"):
+        EnvConfig(actuated_joints="arms")
+    with pytest.raises(Exception, match="action_scale"):
+        EnvConfig(actuated_joints="legs", action_scale=(0.25,) * 5)
+
+
+def test_cli_overrides():
+    cfg = cpu_walk()
+    apply_override(cfg, "policy.init_std=0.8")
+    apply_override(cfg, "env.rewards.stance_pos=0.0")
+    assert cfg.policy.init_std == 0.8 and cfg.env.rewards.stance_pos == 0.0
+    with pytest.raises(Exception, match="no field"):
+        apply_override(cfg, "policy.nonsense=1")
