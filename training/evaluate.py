@@ -122,3 +122,56 @@ def brief_train(
         cfg.ppo.num_steps_per_env, cfg.ppo.num_mini_batches = 4, 1
     summary = train(cfg, run_dir, quiet=True, progress=False)
     return Path(summary["checkpoint"])
+
+
+@dataclass(frozen=True)
+class RobustnessResult:
+    """Falls of a policy in its own training env (randomisation and pushes on)."""
+
+    episodes: int
+    """Episodes run to their end (fall or time limit)."""
+    falls: int
+    """Episodes that ended by a fall or tilt."""
+    fall_rate: float
+    """falls / episodes."""
+    mean_episode_s: float
+    """Mean length of those episodes (s)."""
+
+
+def training_env_falls(
+    path: str | Path, num_envs: int = 64, episode_s: float = 20.0, device: str = "cpu"
+) -> RobustnessResult:
+    """Run a checkpoint's mean action in its training env, randomised as in training (model
+    pool, friction, gains, masses, encoder offsets, pushes, observation noise), until every env
+    has finished one episode of ``episode_s``; count the falls.
+
+    The first episode of each env is the one scored: resets only restart finished envs, so
+    each env contributes exactly one episode.
+    """
+    ckpt = checkpoint.load(path, map_location=device)
+    cfg = config_from_checkpoint(ckpt)
+    cfg.env.num_envs, cfg.env.device, cfg.env.compile = num_envs, device, False
+    cfg.env.episode_s = episode_s
+    env = G1Env(cfg.env)
+    actor = actor_for_env(ckpt, cfg, env, device)
+    done = torch.zeros(num_envs, dtype=torch.bool)
+    fell = torch.zeros(num_envs, dtype=torch.bool)
+    length = torch.zeros(num_envs)
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for k in range(env.max_episode_length + 1):
+            obs, _, dones, extras = env.step(actor(obs))
+            new = dones.cpu() & ~done
+            fell |= new & ~extras["time_outs"].cpu()
+            length = torch.where(new, (k + 1) * env.dt, length)
+            done |= new
+            if bool(done.all()):
+                break
+    env.close()
+    n = int(done.sum())
+    return RobustnessResult(
+        episodes=n,
+        falls=int(fell.sum()),
+        fall_rate=float(fell.sum()) / max(n, 1),
+        mean_episode_s=float(length[done].mean()) if n else 0.0,
+    )

@@ -54,26 +54,49 @@ class OnnxPolicy(nn.Module):
 
 @dataclass
 class PolicyInterface:
-    """What a deployment needs besides the network (written as the JSON sidecar)."""
+    """What a deployment needs besides the network (written as the JSON sidecar).
+
+    A deployment written from the sidecar alone (``training/sim2sim.py`` is one) reproduces the
+    training observations: every ``proprio`` term carries its size, scale, frame and formula.
+    """
 
     joint_names: list[str]
-    """Actuated joints in action order."""
+    """Joints the policy drives, in action order."""
     default_joint_pos: list[float]
-    """Default pose in rad; the action is an offset from it. Length: n_a."""
-    action_scale: float
-    """Joint target = default + action_scale * action."""
+    """Default pose in rad of every hinge in ``all_joint_names`` order (older sidecars: of the
+    driven joints); the action is an offset from it."""
+    action_scale: float | list[float]
+    """Joint target = default + action_scale * action (one value or one per driven joint)."""
     kp: list[float]
-    """PD position gains per joint (N m / rad)."""
+    """PD position gains per hinge (N m / rad), ``all_joint_names`` order."""
     kd: list[float]
-    """PD damping per joint (N m s / rad)."""
+    """PD damping per hinge (N m s / rad)."""
     control_dt: float
     """Policy period in seconds (0.02 for 50 Hz)."""
     observation_layout: list[dict]
-    """``proprio`` terms in order: ``{"name", "size", "scale"}``."""
+    """``proprio`` terms in order: ``{"name", "size", "scale", "frame", "formula", "mirror"}``."""
     depth: dict = field(default_factory=dict)
     """Depth input: shape, intrinsics, clipping, offset and scale of the post-processing."""
     variant: str = ""
     """Training variant name."""
+    all_joint_names: list[str] = field(default_factory=list)
+    """Every hinge in MuJoCo qpos / actuator order."""
+    physics_dt: float = 0.005
+    """Physics step the policy was trained with (s)."""
+    decimation: int = 4
+    """Physics steps per control step."""
+    action_clip: float = 10.0
+    """Raw actions are clipped to +-this before scaling (and as ``last_action``)."""
+    held_joints: dict = field(default_factory=dict)
+    """Joints the policy does not drive and how they are held: ``names``, ``rule``,
+    ``arm_pitch_joints``."""
+    gait: dict = field(default_factory=dict)
+    """Gait clock: ``T``, ``first_stance_left`` (which foot stands first from a standing
+    start) and the ``clock`` rule."""
+    reference: dict = field(default_factory=dict)
+    """The ``torchref.reference.ReferenceConfig`` fields of the training reference."""
+    terminations: dict = field(default_factory=dict)
+    """``fall_height_m`` and ``max_tilt_rad`` the env terminated episodes at."""
 
 
 def export_onnx(

@@ -7,6 +7,7 @@ Example::
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,17 +26,31 @@ class ExportArgs:
     """Output ONNX path (the sidecar is the same path with .json)."""
 
 
-def export_checkpoint(checkpoint: str, out: str) -> Path:
-    """Export the actor of ``checkpoint`` to ``out`` (+ ``.json``)."""
-    actor, env, cfg = load_actor(checkpoint)
-    oc = cfg.env.observations
-    iface = PolicyInterface(
-        joint_names=list(env.info.joint_names),
+HELD_RULE = (
+    "target = default_joint_pos, except the shoulder pitch joints when held: "
+    "arm_pitch of torchref.reference.flat_reference(command, gait, ReferenceConfig(**reference)) "
+    "at the gait state of the step (left = arm_pitch[:, 0], right = arm_pitch[:, 1])"
+)
+CLOCK_RULE = (
+    "phase_time starts at 0 from standing; each control step phase_time += control_dt; when it "
+    "reaches T it wraps (phase_time -= T) and the stance side flips; the swing sole's measured "
+    "position and yaw become the new stance foot. The observation of step k is taken after the "
+    "advance that followed step k-1's physics."
+)
+
+
+def interface_of(env, cfg) -> PolicyInterface:
+    """The deployment sidecar of an env and its run config."""
+    oc, e = cfg.env.observations, cfg.env
+    driven = list(env.actuated_joint_names)
+    names = list(env.info.joint_names)
+    return PolicyInterface(
+        joint_names=driven,
         default_joint_pos=env.default_joint_pos.tolist(),
-        action_scale=cfg.env.action_scale,
+        action_scale=env.action_scale.tolist(),
         kp=env.kp.tolist(),
         kd=env.kd.tolist(),
-        control_dt=cfg.env.control_dt,
+        control_dt=e.control_dt,
         observation_layout=env.policy_layout(),
         depth={
             "shape": [1, 26, 30],
@@ -43,8 +58,32 @@ def export_checkpoint(checkpoint: str, out: str) -> Path:
             "update_every_control_steps": oc.depth_every,
         },
         variant=cfg.variant,
+        all_joint_names=names,
+        physics_dt=e.sim.physics_dt,
+        decimation=e.sim.decimation,
+        action_clip=e.action_clip,
+        held_joints={
+            "names": [j for j in names if j not in driven],
+            "rule": HELD_RULE,
+            "arm_pitch_joints": ["left_shoulder_pitch_joint", "right_shoulder_pitch_joint"],
+        },
+        gait={"T": float(e.reference.T), "first_stance_left": False, "clock": CLOCK_RULE},
+        reference={k: _plain(v) for k, v in dataclasses.asdict(e.reference).items()},
+        terminations={"fall_height_m": e.fall_height_m, "max_tilt_rad": e.max_tilt_rad},
     )
-    path = export_onnx(actor, out, iface)
+
+
+def _plain(v):
+    """JSON-able form of a ReferenceConfig value (floats, tuples, 0-d tensors)."""
+    if hasattr(v, "tolist"):
+        return v.tolist()
+    return list(v) if isinstance(v, tuple) else v
+
+
+def export_checkpoint(checkpoint: str, out: str) -> Path:
+    """Export the actor of ``checkpoint`` to ``out`` (+ ``.json``)."""
+    actor, env, cfg = load_actor(checkpoint)
+    path = export_onnx(actor, out, interface_of(env, cfg))
     env.close()
     return path
 
