@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 # Pipeline order: flat references -> terrain-consistent references -> G1 kinematics ->
-# depth camera -> MPC course -> browser dashboard.
+# depth camera -> MPC course -> browser dashboard -> the shipped policy walking.
 STAGES = (
     "viz.plots.reference",
     "viz.plots.terrain",
@@ -20,6 +20,7 @@ STAGES = (
     "viz.plots.depth",
     "viz.plots.navigation",
     "viz.plots.dashboard",
+    "viz.plots.walk",
 )
 
 
