@@ -37,8 +37,9 @@ def test_observation_groups_shapes_and_dtypes(flat_env):
     #         + command 3 + phase 2 = 98
     assert obs["policy"].shape == (3, 98)
     # critic: 98 + lin vel 3 + height 1 + ref CoM 3 + ref swing 3 + swing 3 + yaw err 1
-    #         + arm ref 2 + arm 2 + desired contact 2 + contact 2 + scan 11 * 11 = 241
-    assert obs["critic"].shape == (3, 241)
+    #         + arm ref 2 + arm 2 + desired contact 2 + contact 2 + stance sole 3
+    #         + scan 11 * 11 = 244
+    assert obs["critic"].shape == (3, 244)
     for v in obs.values():
         assert v.dtype == torch.float32 and v.device == env.device
     obs2, rew, dones, extras = env.step(torch.zeros(3, 29))
