@@ -9,9 +9,20 @@ STAMP := $(VENV)/.installed
 OUT ?= out
 PYTEST_ARGS ?= -q
 
-.PHONY: demo test bench lint format clean venv
+.PHONY: demo test bench lint format clean venv browser
 
 venv: $(STAMP)
+
+# The dashboard tests and the demo's screenshots drive a real headless Chromium (Debian's
+# package): installed here when missing and allowed (root, or sudo without a password);
+# otherwise stop at once with the command to run, not minutes into the suite.
+browser:
+	@command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ]; then SUDO=; \
+	  elif sudo -n true 2>/dev/null; then SUDO="sudo -n"; \
+	  else echo "make: Chromium is missing; run: sudo apt-get install chromium"; exit 1; fi; \
+	  echo "installing Debian's chromium (dashboard tests and demo screenshots)"; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -q chromium >/dev/null; }
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -20,10 +31,10 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e ".[dev]"
 	touch $(STAMP)
 
-demo: $(STAMP)
+demo: $(STAMP) browser
 	$(PY) -m viz.demo --out $(OUT)
 
-test: $(STAMP)
+test: $(STAMP) browser
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 bench: $(STAMP)

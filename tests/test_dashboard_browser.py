@@ -1,6 +1,6 @@
 """A real headless Chromium opens both dashboards and renders their WebGL scenes.
 
-Needs Debian's ``chromium`` (``.ci/run`` installs it when missing). One browser visits both
+Needs Debian's ``chromium`` (``make test`` installs it when missing). One browser visits both
 pages (SwiftShader's shader compilation dominates a visit; the second page reuses it).
 """
 
@@ -22,7 +22,7 @@ def scene_region(image: np.ndarray) -> np.ndarray:
 
 
 def test_chromium_is_installed():
-    assert find_chromium() is not None, "install Debian's chromium (see .ci/run)"
+    assert find_chromium() is not None, "install Debian's chromium (make browser)"
 
 
 @pytest.fixture(scope="module")

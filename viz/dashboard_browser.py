@@ -206,7 +206,7 @@ class HeadlessChromium:
     def __init__(self, width: int = 1280, height: int = 800, timeout_s: float = 60.0) -> None:
         exe = find_chromium()
         if exe is None:
-            raise BrowserError("no chromium found: install Debian's `chromium` (see .ci/run)")
+            raise BrowserError("no chromium found: install Debian's `chromium` (`make browser`)")
         self.width, self.height, self.timeout_s = width, height, timeout_s
         self._profile = Path(tempfile.mkdtemp(prefix="torchref-chromium-"))
         cmd = [
