@@ -175,6 +175,11 @@ class RewardConfig:
     """Weight of ``exp(-(omega_z - cmd_wz)^2 / track_sigma^2)``."""
     track_sigma: float = 0.5
     """Scale of the two velocity-tracking kernels (m/s, rad/s)."""
+    contact_schedule: float = 0.0
+    """Weight of the gait's contact schedule: half for the stance sole touching the ground,
+    half for the swing sole off it in the middle of the step (``swing_clear_window``)."""
+    swing_clear_window: tuple[float, float] = (0.15, 0.85)
+    """Phase fractions of the step between which the swing sole should be off the ground."""
 
 
 @dataclass
@@ -432,7 +437,14 @@ def cpu_walk() -> TrainConfig:
     r.clf = scaled_clf_config()
     r.termination = 0.0
     r.stance_pos, r.stance_vel = 4.0, 2.0
-    r.track_lin_vel, r.track_yaw_rate = 1.0, 0.5
+    # Stage 2 of the shipped run (docs/training.md): at 1.0 / 0.5 with sigma 0.5 the policy
+    # learned to stand and step in place (0.00 m/s achieved at 0.3 commanded after 5M steps).
+    r.track_lin_vel, r.track_yaw_rate, r.track_sigma = 2.0, 1.0, 0.25
+    # Stage 3: the self-scaled swing-foot r_V paid 0.85 for a foot left on the ground (10 cm
+    # below its apex) and the policy stood still; eta_max 0.1 pays 0.37 there, and the contact
+    # schedule pays for lifting the swing foot at all.
+    r.clf.swing_foot.eta_max = 0.1
+    r.contact_schedule = 2.0
     r.joint_limits = -1.0
     p = cfg.policy
     p.actor_hidden, p.critic_hidden = (256, 128, 64), (256, 128, 64)

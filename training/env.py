@@ -432,8 +432,8 @@ class G1Env(VecEnv):
     def _reward_names(self) -> list[str]:
         regularisers = ["action_rate", "torques", "joint_limits", "self_collision"]
         rc = self.cfg.rewards
-        dense = [n for n in ("stance_pos", "stance_vel", "track_lin_vel", "track_yaw_rate")
-                 if getattr(rc, n) != 0.0]  # fmt: skip
+        names = ("stance_pos", "stance_vel", "contact_schedule", "track_lin_vel", "track_yaw_rate")
+        dense = [n for n in names if getattr(rc, n) != 0.0]
         return regularisers + [f"clf_{k}" for k in self.clf.objectives] + dense + ["termination"]
 
     def _step_state(self) -> sg.StepState:

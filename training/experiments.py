@@ -48,9 +48,12 @@ def symmetry(cfg: TrainConfig) -> None:
     cfg.ppo.symmetry = True
 
 
-def cpu_walk(cfg: TrainConfig) -> None:
-    """``stance_legs`` + velocity-tracking kernels beside the CLF pelvis objective: the recipe,
-    :func:`training.config.cpu_walk` unchanged."""
+def velocity_terms(cfg: TrainConfig) -> None:
+    """``stance_legs`` + velocity-tracking kernels beside the CLF pelvis objective at the first
+    stage's weights (v_xy 1.0, yaw rate 0.5, sigma 0.5); :func:`training.config.cpu_walk` now
+    uses the second stage's sharper ones (docs/training.md, "The long run")."""
+    r = cfg.env.rewards
+    r.track_lin_vel, r.track_yaw_rate, r.track_sigma = 1.0, 0.5, 0.5
 
 
 EXPERIMENTS: dict[str, Callable[[TrainConfig], None]] = {
@@ -58,7 +61,7 @@ EXPERIMENTS: dict[str, Callable[[TrainConfig], None]] = {
     "scaled_clf": scaled_clf,
     "stance_legs": stance_legs,
     "symmetry": symmetry,
-    "cpu_walk": cpu_walk,
+    "velocity_terms": velocity_terms,
 }
 """Experiment name -> change of the ``cpu_walk`` config."""
 

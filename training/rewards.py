@@ -92,3 +92,30 @@ def stance_position(
 def stance_velocity(stance_sole_vel_w: torch.Tensor, sigma: float) -> torch.Tensor:
     """The stance sole does not slip: ``exp(-||v||^2 / sigma^2)``. Shape: (B, 3) -> (B,)."""
     return kernel(stance_sole_vel_w, sigma)
+
+
+def contact_schedule(
+    foot_contact: torch.Tensor,
+    stance_left: torch.Tensor,
+    phase_fraction: torch.Tensor,
+    window: tuple[float, float],
+) -> torch.Tensor:
+    """Contacts that follow the gait clock, in [0, 1]: 0.5 for the stance sole on the ground,
+    0.5 for the swing sole off it while the phase is inside ``window`` (near lift-off and
+    touchdown either is fine).
+
+    Args:
+        foot_contact: Left, right sole touching the ground. Shape: (B, 2), bool.
+        stance_left: Shape: (B,), bool.
+        phase_fraction: Time since the stance switch over the step period. Shape: (B,).
+        window: ``(start, end)`` phase fractions of the swing's airborne part.
+
+    Returns:
+        Shape: (B,).
+    """
+    left, right = foot_contact.unbind(-1)
+    stance_down = torch.where(stance_left, left, right)
+    swing_down = torch.where(stance_left, right, left)
+    airborne = (phase_fraction > window[0]) & (phase_fraction < window[1])
+    swing_ok = ~(airborne & swing_down)
+    return 0.5 * stance_down.to(phase_fraction.dtype) + 0.5 * swing_ok.to(phase_fraction.dtype)

@@ -343,6 +343,11 @@ def _stance_and_tracking(c: StepConstants, out: SimOutputs, gait: GaitState, com
     if rc.stance_vel != 0.0:
         v = out.sole_vel_w[ar, stance_idx]
         terms["stance_vel"] = rewards.stance_velocity(v, rc.stance_vel_sigma)
+    if rc.contact_schedule != 0.0:
+        frac = gait.phase_time / float(c.cfg.reference.T)
+        terms["contact_schedule"] = rewards.contact_schedule(
+            out.foot_contact, gait.stance_left, frac, rc.swing_clear_window
+        )
     if rc.track_lin_vel != 0.0 or rc.track_yaw_rate != 0.0:
         yaw = quat_yaw(out.base_quat_w)
         v_yaw = rotate_xy(-yaw, out.base_lin_vel_w[:, :2])
