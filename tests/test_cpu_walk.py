@@ -136,3 +136,13 @@ def test_cli_overrides():
     assert cfg.policy.init_std == 0.8 and cfg.env.rewards.stance_pos == 0.0
     with pytest.raises(Exception, match="no field"):
         apply_override(cfg, "policy.nonsense=1")
+
+
+def test_contact_schedule_golden():
+    contact = torch.tensor([[True, True], [True, False], [False, True], [True, True]])
+    stance_left = torch.tensor([True, True, True, True])
+    frac = torch.tensor([0.5, 0.5, 0.5, 0.05])
+    r = rewards.contact_schedule(contact, stance_left, frac, (0.15, 0.85))
+    # mid-swing, both down: stance ok 0.5 + swing down 0 = 0.5; textbook step: 1.0;
+    # stance foot up, swing down: 0; near lift-off both down is fine: 1.0.
+    assert torch.allclose(r, torch.tensor([0.5, 1.0, 0.0, 1.0]))

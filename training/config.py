@@ -445,6 +445,9 @@ def cpu_walk() -> TrainConfig:
     # schedule pays for lifting the swing foot at all.
     r.clf.swing_foot.eta_max = 0.1
     r.contact_schedule = 2.0
+    # Stage 4: at 2.0 the swing sole still never left the ground (4 mm in 4 s): lifting it in
+    # mid-swing now pays 6 x 0.5 per second, and a planted stance foot pays less.
+    r.contact_schedule, r.stance_pos = 6.0, 2.0
     r.joint_limits = -1.0
     p = cfg.policy
     p.actor_hidden, p.critic_hidden = (256, 128, 64), (256, 128, 64)
