@@ -31,15 +31,18 @@ def test_feet_only_keeps_foot_and_leg_pairs():
 
 @pytest.mark.parametrize("kind", ["flat", "rough"])
 def test_feet_only_physics_stable_over_1000_random_steps(kind):
-    hf = None
+    hf, origin = None, torch.zeros(3)
     if kind == "rough":
-        hf = generate(single_config(TerrainType.ROUGH, num_levels=1, size_m=4.0)).heightfield
+        grid = generate(single_config(TerrainType.ROUGH, num_levels=1, size_m=6.0, border_m=0.5))
+        hf, origin = grid.heightfield, grid.origins_w[0, 0].double()
     m = build_model(hf, contacts="feet_only", iterations=3, ls_iterations=5)
     info = model_info(m)
     B = 4
     be = MujocoRolloutBackend(m, B, decimation=4, nthread=2)
     q = torch.tensor(info.default_qpos).repeat(B, 1)
-    q[:, 2] = info.standing_height + (0.3 if hf is not None else 0.0)
+    q[:, :2] = origin[:2]
+    # Dropped from 5 cm above the ground at the tile centre: the feet contacts must catch it.
+    q[:, 2] = origin[2] + info.standing_height + (0.05 if hf is not None else 0.0)
     be.set_state(torch.arange(B), q, torch.zeros(B, 35, dtype=torch.float64))
     g = torch.Generator().manual_seed(0)
     diverged = 0
