@@ -149,3 +149,53 @@ def test_contact_schedule_golden():
     # mid-swing, both down: stance ok 0.5 + swing down 0 = 0.5; textbook step: 1.0;
     # stance foot up, swing down: 0; near lift-off both down is fine: 1.0.
     assert torch.allclose(r, torch.tensor([0.5, 1.0, 0.0, 1.0]))
+
+
+def _mirror_state(qpos: torch.Tensor, qvel: torch.Tensor, perm, sign):
+    """The G1 state reflected in the base's x-z plane (y -> -y): base position and linear
+    velocity, quaternion ``(w, -x, y, -z)``, body angular velocity ``(-wx, wy, -wz)``, joints
+    by the mirror permutation and signs."""
+    q, v = qpos.clone(), qvel.clone()
+    q[:, 1] = -q[:, 1]
+    q[:, 4], q[:, 6] = -q[:, 4], -q[:, 6]
+    v[:, 1] = -v[:, 1]
+    v[:, 3], v[:, 5] = -v[:, 3], -v[:, 5]
+    q[:, 7:], v[:, 6:] = sign * qpos[:, 7:][:, perm], sign * qvel[:, 6:][:, perm]
+    return q, v
+
+
+def test_observation_of_the_mirrored_state_is_the_mirrored_observation():
+    import dataclasses
+
+    from training.symmetry import LayoutMirror, joint_mirror
+
+    env = _legs_env()
+    env.cfg.observations.noise = False
+    env.cfg.randomization.enabled = False
+    with torch.inference_mode():
+        for _ in range(7):  # mid-step, moving, with a stance switch behind
+            env.step(0.5 * torch.randn(4, 12))
+        env.joint_offset.zero_()
+        ids = torch.arange(4)
+        qpos, qvel = env.backend.qpos.clone(), env.backend.qvel.clone()
+        env.backend.set_state(ids, qpos, qvel)  # sensors of exactly this state
+        env._refresh_after_reset()
+        obs = env._observations(env._out, env.ref)["policy"].clone()
+        perm, sign = joint_mirror(g1.JOINT_NAMES)
+        qm, vm = _mirror_state(qpos, qvel, torch.tensor(perm), torch.tensor(sign).double())
+        env.backend.set_state(ids, qm, vm)
+        g = env.gait
+        flip = lambda p: p * p.new_tensor([1.0, -1.0, 1.0])  # noqa: E731
+        env.gait = dataclasses.replace(
+            g, stance_left=~g.stance_left, stance_pos_w=flip(g.stance_pos_w),
+            stance_yaw_w=-g.stance_yaw_w, swing_start_pos_w=flip(g.swing_start_pos_w),
+            swing_start_yaw_w=-g.swing_start_yaw_w,
+        )  # fmt: skip
+        env.command = env.command * env.command.new_tensor([1.0, -1.0, -1.0])
+        perm_a, sign_a = joint_mirror(env.actuated_joint_names)
+        env.actions = torch.tensor(sign_a) * env.actions[:, perm_a]
+        env._refresh_after_reset()
+        obs_m = env._observations(env._out, env.ref)["policy"].clone()
+    env.close()
+    mirror = LayoutMirror(env.policy_layout(), env.actuated_joint_names)
+    torch.testing.assert_close(obs_m, mirror(obs), atol=1e-5, rtol=0)
