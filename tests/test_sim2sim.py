@@ -274,32 +274,16 @@ def _env(actuated: str):
     cfg.randomization.enabled = False
     cfg.init_on_reference = False
     cfg.compile = False
-    if actuated != "all":
-        if not hasattr(cfg, "actuated_joints"):
-            pytest.skip("this env drives all 29 joints only")
-        cfg.actuated_joints = actuated
+    cfg.actuated_joints = actuated
     return G1Env(cfg), cfg
 
 
 def _sidecar_of(env, cfg) -> dict:
-    """The sidecar the exporter writes for ``env`` (from the env's public attributes)."""
-    names = list(env.info.joint_names)
-    driven = list(getattr(env, "actuated_joint_names", names))
-    scale = getattr(env, "action_scale", cfg.action_scale)
-    scale = scale.tolist() if isinstance(scale, torch.Tensor) else scale
-    return {
-        "joint_names": driven,
-        "all_joint_names": names,
-        "default_joint_pos": env.default_joint_pos.tolist(),
-        "action_scale": scale,
-        "control_dt": cfg.control_dt,
-        "physics_dt": cfg.sim.physics_dt,
-        "decimation": cfg.sim.decimation,
-        "observation_layout": env.policy_layout(),
-        "action_clip": cfg.action_clip,
-        "gait": {"T": cfg.reference.T, "first_stance_left": False},
-        "reference": dataclasses.asdict(cfg.reference),
-    }
+    """The sidecar ``torchref-export`` writes for ``env`` (the exporter's own code path)."""
+    from training.config import TrainConfig
+    from training.export_cli import interface_of
+
+    return dataclasses.asdict(interface_of(env, TrainConfig(env=cfg)))
 
 
 @pytest.mark.parametrize("actuated", ["all", "legs"])
@@ -317,10 +301,9 @@ def test_observation_and_targets_match_training_env(actuated):
             ref = env.ref
             env.step(a)
             # The joint targets of this step, from the reference before it.
-            if hasattr(step_graphs, "joint_targets"):
-                want_t = step_graphs.joint_targets(env.consts, ref, env.actions).numpy()
-                got_t = sim2sim.joint_targets(spec, model, env.actions, ref.arm_pitch)
-                np.testing.assert_allclose(got_t, want_t, atol=1e-6)
+            want_t = step_graphs.joint_targets(env.consts, ref, env.actions).numpy()
+            got_t = sim2sim.joint_targets(spec, model, env.actions, ref.arm_pitch)
+            np.testing.assert_allclose(got_t, want_t, atol=1e-6)
             qpos, qvel = env.backend.qpos.numpy(), env.backend.qvel.numpy()
             for d, q, v in zip(datas, qpos, qvel):
                 d.qpos[:], d.qvel[:] = q, v

@@ -38,6 +38,7 @@ from torchref.consistency import ConsistencyConfig
 from torchref.gait import GaitState
 from torchref.kinematics import G1Kinematics
 from torchref.reference import Reference, flat_reference
+from torchref.robots import g1
 from torchref.terrain import generator as tgen
 from torchref.terrain.footholds import build_footholds
 from torchref.terrain.index import build_index
@@ -175,7 +176,7 @@ class G1Env(VecEnv):
             bank=self.bank,
             actuated_ids=self.actuated_ids,
             action_scale=self.action_scale,
-            held_arm_pitch=not set(self.actuated_joint_names) & set(_SHOULDER_PITCH_NAMES),
+            held_shoulder_ids=self._held_shoulder_ids(),
         )
         self.episode_sums = {k: torch.zeros(B, **f32) for k in self._reward_names()}
         with torch.inference_mode(False):  # PPO's update differentiates through the mirror
@@ -489,6 +490,12 @@ class G1Env(VecEnv):
                  "phase"),
         ]  # fmt: skip
 
+    def _held_shoulder_ids(self) -> torch.Tensor | None:
+        """Hinge indices of the shoulder pitch joints when the policy does not drive them."""
+        if set(self.actuated_joint_names) & set(g1.SHOULDER_PITCH_JOINTS):
+            return None
+        return torch.tensor(SHOULDER_PITCH, device=self.device)
+
     def _symmetry(self) -> G1Symmetry:
         layouts = {"policy": self.policy_layout(), "critic": self.critic_layout()}
         if self.cfg.observations.depth:
@@ -514,9 +521,6 @@ class G1Env(VecEnv):
     def close(self) -> None:
         """Release the backend."""
         self.backend.close()
-
-
-_SHOULDER_PITCH_NAMES = ("left_shoulder_pitch_joint", "right_shoulder_pitch_joint")
 
 
 @functools.lru_cache(maxsize=4)

@@ -12,6 +12,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from torchref.robots import g1
 from training.export import PolicyInterface, export_onnx
 from training.policy_io import load_actor
 
@@ -65,7 +66,7 @@ def interface_of(env, cfg) -> PolicyInterface:
         held_joints={
             "names": [j for j in names if j not in driven],
             "rule": HELD_RULE,
-            "arm_pitch_joints": ["left_shoulder_pitch_joint", "right_shoulder_pitch_joint"],
+            "arm_pitch_joints": list(g1.SHOULDER_PITCH_JOINTS),
         },
         gait={"T": float(e.reference.T), "first_stance_left": False, "clock": CLOCK_RULE},
         reference={k: _plain(v) for k, v in dataclasses.asdict(e.reference).items()},

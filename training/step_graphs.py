@@ -136,8 +136,9 @@ class StepConstants:
     """Indices of the policy-driven joints among the 29 hinges. Shape: (n_a,), long."""
     action_scale: torch.Tensor
     """Action scale of each driven joint (rad). Shape: (n_a,)."""
-    held_arm_pitch: bool
-    """Whether the shoulder pitch joints are held (they then follow the arm sinusoids)."""
+    held_shoulder_ids: torch.Tensor | None
+    """Hinge indices of the shoulder pitch joints (left, right) when the policy does not drive
+    them (they then follow the arm sinusoids); None when it does. Shape: (2,), long."""
     bank: dict | None
     """Start states on the reference (``phase``, ``side``, ``cmd``, ``qpos``, ``qvel``; K
     each), for a stance frame at the origin with zero yaw; None: the nominal standing pose."""
@@ -269,12 +270,17 @@ def tracking_errors(out: SimOutputs, ref: Reference, gait: GaitState) -> torch.T
     )
 
 
+def command_frame_velocity(out: SimOutputs) -> tuple[torch.Tensor, torch.Tensor]:
+    """The base velocity in the command's terms: ``v_xy`` in the yaw frame (B, 2) and the
+    world yaw rate (B,)."""
+    v_yaw = rotate_xy(-quat_yaw(out.base_quat_w), out.base_lin_vel_w[:, :2])
+    return v_yaw, observations.yaw_rate_w(out.base_quat_w, out.base_ang_vel_b)
+
+
 def velocity_errors(out: SimOutputs, command: torch.Tensor):
     """``||v_xy - cmd_xy||`` in the yaw frame (m/s) and ``|omega_z - cmd|`` (rad/s), (B,) each:
     instantaneous, so the LIP's lateral sway is part of them."""
-    yaw = quat_yaw(out.base_quat_w)
-    v_yaw = rotate_xy(-yaw, out.base_lin_vel_w[:, :2])
-    wz = observations.yaw_rate_w(out.base_quat_w, out.base_ang_vel_b)
+    v_yaw, wz = command_frame_velocity(out)
     return (v_yaw - command[:, :2]).norm(dim=-1), (wz - command[:, 2]).abs()
 
 
@@ -321,14 +327,10 @@ def joint_targets(c: StepConstants, ref: Reference, actions: torch.Tensor) -> to
         Shape: (B, 29).
     """
     hold = c.default_joint_pos.expand(actions.shape[0], -1)
-    if c.held_arm_pitch:
-        hold = hold.index_copy(1, _shoulder_ids(hold), ref.arm_pitch)
+    if c.held_shoulder_ids is not None:
+        hold = hold.index_copy(1, c.held_shoulder_ids, ref.arm_pitch)
     driven = c.default_joint_pos[c.actuated_ids] + c.action_scale * actions
     return hold.index_copy(1, c.actuated_ids, driven)
-
-
-def _shoulder_ids(like: torch.Tensor) -> torch.Tensor:
-    return torch.tensor(SHOULDER_PITCH, device=like.device)
 
 
 def _stance_and_tracking(c: StepConstants, out: SimOutputs, gait: GaitState, command):
@@ -349,9 +351,7 @@ def _stance_and_tracking(c: StepConstants, out: SimOutputs, gait: GaitState, com
             out.foot_contact, gait.stance_left, frac, rc.swing_clear_window
         )
     if rc.track_lin_vel != 0.0 or rc.track_yaw_rate != 0.0:
-        yaw = quat_yaw(out.base_quat_w)
-        v_yaw = rotate_xy(-yaw, out.base_lin_vel_w[:, :2])
-        wz = observations.yaw_rate_w(out.base_quat_w, out.base_ang_vel_b)
+        v_yaw, wz = command_frame_velocity(out)
         if rc.track_lin_vel != 0.0:
             terms["track_lin_vel"] = rewards.kernel(v_yaw - command[:, :2], rc.track_sigma)
         if rc.track_yaw_rate != 0.0:
@@ -596,37 +596,35 @@ def place_bank_state(bank: dict, k, xy, yaw, ground):
 
 
 def _start_pose(c: StepConstants, xy, yaw, ground, u_bank, phase, side, u_stand):
-    """Start qpos/qvel, gait phase/side and the bank's command (None: keep the sampled one):
-    a bank state, or the nominal standing pose at phase 0 for ``standing_start_fraction`` of
-    the resets (and always without a bank)."""
-    stand_q, stand_v, _, _, _ = _standing_pose(c, xy, yaw, ground, phase, side)
+    """Start qpos/qvel, gait phase/side and the bank's command with where it applies: a bank
+    state, or the nominal standing pose at phase 0 for ``standing_start_fraction`` of the
+    resets (and always without a bank, then at the sampled phase; the command is None)."""
+    stand_q, stand_v = _standing_pose(c, xy, yaw, ground)
     if c.bank is None:
-        return stand_q, stand_v, phase, side, None
+        return stand_q, stand_v, phase, side, None, None
     n = c.bank["phase"].shape[0]
     k = (u_bank * n).long().clamp(max=n - 1)
     qpos, qvel = place_bank_state(c.bank, k, xy, yaw, ground)
-    if c.cfg.standing_start_fraction <= 0.0:
-        return qpos, qvel, c.bank["phase"][k], c.bank["side"][k], c.bank["cmd"][k]
-    st = u_stand < c.cfg.standing_start_fraction
-    # Standing starts keep their freshly sampled command: the bank's first.
+    on_bank = u_stand >= c.cfg.standing_start_fraction  # standing starts keep their command
     return (
-        torch.where(st[:, None], stand_q, qpos),
-        torch.where(st[:, None], stand_v, qvel),
-        torch.where(st, torch.zeros_like(phase), c.bank["phase"][k]),
-        torch.where(st, side, c.bank["side"][k]),
-        (c.bank["cmd"][k], ~st),
+        torch.where(on_bank[:, None], qpos, stand_q),
+        torch.where(on_bank[:, None], qvel, stand_v),
+        torch.where(on_bank, c.bank["phase"][k], torch.zeros_like(phase)),
+        torch.where(on_bank, c.bank["side"][k], side),
+        c.bank["cmd"][k],
+        on_bank,
     )
 
 
-def _standing_pose(c: StepConstants, xy, yaw, ground, phase, side):
-    """The nominal standing pose on the ground at heading ``yaw``."""
+def _standing_pose(c: StepConstants, xy, yaw, ground):
+    """The nominal standing pose on the ground at heading ``yaw``: ``(qpos, qvel)``."""
     qpos = c.default_qpos.expand(xy.shape[0], -1).clone()
     qpos[:, :2] = xy
     qpos[:, 2] = ground + c.standing_height
     qpos[:, 3] = torch.cos(0.5 * yaw)
     qpos[:, 6] = torch.sin(0.5 * yaw)
     qvel = torch.zeros(xy.shape[0], qpos.shape[1] - 1, dtype=qpos.dtype, device=qpos.device)
-    return qpos, qvel, phase, side, None
+    return qpos, qvel
 
 
 def reset_state(
@@ -664,7 +662,7 @@ def reset_state(
     xy = origin_xy + (2.0 * u_xy - 1.0) * 0.5
     yaw = (2.0 * u_yaw[:, 0] - 1.0) * math.pi
     ground = ground_height(c, xy)
-    qpos, qvel, phase, side, bank_cmd = _start_pose(
+    qpos, qvel, phase, side, bank_cmd, on_bank = _start_pose(
         c, xy, yaw, ground, u_bank[:, 0], u_phase[:, 0] * (0.999 * cfg.reference.T),
         u_side[:, 0] < 0.5, u_stand[:, 0],
     )  # fmt: skip
@@ -673,7 +671,6 @@ def reset_state(
     cstate = cmds.resampled(s.command_state, mask, xy, cfg.commands, u_cmd)
     if bank_cmd is not None:
         # The first command of an episode is the one the start state was solved for.
-        bank_cmd, on_bank = bank_cmd if isinstance(bank_cmd, tuple) else (bank_cmd, mask)
         take = mask & on_bank
         cstate = dataclasses.replace(
             cstate,
