@@ -59,10 +59,10 @@ def test_load_replay_shapes(replays):
     assert list(replays) == ["walk", "0:0:0.2"]
     r = replays["walk"]
     assert r.num_frames == 50 and r.dt == pytest.approx(DT)
-    assert r.qpos.shape == (50, 36) and r.actions.shape == (49, 29)
-    for a in (r.ref_com_pos_w, r.ref_swing_pos_w, r.swing_sole_pos_w):
+    assert r.recording.qpos.shape == (50, 36) and r.recording.actions.shape == (49, 29)
+    for a in (r.recording.ref_com_pos_w, r.recording.ref_swing_pos_w, r.recording.swing_sole_pos_w):
         assert a.shape == (50, 3)
-    assert r.stance_left.dtype == bool and r.phase_time.shape == (50,)
+    assert r.recording.stance_left.dtype == bool and r.recording.phase_time.shape == (50,)
     L = len(r.poses.body_names)
     assert r.poses.wxyz.shape == (50, L, 4) and r.poses.xyz.shape == (50, L, 3)
     assert r.poses.sole_pos_w.shape == (50, 2, 3) and r.diverged_at is None
@@ -92,8 +92,8 @@ def test_forward_kinematics_pelvis_and_feet(replays):
     r = replays["walk"]
     names = r.poses.body_names
     pelvis = names.index("pelvis")
-    np.testing.assert_allclose(r.poses.xyz[:, pelvis], r.qpos[:, :3], atol=1e-9)
-    np.testing.assert_allclose(r.poses.wxyz[:, pelvis], r.qpos[:, 3:7], atol=1e-9)
+    np.testing.assert_allclose(r.poses.xyz[:, pelvis], r.recording.qpos[:, :3], atol=1e-9)
+    np.testing.assert_allclose(r.poses.wxyz[:, pelvis], r.recording.qpos[:, 3:7], atol=1e-9)
     # The soles stand on z = 0; the ankle-roll links sit 0.035 m above them.
     np.testing.assert_allclose(r.poses.sole_pos_w[..., 2].min(axis=1), 0.0, atol=1e-6)
     for foot in ("left_ankle_roll_link", "right_ankle_roll_link"):
@@ -101,7 +101,7 @@ def test_forward_kinematics_pelvis_and_feet(replays):
             r.poses.xyz[:, names.index(foot), 2], -SOLE_OFFSET_B[2], atol=2e-3
         )
     with pytest.raises(CheckpointError, match="qpos must be"):
-        forward_kinematics(r.qpos[:, :30])
+        forward_kinematics(r.recording.qpos[:, :30])
 
 
 def _tiny_meshes(faces_per_body: int = 0) -> tuple[BodyMesh, ...]:
@@ -123,7 +123,7 @@ def test_view_frames_command_sets_and_footprints(replays, monkeypatch):
         assert view.command_set == "walk" and view.num_frames == 50
         assert view.set_frame(10) == 10
         np.testing.assert_allclose(
-            view.robot.frames["pelvis"].position, replays["walk"].qpos[10, :3]
+            view.robot.frames["pelvis"].position, replays["walk"].recording.qpos[10, :3]
         )
         assert view.set_frame(10_000) == 49 and view.set_frame(-5) == 0
         assert view.set_frame("bad") == 0

@@ -128,22 +128,9 @@ class Replay:
 
     name: str
     """Command set name (the ``<command>`` of the keys)."""
-    time: np.ndarray
-    """Time of each frame, 0 at the start (s). Shape: (T,)."""
-    qpos: np.ndarray
-    """MuJoCo G1 qpos: free joint xyz, wxyz quaternion, 29 hinges. Shape: (T, 36)."""
-    ref_com_pos_w: np.ndarray
-    """Reference CoM (pelvis) position (m). Shape: (T, 3)."""
-    ref_swing_pos_w: np.ndarray
-    """Reference swing-sole position (m). Shape: (T, 3)."""
-    swing_sole_pos_w: np.ndarray
-    """Measured swing-sole position (m). Shape: (T, 3)."""
-    stance_left: np.ndarray
-    """Stance side (True: left foot stands, the right swings). Shape: (T,), bool."""
-    phase_time: np.ndarray
-    """Time since the current step started (s). Shape: (T,)."""
-    actions: np.ndarray
-    """Clipped policy output applied after frame k's observation. Shape: (T - 1, n_a)."""
+    recording: Recording
+    """The recorded arrays (:class:`training.sim2sim.Recording`), cut at ``diverged_at``; float64
+    positions, bool stance side. T frames, ``actions`` T - 1."""
     poses: BodyPoses
     """Forward kinematics of ``qpos``."""
     diverged_at: int | None = None
@@ -153,29 +140,29 @@ class Replay:
     @property
     def num_frames(self) -> int:
         """T."""
-        return int(self.time.shape[0])
+        return int(self.recording.time.shape[0])
 
     @property
     def dt(self) -> float:
         """Control period (s): the median frame spacing (1 for a single frame)."""
-        return float(np.median(np.diff(self.time))) if self.num_frames > 1 else 1.0
+        return float(np.median(np.diff(self.recording.time))) if self.num_frames > 1 else 1.0
 
     @property
     def stance_switches(self) -> np.ndarray:
         """Frames k at which the stance side flips. Shape: (K,), int."""
-        s = self.stance_left
+        s = self.recording.stance_left
         return np.flatnonzero(s[1:] != s[:-1]) + 1
 
     def footprints(self) -> Footprints:
         """The new stance sole at every stance switch (the runner makes exactly this measured
         sole the stance foot)."""
         k = self.stance_switches
-        side = np.where(self.stance_left[k], 0, 1)  # left stance: sole 0 stands
+        side = np.where(self.recording.stance_left[k], 0, 1)  # left stance: sole 0 stands
         return Footprints(
             frame=k,
             pos_w=self.poses.sole_pos_w[k, side],
             yaw=self.poses.sole_yaw[k, side],
-            left=self.stance_left[k].copy(),
+            left=self.recording.stance_left[k].copy(),
         )
 
 
@@ -258,17 +245,14 @@ def _replay(path: Path, name: str, a: dict[str, np.ndarray], model: mujoco.MjMod
     # A diverged physics state stays non-finite (the runner freezes it): end the replay there.
     n = int(np.argmin(finite)) if not finite.all() else a["time"].shape[0]
     cut = {f: v[:n] for f, v in a.items() if f != "actions"}
+    rec = Recording(
+        **{f: v.astype(bool if f == "stance_left" else np.float64) for f, v in cut.items()},
+        actions=a["actions"][: n - 1],
+    )
     return Replay(
         name=name,
-        time=cut["time"].astype(np.float64),
-        qpos=cut["qpos"].astype(np.float64),
-        ref_com_pos_w=cut["ref_com_pos_w"].astype(np.float64),
-        ref_swing_pos_w=cut["ref_swing_pos_w"].astype(np.float64),
-        swing_sole_pos_w=cut["swing_sole_pos_w"].astype(np.float64),
-        stance_left=cut["stance_left"].astype(bool),
-        phase_time=cut["phase_time"].astype(np.float64),
-        actions=a["actions"][: n - 1],
-        poses=forward_kinematics(cut["qpos"], model),
+        recording=rec,
+        poses=forward_kinematics(rec.qpos, model),
         diverged_at=None if finite.all() else n,
     )
 
@@ -442,14 +426,14 @@ class PolicyReplayView:
         with self._lock:
             n = self.num_frames
             self.frame = int(min(n - 1, max(0, round(_finite(k, 0.0)))))
-            self._playhead = float(self.replay.time[self.frame])
+            self._playhead = float(self.replay.recording.time[self.frame])
             self._show_frame()
             return self.frame
 
     def set_time(self, t: object) -> int:
         """Show the frame nearest to time ``t`` (s); returns the frame shown."""
         with self._lock:
-            return self.set_frame(_nearest_frame(self.replay.time, _finite(t, 0.0)))
+            return self.set_frame(_nearest_frame(self.replay.recording.time, _finite(t, 0.0)))
 
     def set_speed(self, speed: object) -> float:
         """Set the playback speed factor (clamped); returns the one used."""
@@ -491,12 +475,14 @@ class PolicyReplayView:
         r, scene = self.replay, self.server.scene
         switch = np.zeros((1, r.num_frames), bool)
         switch[0, r.stance_switches] = True  # the swing foot changes side: no segment across
-        self._lines("pelvis_path", polyline_segments(r.qpos[None, :, :3]), 0.012)
-        self._lines("ref_com_path", polyline_segments(r.ref_com_pos_w[None]), 0.010)
-        self._lines("swing_sole_path", polyline_segments(r.swing_sole_pos_w[None], switch), 0.008)
+        self._lines("pelvis_path", polyline_segments(r.recording.qpos[None, :, :3]), 0.012)
+        self._lines("ref_com_path", polyline_segments(r.recording.ref_com_pos_w[None]), 0.010)
+        self._lines(
+            "swing_sole_path", polyline_segments(r.recording.swing_sole_pos_w[None], switch), 0.008
+        )
         self.nodes["ref_swing_points"] = scene.add_point_cloud(
             f"{ROOT}/ref_swing_points",
-            r.ref_swing_pos_w.astype(np.float32),
+            r.recording.ref_swing_pos_w.astype(np.float32),
             COLORS["ref_swing_points"],
             point_size=0.012,
             point_shape="circle",
@@ -510,7 +496,7 @@ class PolicyReplayView:
 
     def _draw_ground(self) -> None:
         r = self.replay
-        xy = np.concatenate([r.qpos[:, :2], r.poses.sole_pos_w[:, :, :2].reshape(-1, 2)])
+        xy = np.concatenate([r.recording.qpos[:, :2], r.poses.sole_pos_w[:, :, :2].reshape(-1, 2)])
         lo, hi = xy.min(axis=0) - 1.5, xy.max(axis=0) + 1.5
         self.nodes["ground"] = self.server.scene.add_grid(
             f"{ROOT}/ground",
@@ -521,16 +507,19 @@ class PolicyReplayView:
             section_size=1.0,
         )
         # Look at the walk from behind-right of the start, towards the middle of the path.
-        (x0, y0), (xm, ym) = r.qpos[0, :2].tolist(), r.qpos[r.num_frames // 2, :2].tolist()
+        (x0, y0), (xm, ym) = (
+            r.recording.qpos[0, :2].tolist(),
+            r.recording.qpos[r.num_frames // 2, :2].tolist(),
+        )
         self.server.initial_camera.position = (x0 - 1.8, y0 - 2.4, 1.6)
         self.server.initial_camera.look_at = (xm, ym, 0.5)
 
     def _show_frame(self) -> None:
         r, k = self.replay, self.frame
         self.robot.set_poses(*r.poses.frame(k))
-        self.nodes["ref_com_marker"].position = r.ref_com_pos_w[k]  # type: ignore[attr-defined]
-        self.nodes["ref_swing_marker"].position = r.ref_swing_pos_w[k]  # type: ignore[attr-defined]
-        self._set_quiet(self.gui_time, float(r.time[k]))
+        self.nodes["ref_com_marker"].position = r.recording.ref_com_pos_w[k]  # type: ignore[attr-defined]
+        self.nodes["ref_swing_marker"].position = r.recording.ref_swing_pos_w[k]  # type: ignore[attr-defined]
+        self._set_quiet(self.gui_time, float(r.recording.time[k]))
 
     # --- GUI ----------------------------------------------------------------------------
 
@@ -551,7 +540,7 @@ class PolicyReplayView:
         diverged = "" if r.diverged_at is None else f"  \nphysics diverged at frame {r.diverged_at}"
         self.gui_status.content = (
             f"{text}  \ncommand set **{r.name}**: {r.num_frames} frames of "
-            f"{1e3 * r.dt:.0f} ms ({float(r.time[-1]):.1f} s)  \n"
+            f"{1e3 * r.dt:.0f} ms ({float(r.recording.time[-1]):.1f} s)  \n"
             f"{r.stance_switches.size} stance switches" + diverged
         )
 
@@ -582,8 +571,8 @@ class PolicyReplayView:
         self._syncing = True
         try:
             self.gui_time.step = r.dt
-            self.gui_time.max = max(float(r.time[-1]), float(r.time[0]) + r.dt)
-            self.gui_time.min = float(r.time[0])
+            self.gui_time.max = max(float(r.recording.time[-1]), float(r.recording.time[0]) + r.dt)
+            self.gui_time.min = float(r.recording.time[0])
             self.gui_command.value = r.name
         finally:
             self._syncing = False
@@ -597,7 +586,7 @@ class PolicyReplayView:
                 continue
             try:
                 with self._lock:
-                    time = self.replay.time
+                    time = self.replay.recording.time
                     t = self._playhead + self._period * self._speed
                     t = float(time[0]) if t > float(time[-1]) else t  # loop
                     self.frame = _nearest_frame(time, t)
