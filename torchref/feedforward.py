@@ -1,0 +1,76 @@
+"""Joint-space feedforward of a locomotion reference: the leg angles that realise it.
+
+A policy whose actions are residuals on these angles starts from a stepping gait instead of a
+standing pose (Xie et al., "Feedback Control for Cassie with Deep Reinforcement Learning",
+2018, and most reference-guided biped work since): the reference says where the pelvis and the
+soles should be, the leg IK turns that into 12 joint angles, and the policy only has to learn
+the corrections that keep the robot balanced on them.
+
+The feedforward is a pure function of the reference (no measured state), so a deployment
+recomputes it from the same reference and gets the same PD targets as training.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .exceptions import ConfigError
+from .kinematics import G1Kinematics, IKConfig, IKTarget
+from .reference import Reference
+from .rotations import rpy_to_matrix, yaw_to_matrix
+
+
+@dataclass
+class FeedforwardConfig:
+    """Settings of :func:`reference_leg_joints`."""
+
+    iterations: int = 8
+    """Levenberg-Marquardt iterations from the crouch seed (the reference stays near it:
+    8 reach < 1 mm on the flat reference at every phase and command, tests/test_feedforward.py)."""
+
+
+def reference_ik_target(ref: Reference) -> IKTarget:
+    """The task-space target of a reference: pelvis at ``com_pos_w`` with the reference yaw and
+    zero roll and pitch, the stance sole flat at ``stance_pos_w`` with ``stance_yaw_w``, the
+    swing sole at ``swing_pos_w`` with ``swing_rpy_w``; waist and arms at zero (they do not move
+    the soles).
+    """
+    B = ref.com_pos_w.shape[0]
+    R_stance = yaw_to_matrix(ref.stance_yaw_w)
+    R_swing = rpy_to_matrix(ref.swing_rpy_w)
+    left_stands = ref.stance_left[:, None]
+    left_p = torch.where(left_stands, ref.stance_pos_w, ref.swing_pos_w)
+    right_p = torch.where(left_stands, ref.swing_pos_w, ref.stance_pos_w)
+    left_R = torch.where(left_stands[..., None], R_stance, R_swing)
+    right_R = torch.where(left_stands[..., None], R_swing, R_stance)
+    return IKTarget(
+        pelvis_pos_w=ref.com_pos_w,
+        pelvis_rot_w=yaw_to_matrix(ref.pelvis_yaw_w),
+        sole_pos_w=torch.stack([left_p, right_p], dim=1),
+        sole_rot_w=torch.stack([left_R, right_R], dim=1),
+        upper_joints=ref.com_pos_w.new_zeros(B, 17),
+    )
+
+
+def reference_leg_joints(
+    kin: G1Kinematics, ref: Reference, cfg: FeedforwardConfig | None = None
+) -> torch.Tensor:
+    """The 12 leg angles ``[left 6, right 6]`` (``JOINT_NAMES[:12]``) that place the pelvis and
+    both soles on the reference.
+
+    Args:
+        kin: Kinematics of the reference's device and dtype.
+        ref: The reference (world frame).
+        cfg: Solver settings.
+
+    Returns:
+        Shape: (B, 12). Out-of-reach targets give the least-squares closest angles (within the
+        joint limits), never NaN.
+    """
+    cfg = cfg or FeedforwardConfig()
+    if cfg.iterations < 1:
+        raise ConfigError(f"FeedforwardConfig.iterations must be >= 1, got {cfg.iterations}")
+    ik_cfg = IKConfig(iterations=cfg.iterations, seeds=1)
+    return kin.ik_unchecked(reference_ik_target(ref), ik_cfg).qpos[:, 7:19]
