@@ -75,9 +75,9 @@ def test_legs_policy_sizes_and_layout(legs_env):
     env = legs_env
     assert env.num_actions == 12 and env.actuated_joint_names == g1.JOINT_NAMES[:12]
     obs = env.get_observations()
-    # 3 + 3 + 12 + 12 + 12 + 3 + 2 = 47
-    assert obs["policy"].shape == (4, 47)
-    assert sum(t["size"] for t in env.policy_layout()) == 47
+    # 3 + 3 + 12 + 12 + 12 + 3 + 2 + 12 (the leg feedforward) = 59
+    assert obs["policy"].shape == (4, 59)
+    assert sum(t["size"] for t in env.policy_layout()) == 59
     assert sum(t["size"] for t in env.critic_layout()) == obs["critic"].shape[1]
     assert all({"frame", "formula", "mirror"} <= set(t) for t in env.policy_layout())
 
@@ -86,9 +86,10 @@ def test_held_joints_follow_their_reference(legs_env):
     env = legs_env
     a = torch.ones(4, 12)
     with torch.inference_mode():
-        targets = step_graphs.joint_targets(env.consts, env.ref, a)
+        targets = step_graphs.joint_targets(env.consts, env.base_targets, a)
     d = env.default_joint_pos
-    assert torch.allclose(targets[:, :12], d[:12] + 0.25)  # driven: default + scale * a
+    # driven: the reference's leg IK + scale * a
+    assert torch.allclose(targets[:, :12], env.base_targets[:, :12] + 0.25)
     names = list(g1.JOINT_NAMES)
     lsp, rsp = names.index("left_shoulder_pitch_joint"), names.index("right_shoulder_pitch_joint")
     assert torch.allclose(targets[:, lsp], env.ref.arm_pitch[:, 0])

@@ -263,7 +263,7 @@ def test_cli_writes_json_and_record(zero_policy, tmp_path):
 # --- 4. parity with the training env --------------------------------------------------------
 
 
-def _env(actuated: str):
+def _env(actuated: str, offset: str = "default"):
     from training.config import EnvConfig
     from training.env import G1Env
 
@@ -275,6 +275,7 @@ def _env(actuated: str):
     cfg.init_on_reference = False
     cfg.compile = False
     cfg.actuated_joints = actuated
+    cfg.action_offset = offset
     return G1Env(cfg), cfg
 
 
@@ -286,11 +287,13 @@ def _sidecar_of(env, cfg) -> dict:
     return dataclasses.asdict(interface_of(env, TrainConfig(env=cfg)))
 
 
-@pytest.mark.parametrize("actuated", ["all", "legs"])
-def test_observation_and_targets_match_training_env(actuated):
+@pytest.mark.parametrize(
+    ("actuated", "offset"), [("all", "default"), ("legs", "default"), ("legs", "reference")]
+)
+def test_observation_and_targets_match_training_env(actuated, offset):
     from training import step_graphs
 
-    env, cfg = _env(actuated)
+    env, cfg = _env(actuated, offset)
     try:
         spec = sim2sim.parse_interface(_sidecar_of(env, cfg))
         model = sim2sim.scene_model(spec.physics_dt)
@@ -298,11 +301,11 @@ def test_observation_and_targets_match_training_env(actuated):
         gen = torch.Generator().manual_seed(1)
         for _ in range(8):
             a = 0.3 * torch.randn(env.num_envs, env.num_actions, generator=gen)
-            ref = env.ref
+            ref, base = env.ref, env.base_targets
             env.step(a)
             # The joint targets of this step, from the reference before it.
-            want_t = step_graphs.joint_targets(env.consts, ref, env.actions).numpy()
-            got_t = sim2sim.joint_targets(spec, model, env.actions, ref.arm_pitch)
+            want_t = step_graphs.joint_targets(env.consts, base, env.actions).numpy()
+            got_t = sim2sim.joint_targets(spec, model, env.actions, ref)
             np.testing.assert_allclose(got_t, want_t, atol=1e-6)
             qpos, qvel = env.backend.qpos.numpy(), env.backend.qvel.numpy()
             for d, q, v in zip(datas, qpos, qvel):

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 from torchref.clf import CLFConfig, scaled_clf_config
 from torchref.exceptions import ConfigError
+from torchref.feedforward import FeedforwardConfig
 from torchref.reference import ReferenceConfig
 from torchref.robots import g1
 
@@ -172,9 +173,13 @@ class RewardConfig:
     """Weight of ``exp(-||v_xy,yaw frame - cmd_xy||^2 / track_sigma^2)`` (0: the CLF pelvis
     objective alone tracks the command, as in the paper)."""
     track_yaw_rate: float = 0.0
-    """Weight of ``exp(-(omega_z - cmd_wz)^2 / track_sigma^2)``."""
+    """Weight of ``exp(-(omega_z - cmd_wz)^2 / track_yaw_sigma^2)``."""
     track_sigma: float = 0.5
-    """Scale of the two velocity-tracking kernels (m/s, rad/s)."""
+    """Scale of the linear-velocity kernel (m/s)."""
+    track_yaw_sigma: float = 0.5
+    """Scale of the yaw-rate kernel (rad/s): the instantaneous pelvis yaw rate of a stepping
+    robot swings by about 1 rad/s within a step, so a kernel much sharper than that pays
+    nothing and gives no gradient."""
     contact_schedule: float = 0.0
     """Weight of the gait's contact schedule: half for the stance sole touching the ground,
     half for the swing sole off it in the middle of the step (``swing_clear_window``)."""
@@ -238,6 +243,13 @@ class EnvConfig:
     waist joints) or ``"all"`` (29). The others are PD-held at their reference: the shoulder
     pitch joints follow the reference's arm sinusoids, every other held joint its default (the
     waist and arms at zero), so the joint CLF objective still measures tracking."""
+    action_offset: str = "default"
+    """What an action of zero means for the driven joints: ``"default"`` (the nominal pose:
+    target = default + scale * a) or ``"reference"`` (the reference's leg IK,
+    :func:`torchref.feedforward.reference_leg_joints`: target = q_ff(t) + scale * a, so the
+    policy learns corrections to a stepping gait; the policy then also observes q_ff)."""
+    feedforward: FeedforwardConfig = field(default_factory=FeedforwardConfig)
+    """Leg IK settings of the ``"reference"`` action offset."""
     standing_start_fraction: float = 0.0
     """Fraction of resets that start from the nominal standing pose at phase 0 (the rest start
     on the reference from the IK bank when ``init_on_reference``): a deployed policy starts
@@ -307,6 +319,10 @@ class EnvConfig:
             raise ConfigError(f"action_scale needs 1 or {n} values, got {len(scale)}")
         if not all(v > 0 for v in (scale if isinstance(scale, tuple) else (scale,))):
             raise ConfigError(f"action_scale must be > 0, got {scale}")
+        if self.action_offset not in ("default", "reference"):
+            raise ConfigError(
+                f"action_offset must be 'default' or 'reference', got {self.action_offset!r}"
+            )
         if not 0.0 <= self.standing_start_fraction <= 1.0:
             raise ConfigError("standing_start_fraction must lie in [0, 1]")
 
@@ -439,7 +455,8 @@ def cpu_walk() -> TrainConfig:
     r.stance_pos, r.stance_vel = 4.0, 2.0
     # Stage 2 of the shipped run (docs/training.md): at 1.0 / 0.5 with sigma 0.5 the policy
     # learned to stand and step in place (0.00 m/s achieved at 0.3 commanded after 5M steps).
-    r.track_lin_vel, r.track_yaw_rate, r.track_sigma = 2.0, 1.0, 0.25
+    r.track_lin_vel, r.track_yaw_rate = 2.0, 1.0
+    r.track_sigma = r.track_yaw_sigma = 0.25
     # Stage 3: the self-scaled swing-foot r_V paid 0.85 for a foot left on the ground (10 cm
     # below its apex) and the policy stood still; eta_max 0.1 pays 0.37 there, and the contact
     # schedule pays for lifting the swing foot at all.
@@ -449,6 +466,15 @@ def cpu_walk() -> TrainConfig:
     # mid-swing now pays 6 x 0.5 per second, and a planted stance foot pays less.
     r.contact_schedule, r.stance_pos = 6.0, 2.0
     r.joint_limits = -1.0
+    # After the four stages the policy still shuffled: actions are now residuals on the
+    # reference's leg IK, so a zero action steps (the feet rise 5-6 cm at once) and the policy
+    # learns the corrections that balance it (docs/training.md, "Feedforward").
+    e.action_offset = "reference"
+    # Stage 2 of the feedforward run: after 4.6M steps it survived 10 s episodes but the
+    # instantaneous errors (0.5 m/s, 1.3 rad/s: the LIP sway and the stepping yaw wobble are in
+    # them) put both sigma-0.25 kernels at exp(-4) and exp(-27), no signal; at 0.5 / 1.0 they pay
+    # exp(-1) and exp(-1.7) there.
+    r.track_sigma, r.track_yaw_sigma = 0.5, 1.0
     p = cfg.policy
     p.actor_hidden, p.critic_hidden = (256, 128, 64), (256, 128, 64)
     p.init_std = 0.5

@@ -177,16 +177,22 @@ class G1Env(VecEnv):
             actuated_ids=self.actuated_ids,
             action_scale=self.action_scale,
             held_shoulder_ids=self._held_shoulder_ids(),
+            feedforward=cfg.feedforward if cfg.action_offset == "reference" else None,
         )
         self.episode_sums = {k: torch.zeros(B, **f32) for k in self._reward_names()}
         with torch.inference_mode(False):  # PPO's update differentiates through the mirror
             self.symmetry = self._symmetry()
         """Left/right mirror of every observation group and the actions (rsl-rl's symmetry
         augmentation reads it as ``env.symmetry``)."""
-        graphs = (sg.post_physics, sg.reset_state, sg.outputs_and_reference, sg.observe)
-        (self._post_physics, self._reset_state, self._outputs_and_reference, self._observe) = (
-            compiled(fn, device=dev, batch=B, enabled=cfg.compile) for fn in graphs
-        )
+        graphs = (
+            sg.post_physics, sg.reset_state, sg.outputs_and_reference, sg.observe, sg.base_targets
+        )  # fmt: skip
+        (
+            self._post_physics, self._reset_state, self._outputs_and_reference, self._observe,
+            self._base_targets,
+        ) = (compiled(fn, device=dev, batch=B, enabled=cfg.compile) for fn in graphs)  # fmt: skip
+        self.base_targets: torch.Tensor | None = None
+        """Joint targets at a zero action for the current reference (B, 29)."""
         self.reset()
 
     # --- construction ------------------------------------------------------------------------
@@ -265,7 +271,7 @@ class G1Env(VecEnv):
             self.episode_length_buf = self.episode_length_buf.clone()
         a = actions.to(self.device, torch.float32).clamp(-cfg.action_clip, cfg.action_clip)
         self.last_actions, self.actions = self.actions, a
-        targets = sg.joint_targets(self.consts, self.ref, a)
+        targets = sg.joint_targets(self.consts, self.base_targets, a)
         with self._timed("physics"):
             self._apply_pushes()
             diverged = self.backend.step(targets).to(self.device)
@@ -415,9 +421,12 @@ class G1Env(VecEnv):
 
     def _observations(self, out: SimOutputs, ref: Reference) -> TensorDict:
         u = self._uniforms(sum(sg.obs_noise_sizes(self.num_actions)))
+        # Every change of the reference passes here, so the next step's targets follow it.
+        self.base_targets = self._base_targets(self.consts, ref)
         groups = self._observe(
-            self.consts, out, ref, self.gait, self.actions, self.command, self.joint_offset, u
-        )
+            self.consts, out, ref, self.gait, self.actions, self.command, self.joint_offset, u,
+            self.base_targets,
+        )  # fmt: skip
         if self.depth_camera is not None:
             groups["depth"], groups["depth_clean"] = self._render(out)
         return TensorDict(groups, batch_size=[self.num_envs], device=self.device)
@@ -488,7 +497,11 @@ class G1Env(VecEnv):
             term("gait_phase_sin_cos", 2, 1.0, "clock",
                  f"a = 2 pi (phase_time + T stance_left) / (2 T), T = {T}: (sin a, cos a)",
                  "phase"),
-        ]  # fmt: skip
+        ] + ([term("feedforward_minus_default", n, 1.0, "joint",
+                   "q_ff[joint_names] - default_joint_pos[joint_names], q_ff = "
+                   "torchref.feedforward.reference_leg_joints of the flat reference "
+                   "(iterations in action_offset)", "joints")]
+             if self.cfg.action_offset == "reference" else [])  # fmt: skip
 
     def _held_shoulder_ids(self) -> torch.Tensor | None:
         """Hinge indices of the shoulder pitch joints when the policy does not drive them."""

@@ -97,6 +97,10 @@ class PolicyInterface:
     """The ``torchref.reference.ReferenceConfig`` fields of the training reference."""
     terminations: dict = field(default_factory=dict)
     """``fall_height_m`` and ``max_tilt_rad`` the env terminated episodes at."""
+    action_offset: dict = field(default_factory=dict)
+    """What a zero action means: ``{"kind": "default"}`` (the default pose) or
+    ``{"kind": "reference", "iterations": k, "rule": ...}``: the leg hinges' zero-action target
+    is ``torchref.feedforward.reference_leg_joints`` of the flat reference (k LM iterations)."""
 
 
 def export_onnx(

@@ -71,7 +71,21 @@ def interface_of(env, cfg) -> PolicyInterface:
         gait={"T": float(e.reference.T), "first_stance_left": False, "clock": CLOCK_RULE},
         reference={k: _plain(v) for k, v in dataclasses.asdict(e.reference).items()},
         terminations={"fall_height_m": e.fall_height_m, "max_tilt_rad": e.max_tilt_rad},
+        action_offset=_action_offset(e),
     )
+
+
+FEEDFORWARD_RULE = (
+    "leg hinges (torchref.robots.g1.JOINT_NAMES[:12]) at zero action: "
+    "torchref.feedforward.reference_leg_joints(G1Kinematics(float32), flat_reference(command, "
+    "gait), FeedforwardConfig(iterations)); driven target = that + action_scale * action"
+)
+
+
+def _action_offset(e) -> dict:
+    if e.action_offset == "default":
+        return {"kind": "default"}
+    return {"kind": "reference", "iterations": e.feedforward.iterations, "rule": FEEDFORWARD_RULE}
 
 
 def _plain(v):

@@ -13,9 +13,11 @@ exported interface rather than repeating the env's code.
 
 One control step k (the training env's order):
 
-1. ``a_k = clip(onnx(o_k), +-action_clip)``; targets: held joints at the default pose (the
-   shoulder pitch joints, when held, at the reference's ``arm_pitch`` of the current gait state),
-   driven joints at ``default + action_scale * a_k``;
+1. ``a_k = clip(onnx(o_k), +-action_clip)``; zero-action targets ``q_0``: the default pose (the
+   shoulder pitch joints, when held, at the reference's ``arm_pitch`` of the current gait state;
+   with the sidecar's ``action_offset`` of kind ``"reference"`` the leg hinges at the leg IK of
+   the reference, :func:`torchref.feedforward.reference_leg_joints`); held joints at ``q_0``,
+   driven joints at ``q_0 + action_scale * a_k``;
 2. ``decimation`` physics steps with the targets held (``mujoco.rollout``, fallen episodes are
    frozen and no longer stepped);
 3. the gait clock advances by ``control_dt``; at a stance switch the *measured* swing sole
@@ -51,8 +53,11 @@ import torch
 from mujoco import rollout
 
 from torchref.exceptions import CheckpointError, ConfigError
+from torchref.feedforward import FeedforwardConfig, reference_leg_joints
 from torchref.gait import GaitState
+from torchref.kinematics import G1Kinematics
 from torchref.reference import Reference, ReferenceConfig, flat_reference
+from torchref.robots import g1
 from training.backends.model import DEFAULT_KEY, build_model
 
 __all__ = [
@@ -156,6 +161,9 @@ class PolicySpec:
     """Fall: pelvis lower than this above the ground (z = 0)."""
     max_tilt_rad: float
     """Fall: angle between the pelvis z axis and the world z axis above this."""
+    feedforward_iterations: int | None = None
+    """LM iterations of the leg IK that gives the legs' zero-action targets (sidecar
+    ``action_offset`` of kind ``"reference"``); None: the default pose."""
 
     @property
     def num_actions(self) -> int:
@@ -177,7 +185,21 @@ def _term_sizes(n_a: int) -> dict[str, int]:
         "last_action": n_a,
         "command_vx_vy_wz": 3,
         "gait_phase_sin_cos": 2,
+        "feedforward_minus_default": n_a,
     }
+
+
+def _feedforward_iterations(d: dict) -> int | None:
+    off = d.get("action_offset") or {"kind": "default"}
+    kind = off.get("kind")
+    if kind == "default":
+        return None
+    if kind != "reference":
+        raise ConfigError(f"sidecar action_offset kind must be 'default' or 'reference': {kind!r}")
+    it = off.get("iterations")
+    if not isinstance(it, int) or it < 1:
+        raise ConfigError(f"sidecar action_offset needs integer iterations >= 1, got {it!r}")
+    return it
 
 
 def _floats(x, n: int, what: str) -> np.ndarray:
@@ -284,6 +306,7 @@ def parse_interface(d: dict, onnx_path: str | os.PathLike | None = None) -> Poli
         reference=_reference_config(d),
         fall_height_m=float(term.get("fall_height_m", 0.5)),
         max_tilt_rad=float(term.get("max_tilt_rad", 0.8)),
+        feedforward_iterations=_feedforward_iterations(d),
     )
 
 
@@ -367,6 +390,9 @@ class _Index:
     """Position of the held shoulder pitch joints (left, right) in ``all_joint_names``."""
     legs: np.ndarray
     """Positions of the leg hinges in ``all_joint_names`` (start offsets)."""
+    ik_legs: np.ndarray
+    """Positions of ``torchref.robots.g1.JOINT_NAMES[:12]`` (the leg IK's output order) in
+    ``all_joint_names``."""
     soles: tuple[int, int]
     """Site ids of ``left_sole`` and ``right_sole``."""
 
@@ -393,6 +419,7 @@ def _index(spec: PolicySpec, model: mujoco.MjModel) -> _Index:
         legs=ints(
             [i for i, j in enumerate(spec.all_joint_names) if any(w in j for w in _LEG_WORDS)]
         ),
+        ik_legs=ints([pos[j] for j in g1.JOINT_NAMES[:12]]),
         soles=(model.site("left_sole").id, model.site("right_sole").id),
     )
 
@@ -434,7 +461,7 @@ def _phase(phase_time: np.ndarray, stance_left: np.ndarray, T: float) -> np.ndar
 
 
 # Each term maps the inputs of :func:`_observe` (qpos, qvel, idx, default, phase_time,
-# stance_left, T, last_action, command) to its unscaled value (B, size).
+# stance_left, T, last_action, command, base) to its unscaled value (B, size).
 _TERMS: dict[str, Callable[[dict], np.ndarray]] = {
     "base_ang_vel_b": lambda i: i["qvel"][:, 3:6],  # MuJoCo: free-joint angular rate, body frame
     "projected_gravity_b": lambda i: _gravity_b(i["qpos"][:, 3:7]),
@@ -443,11 +470,12 @@ _TERMS: dict[str, Callable[[dict], np.ndarray]] = {
     "last_action": lambda i: i["last_action"],
     "command_vx_vy_wz": lambda i: i["command"],
     "gait_phase_sin_cos": lambda i: _phase(i["phase_time"], i["stance_left"], i["T"]),
+    "feedforward_minus_default": lambda i: i["base"][:, i["idx"].driven] - i["default"],
 }
 
 
 def _observe(spec: PolicySpec, idx: _Index, qpos, qvel, phase_time, stance_left, last_action,
-             command) -> np.ndarray:  # fmt: skip
+             command, base) -> np.ndarray:  # fmt: skip
     B = qpos.shape[0]
     inputs = {
         "qpos": qpos.astype(np.float64),
@@ -459,6 +487,7 @@ def _observe(spec: PolicySpec, idx: _Index, qpos, qvel, phase_time, stance_left,
         "T": float(spec.reference.T),
         "last_action": np.broadcast_to(last_action, (B, spec.num_actions)),
         "command": np.broadcast_to(command, (B, 3)),
+        "base": base,
     }
     parts = [_TERMS[t.name](inputs) * t.scale for t in spec.observation_layout]
     return np.concatenate(parts, axis=-1).astype(np.float32)
@@ -487,34 +516,53 @@ def observation(
         Shape: (B, n_prop), float32.
     """
     qpos, qvel = _state_arrays(model, data)
-    return _observe(spec, _index(spec, model), qpos, qvel, _np(gait.phase_time),
-                    _np(gait.stance_left), _np(last_action), _np(command))  # fmt: skip
+    idx = _index(spec, model)
+    cmd = torch.from_numpy(np.broadcast_to(_np(command), (qpos.shape[0], 3)).astype(np.float32))
+    base = _base_targets(spec, idx, flat_reference(cmd, gait, spec.reference))
+    return _observe(spec, idx, qpos, qvel, _np(gait.phase_time), _np(gait.stance_left),
+                    _np(last_action), _np(command), base)  # fmt: skip
 
 
-def _targets(spec: PolicySpec, idx: _Index, action: np.ndarray, arm_pitch) -> np.ndarray:
-    q = np.tile(spec.default_joint_pos, (action.shape[0], 1))
+@functools.cache
+def _kinematics() -> G1Kinematics:
+    return G1Kinematics(dtype=torch.float32)
+
+
+def _base_targets(spec: PolicySpec, idx: _Index, ref: Reference) -> np.ndarray:
+    """Zero-action hinge targets in ``all_joint_names`` order (rad). Shape: (B, 29)."""
+    q = np.tile(spec.default_joint_pos, (ref.com_pos_w.shape[0], 1))
     if idx.arms.size:
-        q[:, idx.arms] = _np(arm_pitch)
-    q[:, idx.driven] = spec.default_joint_pos[idx.driven] + spec.action_scale * _np(action)
+        q[:, idx.arms] = _np(ref.arm_pitch)
+    if spec.feedforward_iterations is not None:
+        ff = FeedforwardConfig(iterations=spec.feedforward_iterations)
+        q[:, idx.ik_legs] = _np(reference_leg_joints(_kinematics(), ref, ff))
+    return q
+
+
+def _targets(spec: PolicySpec, idx: _Index, action: np.ndarray, base: np.ndarray) -> np.ndarray:
+    q = base.copy()
+    q[:, idx.driven] = base[:, idx.driven] + spec.action_scale * _np(action)
     ctrl = np.empty_like(q)
     ctrl[:, idx.ctrl] = q
     return ctrl
 
 
-def joint_targets(spec: PolicySpec, model: mujoco.MjModel, action, arm_pitch) -> np.ndarray:
-    """The actuator controls of one control step: held joints at the default pose (the held
-    shoulder pitch joints at the reference's arm sinusoids), driven joints at
-    ``default + action_scale * action``.
+def joint_targets(spec: PolicySpec, model: mujoco.MjModel, action, ref: Reference) -> np.ndarray:
+    """The actuator controls of one control step: held joints at their zero-action target (the
+    default pose, the held shoulder pitch joints at the reference's arm sinusoids), driven
+    joints at that plus ``action_scale * action``; with a ``"reference"`` action offset the leg
+    hinges' zero-action target is the leg IK of ``ref``.
 
     Args:
         spec: The interface. model: The scene (actuator order).
         action: Clipped policy output. Shape: (B, n_a).
-        arm_pitch: The reference's ``arm_pitch`` (left, right) at this step. Shape: (B, 2).
+        ref: The reference at this step (its ``arm_pitch`` (B, 2), and its poses for the IK).
 
     Returns:
         ``data.ctrl`` of each episode (position targets, rad). Shape: (B, nu).
     """
-    return _targets(spec, _index(spec, model), np.atleast_2d(_np(action)), arm_pitch)
+    idx = _index(spec, model)
+    return _targets(spec, idx, np.atleast_2d(_np(action)), _base_targets(spec, idx, ref))
 
 
 # --- results --------------------------------------------------------------------------------
@@ -748,6 +796,7 @@ class _Runner:
         self.pool = rollout.Rollout(nthread=self.nthread)
         self.datas = [mujoco.MjData(self.model) for _ in range(self.nthread)]
         self.nq, self.nv = self.model.nq, self.model.nv
+        self._base: tuple[Reference, np.ndarray] | None = None
 
     def close(self) -> None:
         self.pool.close()
@@ -758,18 +807,25 @@ class _Runner:
     def qvel(self, state: np.ndarray) -> np.ndarray:
         return state[:, 1 + self.nq : 1 + self.nq + self.nv]
 
+    def base(self, ref: Reference) -> np.ndarray:
+        """:func:`_base_targets` of ``ref``, computed once per reference (the observation and
+        the next targets share it)."""
+        if self._base is None or self._base[0] is not ref:
+            self._base = (ref, _base_targets(self.spec, self.idx, ref))
+        return self._base[1]
+
     def obs(self, ep: _Episodes, command: np.ndarray) -> np.ndarray:
         s = ep.state
         return _observe(self.spec, self.idx, self.qpos(s), self.qvel(s),
                         ep.gait.phase_time.numpy(), ep.gait.stance_left.numpy(),
-                        ep.last_action, command)  # fmt: skip
+                        ep.last_action, command, self.base(ep.ref))  # fmt: skip
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         a = self.sess.run(["actions"], {"proprio": obs})[0]
         return np.clip(a, -self.spec.action_clip, self.spec.action_clip).astype(np.float32)
 
     def targets(self, action: np.ndarray, ref: Reference) -> np.ndarray:
-        return _targets(self.spec, self.idx, action, ref.arm_pitch.numpy())
+        return _targets(self.spec, self.idx, action, self.base(ref))
 
     def physics(self, ep: _Episodes, ctrl: np.ndarray) -> None:
         """``decimation`` steps of the live episodes; a fall at any physics step freezes it."""

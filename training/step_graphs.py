@@ -31,6 +31,7 @@ import torch
 from torchref.angles import rotate_xy, wrap_to_pi
 from torchref.clf import G1CLFReward, g1_objective_outputs
 from torchref.consistency import ConsistencyConfig, make_consistent
+from torchref.feedforward import FeedforwardConfig, reference_leg_joints
 from torchref.gait import GaitState
 from torchref.kinematics import G1Kinematics
 from torchref.reference import Reference, flat_reference
@@ -142,6 +143,9 @@ class StepConstants:
     bank: dict | None
     """Start states on the reference (``phase``, ``side``, ``cmd``, ``qpos``, ``qvel``; K
     each), for a stance frame at the origin with zero yaw; None: the nominal standing pose."""
+    feedforward: FeedforwardConfig | None
+    """Leg IK of the reference as the zero-action targets (``action_offset="reference"``);
+    None: the default pose."""
 
 
 @dataclass
@@ -315,22 +319,40 @@ def _terminations(c: StepConstants, out: SimOutputs, diverged, episode_length):
     return failed, bad, time_outs
 
 
-def joint_targets(c: StepConstants, ref: Reference, actions: torch.Tensor) -> torch.Tensor:
-    """PD targets of all 29 hinges: the driven joints at ``default + scale * a``, the held ones
-    at their reference (shoulder pitch on the arm sinusoids, the rest at the default).
+def base_targets(c: StepConstants, ref: Reference) -> torch.Tensor:
+    """PD targets of all 29 hinges at a zero action: the shoulder pitch joints on the arm
+    sinusoids where the policy does not drive them, the legs on the reference's leg IK with
+    the ``"reference"`` action offset, every other hinge at its default.
 
     Args:
         c: Step constants. ref: Reference of the step (its ``arm_pitch``, (B, 2)).
+
+    Returns:
+        Shape: (B, 29).
+    """
+    base = c.default_joint_pos.expand(ref.com_pos_w.shape[0], -1)
+    if c.held_shoulder_ids is not None:
+        base = base.index_copy(1, c.held_shoulder_ids, ref.arm_pitch)
+    if c.feedforward is not None:
+        legs = reference_leg_joints(c.kin, ref, c.feedforward)
+        base = torch.cat([legs, base[:, 12:]], dim=1)
+    return base
+
+
+def joint_targets(c: StepConstants, base: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """PD targets of all 29 hinges: the driven joints at ``base + scale * a``, the held ones at
+    ``base`` (:func:`base_targets`).
+
+    Args:
+        c: Step constants.
+        base: Zero-action targets. Shape: (B, 29).
         actions: Clipped policy actions. Shape: (B, n_a).
 
     Returns:
         Shape: (B, 29).
     """
-    hold = c.default_joint_pos.expand(actions.shape[0], -1)
-    if c.held_shoulder_ids is not None:
-        hold = hold.index_copy(1, c.held_shoulder_ids, ref.arm_pitch)
-    driven = c.default_joint_pos[c.actuated_ids] + c.action_scale * actions
-    return hold.index_copy(1, c.actuated_ids, driven)
+    driven = base[:, c.actuated_ids] + c.action_scale * actions
+    return base.index_copy(1, c.actuated_ids, driven)
 
 
 def _stance_and_tracking(c: StepConstants, out: SimOutputs, gait: GaitState, command):
@@ -355,7 +377,8 @@ def _stance_and_tracking(c: StepConstants, out: SimOutputs, gait: GaitState, com
         if rc.track_lin_vel != 0.0:
             terms["track_lin_vel"] = rewards.kernel(v_yaw - command[:, :2], rc.track_sigma)
         if rc.track_yaw_rate != 0.0:
-            terms["track_yaw_rate"] = rewards.kernel((wz - command[:, 2])[:, None], rc.track_sigma)
+            wz_err = (wz - command[:, 2])[:, None]
+            terms["track_yaw_rate"] = rewards.kernel(wz_err, rc.track_yaw_sigma)
     return terms
 
 
@@ -489,7 +512,7 @@ def _to_yaw_frame(p_w: torch.Tensor, base_pos_w: torch.Tensor, yaw: torch.Tensor
     return torch.stack([co * d[:, 0] + si * d[:, 1], -si * d[:, 0] + co * d[:, 1], d[:, 2]], -1)
 
 
-def _actor_terms(c: StepConstants, out: SimOutputs, actions, command, phase, offset, u_noise):
+def _actor_terms(c: StepConstants, out: SimOutputs, actions, command, phase, offset, u_noise, base):
     """Clean and noised actor terms (the ``policy`` layout of :meth:`G1Env.policy_layout`)."""
     oc = c.cfg.observations
     grav = observations.projected_gravity_b(out.base_quat_w)
@@ -498,6 +521,9 @@ def _actor_terms(c: StepConstants, out: SimOutputs, actions, command, phase, off
     jvel = out.joint_vel[:, ids]
     clean = [out.base_ang_vel_b * oc.ang_vel_scale, grav, jpos,
              jvel * oc.joint_vel_scale, actions, command, phase]  # fmt: skip
+    # The feedforward is computed, not measured: no noise on it.
+    feedforward = [(base - c.default_joint_pos)[:, ids]] if c.feedforward is not None else []
+    clean = clean + feedforward
     if not oc.noise:
         return clean, clean
     u_w, u_g, u_q, u_qd = u_noise.split(obs_noise_sizes(ids.shape[0]), dim=-1)
@@ -509,7 +535,7 @@ def _actor_terms(c: StepConstants, out: SimOutputs, actions, command, phase, off
         actions,
         command,
         phase,
-    ]
+    ] + feedforward
     return clean, noisy
 
 
@@ -522,6 +548,7 @@ def observe(
     command: torch.Tensor,
     joint_offset: torch.Tensor,
     u_noise: torch.Tensor,
+    base: torch.Tensor,
 ) -> dict:
     """The ``policy`` (noised) and ``critic`` (noise-free + privileged) observation vectors.
 
@@ -531,13 +558,14 @@ def observe(
         actions: Last action. Shape: (B, n_a). command: Shape: (B, 3).
         joint_offset: Per-env joint-encoder offsets (randomisation). Shape: (B, 29).
         u_noise: Uniform draws for the noise. Shape: (B, sum(obs_noise_sizes(n_a))).
+        base: Zero-action joint targets (:func:`base_targets`). Shape: (B, 29).
 
     Returns:
         ``{"policy": (B, 98), "critic": (B, 244)}`` (sizes for the default config; the layouts
         are :meth:`G1Env.policy_layout` and :meth:`G1Env.critic_layout`).
     """
     phase = observations.gait_phase(gait.phase_time, gait.stance_left, float(c.cfg.reference.T))
-    clean, noisy = _actor_terms(c, out, actions, command, phase, joint_offset, u_noise)
+    clean, noisy = _actor_terms(c, out, actions, command, phase, joint_offset, u_noise, base)
     base_yaw = quat_yaw(out.base_quat_w)
     ar = torch.arange(out.base_pos_w.shape[0], device=out.base_pos_w.device)
     swing_idx = gait.stance_left.long()  # left stance -> right (1) swings
