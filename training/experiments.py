@@ -53,7 +53,22 @@ def velocity_terms(cfg: TrainConfig) -> None:
     stage's weights (v_xy 1.0, yaw rate 0.5, sigma 0.5); :func:`training.config.cpu_walk` now
     uses the second stage's sharper ones (docs/training.md, "The long run")."""
     r = cfg.env.rewards
-    r.track_lin_vel, r.track_yaw_rate, r.track_sigma = 1.0, 0.5, 0.5
+    r.track_lin_vel, r.track_yaw_rate, r.track_sigma, r.track_yaw_sigma = 1.0, 0.5, 0.5, 0.5
+
+
+def long_run_recipe(cfg: TrainConfig) -> None:
+    """The recipe the four-stage long run ended with (contact schedule 6.0, stance hold 2.0,
+    swing-foot ``eta_max`` 0.1, velocity kernels at sigma 0.25), actions offset from the
+    default pose."""
+    cfg.env.action_offset = "default"
+    cfg.env.rewards.track_sigma = cfg.env.rewards.track_yaw_sigma = 0.25
+
+
+def feedforward(cfg: TrainConfig) -> None:
+    """``long_run_recipe`` + actions offset from the reference's leg IK
+    (``action_offset="reference"``), which the policy also observes."""
+    long_run_recipe(cfg)
+    cfg.env.action_offset = "reference"
 
 
 EXPERIMENTS: dict[str, Callable[[TrainConfig], None]] = {
@@ -62,6 +77,8 @@ EXPERIMENTS: dict[str, Callable[[TrainConfig], None]] = {
     "stance_legs": stance_legs,
     "symmetry": symmetry,
     "velocity_terms": velocity_terms,
+    "long_run_recipe": long_run_recipe,
+    "feedforward": feedforward,
 }
 """Experiment name -> change of the ``cpu_walk`` config."""
 
