@@ -119,6 +119,7 @@ def test_checkpoint_errors(tmp_path):
 
 
 def test_cli_configure_under_torchrun(monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
     monkeypatch.setenv("WORLD_SIZE", "4")
     monkeypatch.setenv("LOCAL_RANK", "2")
     cfg = configure(TrainArgs(device="cuda"))

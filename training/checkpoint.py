@@ -1,8 +1,19 @@
-"""Atomic, resumable checkpoints: write to a temporary file in the same folder, then rename."""
+"""Atomic, verified, resumable checkpoints.
+
+A checkpoint is written to a temporary file in the same folder and renamed over the target, so
+a reader never sees a partial file; temporaries a killed writer left behind are removed at the
+next save. The file is a short header (magic, SHA-256 of the payload) followed by the
+``torch.save`` payload, so a corrupted byte is an error at load instead of silently wrong
+weights. Files without the header (written before it existed) still load, unverified.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import io
 import os
+import re
 import tempfile
 from pathlib import Path
 
@@ -10,35 +21,63 @@ import torch
 
 from torchref.exceptions import CheckpointError
 
+MAGIC = b"TRCKPT01"
+"""First bytes of a verified checkpoint; the SHA-256 digest (32 bytes) follows."""
+TMP_PREFIX = ".ckpt-"
+"""Name prefix of the temporaries of :func:`save_atomic` (``.ckpt-<name>-<random>.tmp``)."""
+NAME = re.compile(r"model_(\d+)\.pt")
+"""Names of the iteration checkpoints :func:`latest` chooses from."""
+
 
 def save_atomic(obj: dict, path: str | os.PathLike) -> Path:
-    """``torch.save`` through a temporary file and ``os.replace`` (never a partial file)."""
+    """Serialise ``obj`` with a checksum header through a temporary file and ``os.replace``
+    (never a partial file); stale temporaries of earlier, killed saves in the folder go."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(fd)
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    payload = buf.getvalue()
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f"{TMP_PREFIX}{path.name}-", suffix=".tmp")
     try:
-        torch.save(obj, tmp)
+        with os.fdopen(fd, "wb") as f:
+            f.write(MAGIC + hashlib.sha256(payload).digest() + payload)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+    _remove_stale_temporaries(path.parent)
     return path
 
 
+def _remove_stale_temporaries(folder: Path) -> None:
+    """Temporaries left by a writer killed mid-save (one process saves per run folder)."""
+    for stale in folder.glob(f"{TMP_PREFIX}*.tmp"):
+        # Gone already, or not ours to remove: harmless either way.
+        with contextlib.suppress(OSError):
+            stale.unlink()
+
+
 def load(path: str | os.PathLike, map_location: str | torch.device | None = "cpu") -> dict:
-    """Load a checkpoint written by :func:`save_atomic`.
+    """Load a checkpoint written by :func:`save_atomic` (verifying its checksum).
 
     Raises:
-        CheckpointError: The file is missing or unreadable, or lacks the model states.
+        CheckpointError: The file is missing, fails its checksum, is unreadable, is not a
+            dict, or lacks the model states.
     """
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {path}")
+    data = path.read_bytes()
+    if data.startswith(MAGIC):
+        digest, data = data[len(MAGIC) : len(MAGIC) + 32], data[len(MAGIC) + 32 :]
+        if hashlib.sha256(data).digest() != digest:
+            raise CheckpointError(f"checkpoint {path} fails its checksum (corrupted file)")
     try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=False)
+        ckpt = torch.load(io.BytesIO(data), map_location=map_location, weights_only=False)
     except Exception as err:  # torch raises several unrelated types for a corrupt file
         raise CheckpointError(f"cannot read checkpoint {path}: {err}") from err
+    if not isinstance(ckpt, dict):
+        raise CheckpointError(f"checkpoint {path} holds a {type(ckpt).__name__}, not a dict")
     for key in ("actor_state_dict", "critic_state_dict", "iter"):
         if key not in ckpt:
             raise CheckpointError(f"checkpoint {path} lacks {key!r}")
@@ -46,8 +85,10 @@ def load(path: str | os.PathLike, map_location: str | torch.device | None = "cpu
 
 
 def latest(log_dir: str | os.PathLike) -> Path:
-    """The checkpoint with the highest iteration in ``log_dir`` (``model_<it>.pt``)."""
-    files = sorted(Path(log_dir).glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
-    if not files:
-        raise CheckpointError(f"no model_*.pt checkpoint in {log_dir}")
-    return files[-1]
+    """The checkpoint with the highest iteration in ``log_dir`` (``model_<it>.pt``; other
+    names, e.g. ``model_best.pt``, are not iteration checkpoints and are ignored)."""
+    found = [(int(m.group(1)), p) for p in Path(log_dir).glob("model_*.pt")
+             if (m := NAME.fullmatch(p.name))]  # fmt: skip
+    if not found:
+        raise CheckpointError(f"no model_<iteration>.pt checkpoint in {log_dir}")
+    return max(found)[1]

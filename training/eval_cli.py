@@ -16,6 +16,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from torchref.cli import run_cli
+from torchref.exceptions import ConfigError
 from training.export import write_json_atomic
 from training.sim2sim import EvalReport, evaluate, parse_commands
 
@@ -45,6 +47,15 @@ class EvalArgs:
 
 def run(args: EvalArgs) -> EvalReport:
     """Evaluate, print the table and write the requested files."""
+    if (
+        args.episodes < 1
+        or not args.duration_s > 0
+        or (args.threads is not None and args.threads < 1)
+    ):
+        raise ConfigError(
+            f"--episodes and --threads must be >= 1 and --duration-s > 0, got {args.episodes}, "
+            f"{args.threads}, {args.duration_s}"
+        )
     report = evaluate(
         args.policy,
         parse_commands(args.commands),
@@ -68,7 +79,11 @@ def run(args: EvalArgs) -> EvalReport:
 
 
 def main() -> None:
-    """Console entry point."""
+    """Console entry point: a project error ends in one line and exit status 2."""
+    run_cli("torchref-eval", _main)
+
+
+def _main() -> None:
     import tyro
 
     run(tyro.cli(EvalArgs))

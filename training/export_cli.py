@@ -12,6 +12,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from torchref.cli import run_cli
 from torchref.robots import g1
 from training.export import PolicyInterface, export_onnx
 from training.policy_io import load_actor
@@ -104,7 +105,11 @@ def export_checkpoint(checkpoint: str, out: str) -> Path:
 
 
 def main() -> None:
-    """Console entry point."""
+    """Console entry point: a project error ends in one line and exit status 2."""
+    run_cli("torchref-export", _main)
+
+
+def _main() -> None:
     import tyro
 
     args = tyro.cli(ExportArgs)

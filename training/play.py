@@ -22,6 +22,8 @@ import mujoco
 import numpy as np
 import torch
 
+from torchref.cli import run_cli
+from torchref.exceptions import ConfigError
 from training.policy_io import load_actor
 
 
@@ -74,6 +76,10 @@ def _video(model, traj: np.ndarray, path: Path, fps: int) -> Path:
 
 def play(args: PlayArgs) -> dict:
     """Play according to ``args``; returns what was produced."""
+    if args.steps < 1 or args.num_envs < 1:
+        raise ConfigError(f"--steps and --num-envs must be >= 1, got {args.steps}, {args.num_envs}")
+    if args.mode not in ("auto", "viewer", "video", "npz"):
+        raise ConfigError(f"--mode must be auto, viewer, video or npz, got {args.mode!r}")
     actor, env, cfg = load_actor(args.checkpoint, num_envs=args.num_envs)
     mode = args.mode
     if mode == "auto":
@@ -105,7 +111,11 @@ def play(args: PlayArgs) -> dict:
 
 
 def main() -> None:
-    """Console entry point."""
+    """Console entry point: a project error ends in one line and exit status 2."""
+    run_cli("torchref-play", _main)
+
+
+def _main() -> None:
     import tyro
 
     print(json.dumps(play(tyro.cli(PlayArgs))))

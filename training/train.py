@@ -23,7 +23,9 @@ from pathlib import Path
 import torch
 from rsl_rl.runners import OnPolicyRunner
 
-from torchref.exceptions import ConfigError
+from torchref.cli import run_cli
+from torchref.exceptions import CheckpointError, ConfigError
+from torchref.terrain.generator import TerrainType
 from training import checkpoint
 from training.config import TrainConfig, rsl_rl_train_cfg, to_dict, variant
 from training.env import G1Env
@@ -73,7 +75,12 @@ class TorchrefRunner(OnPolicyRunner):
 
     def load(self, path: str, load_cfg=None, strict: bool = True, map_location=None) -> dict:
         ckpt = checkpoint.load(path, map_location=map_location or self.device)
-        self.alg.load(ckpt, load_cfg, strict)
+        try:
+            self.alg.load(ckpt, load_cfg, strict)
+        except RuntimeError as err:  # torch's state-dict mismatch
+            raise CheckpointError(
+                f"checkpoint {path} does not fit this run's networks: {err}"
+            ) from err
         # The checkpoint's iteration is finished: continue with the next one.
         self.current_learning_iteration = int(ckpt["iter"]) + 1
         levels = ckpt.get("curriculum_levels")
@@ -124,8 +131,47 @@ class TrainArgs:
     ``env.rewards.stance_pos=0.0`` (values parsed as Python literals)."""
 
 
+TERRAIN_KINDS = ("flat", "curriculum", *(t.name.lower() for t in TerrainType))
+"""Values of ``--terrain``."""
+
+
+def _positive(name: str, value, allow_none: bool = False) -> None:
+    if value is None and allow_none:
+        return
+    if value is None or not (value > 0) or value == float("inf"):
+        raise ConfigError(f"--{name.replace('_', '-')} must be a positive number, got {value!r}")
+
+
+def validate_args(args: TrainArgs) -> None:
+    """Refuse a bad command line before anything is built (the env takes a minute).
+
+    Raises:
+        ConfigError: A count or budget not positive, an unknown terrain, backend, device or
+            resume checkpoint.
+    """
+    for name in ("max_iterations", "save_interval"):
+        _positive(name, getattr(args, name))
+    for name in ("num_envs", "num_steps_per_env", "time_limit_s"):
+        _positive(name, getattr(args, name), allow_none=True)
+    if args.terrain is not None and args.terrain not in TERRAIN_KINDS:
+        raise ConfigError(f"--terrain must be one of {list(TERRAIN_KINDS)}, got {args.terrain!r}")
+    if args.backend not in (None, "rollout", "warp"):
+        raise ConfigError(f"--backend must be 'rollout' or 'warp', got {args.backend!r}")
+    try:
+        dev = torch.device(args.device)
+    except RuntimeError as err:
+        raise ConfigError(f"--device {args.device!r} is not a torch device: {err}") from err
+    if dev.type not in ("cpu", "cuda"):
+        raise ConfigError(f"--device must be cpu or cuda[:i], got {args.device!r}")
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"--device {args.device!r}: CUDA is not available on this machine")
+    if args.resume not in (None, "latest"):
+        checkpoint.load(args.resume)  # CheckpointError now, not after the env is built
+
+
 def configure(args: TrainArgs) -> TrainConfig:
-    """The run configuration of a command line."""
+    """The run configuration of a command line (checked by :func:`validate_args` first)."""
+    validate_args(args)
     cfg = variant(args.variant)
     if args.num_envs is not None:
         cfg.env.num_envs = args.num_envs
@@ -159,6 +205,43 @@ def configure(args: TrainArgs) -> TrainConfig:
     if cfg.policy.actor == "attention" and not cfg.env.observations.depth:
         raise ConfigError("the attention actor needs the depth image (depth=True)")
     return cfg
+
+
+SHAPE_FIELDS = (
+    ("env", "actuated_joints"),
+    ("env", "action_offset"),
+    ("env", "observations", "depth"),
+    ("env", "observations", "height_scan_size"),
+    ("policy", "actor"),
+    ("policy", "actor_hidden"),
+    ("policy", "critic_hidden"),
+)
+"""Config fields that set the networks' shapes: a checkpoint resumes only where they agree."""
+
+
+def check_resumable(cfg: TrainConfig, ckpt: dict) -> None:
+    """Refuse a checkpoint whose networks cannot fit ``cfg`` before the env is built.
+
+    A field the checkpoint's config lacks (older checkpoints) counts as its default.
+
+    Raises:
+        CheckpointError: A field of :data:`SHAPE_FIELDS` differs.
+    """
+    saved, now, default = ckpt.get("config") or {}, to_dict(cfg), to_dict(TrainConfig())
+    for path in SHAPE_FIELDS:
+        want, got, fallback = now, saved, default
+        for key in path:
+            want, fallback = want[key], fallback[key]
+            got = got.get(key, fallback) if isinstance(got, dict) else fallback
+        if _plain(got) != _plain(want):
+            raise CheckpointError(
+                f"the checkpoint was trained with {'.'.join(path)} = {got!r}, this run has "
+                f"{want!r}: its networks do not fit (start a new run or match the setting)"
+            )
+
+
+def _plain(v):
+    return list(v) if isinstance(v, tuple) else v
 
 
 def apply_override(cfg: TrainConfig, item: str) -> None:
@@ -211,13 +294,16 @@ def train(
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
+    path = None
+    if resume is not None:
+        path = checkpoint.latest(run_dir) if str(resume) == "latest" else Path(resume)
+        check_resumable(cfg, checkpoint.load(path))
     env = G1Env(cfg.env)
     train_cfg = rsl_rl_train_cfg(cfg, depth=cfg.env.observations.depth)
     sink = io.StringIO()
     with contextlib.redirect_stdout(sink) if quiet else contextlib.nullcontext():
         runner = TorchrefRunner(env, train_cfg, str(run_dir), cfg.env.device, cfg)
-    if resume is not None:
-        path = checkpoint.latest(run_dir) if str(resume) == "latest" else Path(resume)
+    if path is not None:
         runner.load(str(path))
     start = runner.current_learning_iteration
     bar = None
@@ -283,7 +369,11 @@ def train(
 
 
 def main() -> None:
-    """Console entry point."""
+    """Console entry point: a project error ends in one line and exit status 2."""
+    run_cli("torchref-train", _main)
+
+
+def _main() -> None:
     import tyro
 
     args = tyro.cli(TrainArgs)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import threading
 import time
 import traceback
@@ -35,6 +36,7 @@ import numpy as np
 import torch
 import viser
 
+from torchref.cli import run_cli
 from torchref.exceptions import ConfigError
 from torchref.reference import ReferenceConfig
 from viz.dashboard_depth import DepthView
@@ -650,7 +652,13 @@ def run(
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Console entry point ``torchref-dashboard``."""
+    """Console entry point ``torchref-dashboard``: a project error ends in one line and exit
+    status 2 (``--debug``: the traceback)."""
+    args = ["torchref-dashboard", *(sys.argv[1:] if argv is None else argv)]
+    run_cli("torchref-dashboard", lambda: _main(args[1:]), args)
+
+
+def _main(argv: list[str]) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--port", type=int, default=8080, help="port (0: any free port)")
     p.add_argument("--envs", type=int, default=2, help="envs previewed side by side (1..4)")
