@@ -355,3 +355,18 @@ def test_bad_inputs_raise_typed_errors(kin64):
     if torch.cuda.is_available():
         with pytest.raises(DeviceError, match="qpos"):
             kin64.forward(q.cuda())
+
+
+def test_checked_entry_points_refuse_a_quaternion_without_direction():
+    from torchref.exceptions import RangeError
+
+    kin = G1Kinematics()
+    for norm in (0.0, 1e-30):
+        qpos = kin.default_qpos.clone().reshape(1, 36)
+        qpos[:, 3:7] = torch.tensor([norm, 0.0, 0.0, 0.0])
+        with pytest.raises(RangeError, match="pelvis quaternion"):
+            kin.forward(qpos)
+        with pytest.raises(RangeError, match="pelvis quaternion"):
+            kin.com(qpos)
+    R, p = kin.forward_unchecked(torch.zeros(1, 36))  # the unchecked path: finite, no raise
+    assert torch.isfinite(R).all() and torch.isfinite(p).all()

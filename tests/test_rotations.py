@@ -126,3 +126,14 @@ def test_so3_log_near_and_at_pi():
         torch.testing.assert_close(w.norm(dim=-1), torch.full((200,), ang, dtype=torch.float64))
         # at pi the axis sign is free: compare rotations, not vectors
         torch.testing.assert_close(rot.so3_exp(w), R, atol=1e-9, rtol=0)
+
+
+def test_quaternion_without_direction_maps_to_identity_not_nan():
+    from torchref.rotations import quat_to_matrix
+
+    q = torch.tensor([[0.0, 0.0, 0.0, 0.0], [1e-30, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 2.0]])
+    R = quat_to_matrix(q)
+    assert torch.isfinite(R).all()
+    assert torch.equal(R[0], torch.eye(3)) and torch.equal(R[1], torch.eye(3))
+    # A non-unit quaternion is still normalised: (0, 0, 0, 2) is a half turn about z.
+    assert torch.allclose(R[2], torch.diag(torch.tensor([-1.0, -1.0, 1.0])))

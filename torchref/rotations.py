@@ -22,6 +22,10 @@ import torch
 _SMALL = 1e-6  # below this rotation angle (rad) Taylor series replace sin(x)/x-type ratios
 
 
+QUAT_EPS = 1e-12
+"""Quaternion norms at or below this count as zero (:func:`quat_to_matrix`)."""
+
+
 def skew(v: torch.Tensor) -> torch.Tensor:
     """Cross-product matrix ``[v]x`` with ``[v]x @ u == v x u``.
 
@@ -65,13 +69,20 @@ def quat_conj(q: torch.Tensor) -> torch.Tensor:
 def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
     """Rotation matrix of a wxyz quaternion (normalised first, so any non-zero q works).
 
+    A quaternion of norm below ``QUAT_EPS`` (zero, denormal) has no direction: it maps to the
+    identity instead of NaN, so the unchecked training path cannot produce NaN from it
+    (the checked entry points refuse such input).
+
     Args:
         q: Quaternions ``(w, x, y, z)``. Shape: (..., 4).
 
     Returns:
         Rotation matrices. Shape: (..., 3, 3).
     """
-    q = q / q.norm(dim=-1, keepdim=True)
+    n = q.norm(dim=-1, keepdim=True)
+    identity = torch.zeros_like(q)
+    identity[..., 0] = 1.0
+    q = torch.where(n > QUAT_EPS, q / n.clamp_min(QUAT_EPS), identity)
     w, x, y, z = q.unbind(-1)
     xx, yy, zz = x * x, y * y, z * z
     xy, xz, yz = x * y, x * z, y * z
