@@ -167,3 +167,21 @@ def test_bad_shapes_raise_naming_the_argument():
         lip.flow(torch.zeros(3, 3), torch.zeros(3))
     with pytest.raises(ShapeError, match="u2"):
         lip.lateral_orbit(torch.zeros(3), torch.zeros(3, 2))
+
+
+def test_magnitudes_that_would_overflow_are_a_range_error():
+    from torchref.exceptions import RangeError
+
+    # sqrt(9.81 / 1e-9) * 10 = 9.9e5: cosh overflows; sqrt(9.81 / 1e9) * 1e-6 = 1e-10: coth
+    # blows up.
+    for z0, T in ((1e-9, 10.0), (1e9, 1e-6)):
+        with pytest.raises(RangeError, match="sqrt\\(g / z0\\) T"):
+            LIP(z0, T)
+    LIP(torch.tensor(0.75, requires_grad=True), 0.4)  # tensor parameters pass the same check
+
+
+def test_integer_step_lengths_are_a_dtype_error():
+    from torchref.exceptions import DTypeError
+
+    with pytest.raises(DTypeError, match="u must have a floating dtype"):
+        LIP(0.7, 0.4).sagittal_orbit(torch.tensor([1, 2]))

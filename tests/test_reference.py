@@ -244,3 +244,27 @@ def test_bad_inputs_raise_typed_errors():
     if torch.cuda.is_available():
         with pytest.raises(DeviceError):
             flat_reference(torch.zeros(3, 3, dtype=F64, device="cuda"), gait, cfg, check=True)
+
+
+def test_checked_reference_refuses_nan_yaws_and_phase_out_of_range():
+    import dataclasses
+
+    from torchref.exceptions import ConfigError, DTypeError, NonFiniteError, RangeError
+
+    cfg = ReferenceConfig()
+    gait = GaitState.standing(2, cfg)
+    cmd = torch.zeros(2, 3)
+    for field in ("stance_yaw_w", "swing_start_yaw_w"):
+        bad = dataclasses.replace(gait, **{field: torch.tensor([0.0, float("nan")])})
+        with pytest.raises(NonFiniteError, match=field):
+            flat_reference(cmd, bad, cfg, check=True)
+    late = dataclasses.replace(gait, phase_time=torch.tensor([0.1, 1e6]))
+    with pytest.raises(RangeError, match="phase_time"):
+        flat_reference(cmd, late, cfg, check=True)
+    ints = dataclasses.replace(gait, phase_time=torch.tensor([0, 0]))
+    with pytest.raises(DTypeError, match="gait.phase_time"):  # not blamed on cmd
+        flat_reference(cmd, ints, cfg, check=True)
+    with pytest.raises(ConfigError, match="step period"):
+        ReferenceConfig(T=1e-300)
+    with pytest.raises(ConfigError, match="finite"):
+        ReferenceConfig(cmd_min=(float("nan"),) * 3)

@@ -16,7 +16,7 @@ import math
 
 import torch
 
-from torchref.exceptions import ConfigError, ShapeError
+from torchref.exceptions import ConfigError, DTypeError, RangeError, ShapeError
 
 Scalar = float | torch.Tensor
 
@@ -30,6 +30,11 @@ def _positive(name: str, value: Scalar) -> Scalar:
     if not finite_positive:
         raise ConfigError(f"{name} must be finite and > 0, got {value}")
     return value
+
+
+LAM_T_RANGE = (1e-3, 30.0)
+"""Accepted ``sqrt(g / z0) T``: a G1 (z0 0.75 m, T 0.4 s) has 1.45; 30 keeps cosh(2 lambda T)
+far inside float32."""
 
 
 class LIP:
@@ -46,6 +51,14 @@ class LIP:
         self.z0 = _positive("z0", z0)
         self.T = _positive("T", T)
         self.g = _positive("g", g)
+        z0_, T_, g_ = (torch.as_tensor(v).detach().double().cpu() for v in (z0, T, g))
+        lam_T = torch.sqrt(g_ / z0_) * T_
+        if not bool(torch.all((lam_T >= LAM_T_RANGE[0]) & (lam_T <= LAM_T_RANGE[1]))):
+            raise RangeError(
+                f"sqrt(g / z0) T must lie in {LAM_T_RANGE} (z0 {z0}, T {T}, g {g} give "
+                f"{lam_T.tolist()}): beyond it cosh/sinh overflow or the orbit's coth(lambda "
+                "T / 2) blows up, and the references would be inf/NaN"
+            )
 
     # --- coefficients -------------------------------------------------------------------
 
@@ -246,3 +259,5 @@ def _check_1d(name: str, t: torch.Tensor) -> None:
     if not isinstance(t, torch.Tensor) or t.dim() != 1:
         shape = tuple(t.shape) if isinstance(t, torch.Tensor) else type(t).__name__
         raise ShapeError(f"{name} must be a tensor of shape (B,), got {shape}")
+    if not t.is_floating_point():
+        raise DTypeError(f"{name} must have a floating dtype, got {t.dtype}")

@@ -29,11 +29,15 @@ from functools import cached_property
 import torch
 
 from torchref.angles import rotate_xy, wrap_to_pi
-from torchref.exceptions import ConfigError, DeviceError
+from torchref.exceptions import ConfigError, DeviceError, RangeError
 from torchref.gait import GaitState
 from torchref.lip import LIP
 from torchref.swing import blend_and_lift
 from torchref.validation import check_finite, check_tensor
+
+T_RANGE_S = (0.05, 5.0)
+"""Step periods ``ReferenceConfig.T`` accepts (s): humanoid steps take 0.2-1 s; outside this
+range the LIP orbit's cosh/sinh over- or underflow long before a robot could follow it."""
 
 Param = float | torch.Tensor
 
@@ -76,8 +80,15 @@ class ReferenceConfig:
                 raise ConfigError(f"{name} must be finite and >= 0, got {value}")
         if not bool(torch.all(torch.as_tensor(self.z0) > 0)):
             raise ConfigError(f"z0 must be > 0, got {self.z0}")
-        if not (self.T > 0 and self.g > 0 and self.vx_max > 0):
-            raise ConfigError(f"T, g and vx_max must be > 0, got {self.T}, {self.g}, {self.vx_max}")
+        if not all(math.isfinite(v) and v > 0 for v in (self.T, self.g, self.vx_max)):
+            raise ConfigError(
+                f"T, g and vx_max must be finite and > 0, got {self.T}, {self.g}, {self.vx_max}"
+            )
+        if not T_RANGE_S[0] <= self.T <= T_RANGE_S[1]:
+            raise ConfigError(f"step period T must lie in {T_RANGE_S} s, got {self.T}")
+        limits = (*self.cmd_min, *self.cmd_max)
+        if len(limits) != 6 or not all(math.isfinite(v) for v in limits):
+            raise ConfigError(f"cmd_min and cmd_max need 3 finite values each, got {limits}")
         if any(lo > hi for lo, hi in zip(self.cmd_min, self.cmd_max)):
             raise ConfigError(f"cmd_min {self.cmd_min} exceeds cmd_max {self.cmd_max}")
 
@@ -191,7 +202,7 @@ def flat_reference(
         The :class:`Reference` at ``gait.phase_time``.
     """
     if check:
-        check_reference_inputs(cmd, gait)
+        check_reference_inputs(cmd, gait, cfg)
     cmd = clip_command(cmd, cfg)
     T = cfg.T
     vx, vy, wz = cmd.unbind(-1)
@@ -278,9 +289,17 @@ def _swing(gait: GaitState, target_pos: torch.Tensor, target_yaw_rel, t, cfg) ->
     }
 
 
-def check_reference_inputs(cmd: torch.Tensor, gait: GaitState) -> None:
-    """Validate a command and gait state for :func:`flat_reference` (synchronises)."""
+def check_reference_inputs(
+    cmd: torch.Tensor, gait: GaitState, cfg: ReferenceConfig | None = None
+) -> None:
+    """Validate a command and gait state for :func:`flat_reference` (synchronises).
+
+    Every tensor of the gait state is checked (shape, dtype, finite); with ``cfg`` the phase
+    time must also lie in ``[0, T]``.
+    """
+    check_tensor("gait.phase_time", gait.phase_time, (None,))  # first: B and dtype come from it
     B = gait.num_envs
+    check_tensor("gait.stance_left", gait.stance_left, (B,), dtype=torch.bool)
     check_tensor("cmd", cmd, (B, 3), dtype=gait.dtype)
     if cmd.device != gait.device:
         raise DeviceError(f"cmd is on {cmd.device} but the gait state is on {gait.device}")
@@ -291,3 +310,13 @@ def check_reference_inputs(cmd: torch.Tensor, gait: GaitState) -> None:
     check_finite("gait.phase_time", gait.phase_time)
     check_finite("gait.stance_pos_w", gait.stance_pos_w)
     check_finite("gait.swing_start_pos_w", gait.swing_start_pos_w)
+    check_tensor("gait.swing_start_yaw_w", gait.swing_start_yaw_w, (B,), dtype=gait.dtype)
+    check_finite("gait.stance_yaw_w", gait.stance_yaw_w)
+    check_finite("gait.swing_start_yaw_w", gait.swing_start_yaw_w)
+    if cfg is not None and B > 0:
+        t = gait.phase_time
+        if bool((t < 0).any()) or bool((t > cfg.T * (1.0 + 1e-6)).any()):
+            raise RangeError(
+                f"gait.phase_time must lie in [0, T = {cfg.T}], got [{float(t.min()):.4g}, "
+                f"{float(t.max()):.4g}]"
+            )
