@@ -52,8 +52,11 @@ class TrackingConfig:
         if self.rate_hz <= 0.0 or self.replan_period_s <= 0.0:
             raise ConfigError("rate_hz and replan_period_s must be > 0")
         lo, hi = np.asarray(self.v_min, float), np.asarray(self.v_max, float)
-        if lo.shape != (3,) or hi.shape != (3,) or np.any(hi <= lo):
-            raise ConfigError(f"v_min/v_max must be 3 entries with v_max > v_min, got {lo}, {hi}")
+        finite = lo.shape == hi.shape == (3,) and np.isfinite(lo).all() and np.isfinite(hi).all()
+        if not finite or np.any(hi <= lo):
+            raise ConfigError(
+                f"v_min/v_max must be 3 finite entries with v_max > v_min, got {lo}, {hi}"
+            )
 
 
 @dataclass(frozen=True)

@@ -178,3 +178,33 @@ def test_empty_cell(device):
     torch.testing.assert_close(pr.pos_w[1], torch.tensor([0.5, 0.2, 0.1], device=device))
     with pytest.raises(EmptyCellError):
         idx.project_checked(xy[:1], torch.zeros(1, device=device))
+
+
+def test_index_and_config_bounds_are_typed_errors():
+    import math
+
+    from torchref.exceptions import ConfigError
+    from torchref.render.camera import PinholeCameraConfig
+    from torchref.terrain.generator import TerrainConfig
+    from torchref.terrain.index import IndexConfig
+
+    with pytest.raises(ConfigError, match="finite"):
+        TerrainConfig(size_m=math.inf)
+    with pytest.raises(ConfigError, match="cx and cy"):
+        PinholeCameraConfig(cx=math.nan)
+    with pytest.raises(ConfigError, match="finite"):
+        IndexConfig(cell_m=math.nan)
+
+
+def test_index_refuses_too_many_cells_and_nan_vertices(terrain):
+    import dataclasses
+
+    from torchref.exceptions import ConfigError
+
+    grid, fh, _ = terrain
+    with pytest.raises(ConfigError, match="max_cells"):
+        build_index(fh, grid.heightfield, IndexConfig(cell_m=1e-3))  # would exhaust memory
+    v = fh.vertices_xy_w.clone()
+    v[3, 1, 0] = float("nan")
+    with pytest.raises(NonFiniteError, match="foothold polygon 3"):
+        build_index(dataclasses.replace(fh, vertices_xy_w=v), grid.heightfield)

@@ -136,3 +136,13 @@ def test_planners_import_no_torch_and_casadi_lazily():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
+
+
+def test_tracking_limits_must_be_finite():
+    import math
+
+    from planners.tracking import TrackingConfig
+    from torchref.exceptions import ConfigError
+
+    with pytest.raises(ConfigError, match="finite"):
+        TrackingConfig(v_max=(math.nan,) * 3)

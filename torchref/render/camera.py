@@ -78,8 +78,10 @@ class PinholeCameraConfig:
     def __post_init__(self) -> None:
         if self.height < 1 or self.width < 1:
             raise ConfigError(f"height and width must be >= 1, got {self.height}x{self.width}")
-        if not (self.fx > 0 and self.fy > 0):
-            raise ConfigError(f"fx and fy must be > 0, got fx={self.fx}, fy={self.fy}")
+        if not (self.fx > 0 and self.fy > 0 and math.isfinite(self.fx * self.fy)):
+            raise ConfigError(f"fx and fy must be finite and > 0, got fx={self.fx}, fy={self.fy}")
+        if not (math.isfinite(self.cx) and math.isfinite(self.cy)):
+            raise ConfigError(f"cx and cy must be finite, got cx={self.cx}, cy={self.cy}")
         if not (0.0 <= self.near < self.far) or not math.isfinite(self.far):
             raise ConfigError(f"need 0 <= near < far < inf, got near={self.near}, far={self.far}")
         if self.no_hit_value is not None and not math.isfinite(self.no_hit_value):

@@ -20,6 +20,7 @@ samples (22 MB in float32).
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -87,8 +88,11 @@ class TerrainConfig:
 
     def __post_init__(self) -> None:
         s = self.spacing
-        if not s > 0:
-            raise ConfigError(f"spacing must be > 0, got {s}")
+        if not (s > 0 and math.isfinite(s)):
+            raise ConfigError(f"spacing must be finite and > 0, got {s}")
+        for name in ("size_m", "border_m", "sub_border_m", "platform_m", "tread_m"):
+            if not math.isfinite(getattr(self, name)):
+                raise ConfigError(f"{name} must be finite, got {getattr(self, name)}")
         if self.num_levels < 1 or len(self.columns) < 1:
             raise ConfigError("num_levels and the number of columns must be >= 1")
         names = ("size_m", "border_m", "sub_border_m", "platform_m", "tread_m", "rough_patch_m")

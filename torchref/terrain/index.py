@@ -56,9 +56,16 @@ class IndexConfig:
     pair_chunk: int = 400_000
     """Cell-polygon pairs evaluated per numpy chunk at build time (bounds build memory)."""
 
+    max_cells: int = 4_000_000
+    """Largest cell count of an index (build memory grows with it): a map and ``cell_m`` that
+    need more are refused instead of exhausting memory."""
+
     def __post_init__(self) -> None:
-        if not (self.cell_m > 0 and self.reach_m > 0 and self.pair_chunk > 0):
-            raise ConfigError("cell_m, reach_m and pair_chunk must be > 0")
+        values = (self.cell_m, self.reach_m, self.pair_chunk, self.max_cells)
+        if not all(math.isfinite(v) and v > 0 for v in values):
+            raise ConfigError(
+                f"cell_m, reach_m, pair_chunk and max_cells must be finite and > 0, got {values}"
+            )
 
 
 @dataclass(frozen=True)
@@ -387,7 +394,15 @@ def build_index(
     c, reach = cfg.cell_m, cfg.reach_m
     x0, y0, x1, y1 = heightfield.bounds
     nx, ny = max(1, math.ceil((x1 - x0) / c - 1e-9)), max(1, math.ceil((y1 - y0) / c - 1e-9))
+    if nx * ny > cfg.max_cells:
+        raise ConfigError(
+            f"an index of {nx} x {ny} cells of {c} m exceeds IndexConfig.max_cells "
+            f"{cfg.max_cells}: use larger cells"
+        )
     v = footholds.vertices_xy_w.detach().cpu().double().numpy()  # (P, 4, 2)
+    if not np.isfinite(v).all():
+        bad = int(np.flatnonzero(~np.isfinite(v).reshape(len(v), -1).all(-1))[0])
+        raise NonFiniteError(f"foothold polygon {bad} has a non-finite vertex: {v[bad].tolist()}")
     P = v.shape[0]
     d = np.roll(v, -1, axis=1) - v
     len2 = (d**2).sum(-1)
