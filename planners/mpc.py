@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from torchref.exceptions import ConfigError, ShapeError
+from torchref.exceptions import ConfigError, NonFiniteError, ShapeError
 
 from .obstacles import Ellipse, HalfPlane, Obstacle
 from .osqp_sqp import OsqpSqpSettings, OsqpSqpSolver
@@ -295,6 +295,8 @@ class NavMPC:
         if guess is not None:
             if not isinstance(guess, Plan) or guess.v.shape != (N, 3):
                 raise ShapeError(f"guess must be a Plan with v of shape ({N}, 3)")
+            if not (np.isfinite(guess.v).all() and np.isfinite(guess.z).all()):
+                raise NonFiniteError("guess holds NaN or inf (its v or z)")
             self._prev, self._prev_y, self._prev_xd = guess, None, None
         warm = self._prev is not None
         if warm:

@@ -118,6 +118,9 @@ def tracking_command(
         raise NonFiniteError(f"t must be finite, got {t}")
     z_ref = traj.state(t)
     v_ff = traj.input(t)
+    if not (np.isfinite(z_ref).all() and np.isfinite(v_ff).all()):
+        # A failed plan's NaN states must never reach the robot as a command.
+        raise NonFiniteError(f"the plan is not finite at t = {t} (state {z_ref}, input {v_ff})")
     c, s = math.cos(z_ref[2]), math.sin(z_ref[2])
     ff_w = np.array([c * v_ff[0] - s * v_ff[1], s * v_ff[0] + c * v_ff[1], v_ff[2]])
     err = z_ref - z

@@ -146,3 +146,14 @@ def test_tracking_limits_must_be_finite():
 
     with pytest.raises(ConfigError, match="finite"):
         TrackingConfig(v_max=(math.nan,) * 3)
+
+
+def test_a_nan_plan_never_becomes_a_command():
+    nav = NavMPC([])
+    plan = nav.solve(np.zeros(3), np.array([2.0, 0.0, 0.0]))
+    bad = Plan(**{**plan.__dict__, "z": np.full_like(plan.z, np.nan)})
+    with pytest.raises(NonFiniteError, match="guess"):
+        nav.solve(np.zeros(3), np.array([2.0, 0.0, 0.0]), guess=bad)
+    traj = PlanTrajectory(bad, t0=0.0)
+    with pytest.raises(NonFiniteError, match="not finite"):
+        tracking_command(traj, 0.1, np.zeros(3))
