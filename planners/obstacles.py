@@ -31,6 +31,12 @@ __all__ = [
 ]
 
 
+SEMI_AXIS_RANGE_M = (1e-3, 1e4)
+"""Semi-axes an :class:`Ellipse` accepts (m)."""
+MAX_COORD_M = 1e6
+"""Largest obstacle coordinate (m): beyond it float64 squares lose the centimetres that matter."""
+
+
 def _finite_vec(value, name: str, size: int) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (size,):
@@ -64,8 +70,11 @@ class Ellipse:
     def __post_init__(self) -> None:
         c = _finite_vec(self.center, "center", 2)
         ab = _finite_vec(self.semi_axes, "semi_axes", 2)
-        if np.any(ab <= 0.0):
-            raise RangeError(f"semi_axes must be > 0, got {ab.tolist()}")
+        if np.any(ab < SEMI_AXIS_RANGE_M[0]) or np.any(ab > SEMI_AXIS_RANGE_M[1]):
+            # 1 / a^2 of the barrier overflows (or the plan's scale is meaningless) outside.
+            raise RangeError(f"semi_axes must lie in {SEMI_AXIS_RANGE_M} m, got {ab.tolist()}")
+        if np.any(np.abs(c) > MAX_COORD_M):
+            raise RangeError(f"center must lie within +-{MAX_COORD_M} m, got {c.tolist()}")
         if not math.isfinite(float(self.angle)):
             raise NonFiniteError(f"angle must be finite, got {self.angle}")
         object.__setattr__(self, "center", (float(c[0]), float(c[1])))
