@@ -208,3 +208,10 @@ def test_index_refuses_too_many_cells_and_nan_vertices(terrain):
     v[3, 1, 0] = float("nan")
     with pytest.raises(NonFiniteError, match="foothold polygon 3"):
         build_index(dataclasses.replace(fh, vertices_xy_w=v), grid.heightfield)
+
+
+def test_projecting_zero_points_gives_an_empty_projection(terrain):
+    _, _, index = terrain
+    for project in (index.project, index.project_checked):
+        r = project(torch.zeros(0, 2), torch.zeros(0))
+        assert r.pos_w.shape == (0, 3) and r.poly_id.shape == (0,) and r.valid.dtype == torch.bool

@@ -221,6 +221,8 @@ class FootholdIndex:
         Returns:
             The :class:`Projection`; invalid points get the documented fallback.
         """
+        if xy_w.shape[0] == 0:  # a static shape: no sync, and no 0-row reshape below
+            return _empty_projection(xy_w)
         cell, on_map = self.cell_of(xy_w)
         q = torch.nan_to_num(xy_w, nan=0.0, posinf=0.0, neginf=0.0)
         q = torch.where(on_map[:, None], q, self._clamp_to_map(q))
@@ -375,6 +377,17 @@ def _cell_polygon_distances(cx0, cy0, c, v, d, il, lo, hi):
     sep = (proj_c.max(axis=2) < proj_v - 1e-12) & (il > 0)
     overlap &= ~sep.any(axis=1)
     return cd.max(axis=1), np.where(overlap, 0.0, np.minimum(cd.min(axis=1), vd))
+
+
+def _empty_projection(like: torch.Tensor) -> Projection:
+    """The :class:`Projection` of zero points."""
+    f = like.new_zeros((0,))
+    mask = torch.zeros(0, dtype=torch.bool, device=like.device)
+    return Projection(
+        pos_w=like.new_zeros((0, 3)), roll=f, pitch=f.clone(), normal_w=like.new_zeros((0, 3)),
+        poly_id=torch.zeros(0, dtype=torch.int64, device=like.device), distance=f.clone(),
+        inside=mask, valid=mask.clone(),
+    )  # fmt: skip
 
 
 def build_index(
