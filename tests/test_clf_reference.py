@@ -80,3 +80,28 @@ def test_com_convention_uses_the_whole_body_com(setup):
     outs = clf.g1_objective_outputs(ref, kin, qpos, qvel, pelvis_position="com")
     torch.testing.assert_close(outs["pelvis"][0].y, kin.com(qpos))
     torch.testing.assert_close(outs["pelvis"][0].y_dot, kin.com_velocity(qpos, qvel))
+
+
+def test_checked_clf_path_names_a_nan_instead_of_returning_a_nan_reward(setup):
+    from torchref.exceptions import NonFiniteError
+
+    kin, ref, qpos, qvel, _ = setup
+    reward = clf.G1CLFReward(clf.scaled_clf_config(), dtype=torch.float64)
+    outs = clf.g1_objective_outputs(ref, kin, qpos, qvel, check=True)
+    B = qpos.shape[0]
+    V_prev = {n: torch.zeros(B, dtype=torch.float64) for n in reward.objectives}
+    has_prev = torch.ones(B, dtype=torch.bool)
+    terms = reward.terms(outs, V_prev, has_prev, check=True)
+    assert all(torch.isfinite(t.r).all() for t in terms.values())
+    bad_q = qpos.clone()
+    bad_q[5, 10] = float("nan")
+    with pytest.raises(NonFiniteError, match="qpos"):
+        clf.g1_objective_outputs(ref, kin, bad_q, qvel, check=True)
+    bad_v = qvel.clone()
+    bad_v[0, 0] = float("nan")
+    with pytest.raises(NonFiniteError, match="qvel"):
+        clf.g1_objective_outputs(ref, kin, qpos, bad_v, check=True)
+    V_prev["pelvis"] = V_prev["pelvis"].clone()
+    V_prev["pelvis"][3] = float("nan")
+    with pytest.raises(NonFiniteError, match="V_prev\\['pelvis'\\]"):
+        reward.terms(outs, V_prev, has_prev, check=True)

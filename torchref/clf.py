@@ -42,6 +42,7 @@ import torch
 from torchref.exceptions import ConfigError, ShapeError
 from torchref.robots import g1
 from torchref.rotations import box_minus, rpy_rate_to_omega_w, rpy_to_matrix, yaw_to_matrix
+from torchref.validation import check_finite, check_tensor
 
 _EXP_CAP = 80.0  # exp(-80) ~ 1.8e-35 > 0 in float32: rewards stay strictly inside (0, 1]
 
@@ -450,6 +451,7 @@ def g1_objective_outputs(
     qvel: torch.Tensor,
     *,
     pelvis_position: str = "pelvis",
+    check: bool = False,
 ) -> dict[str, list[Output]]:
     """Outputs of the pelvis, swing-foot and joint objectives from a MuJoCo state.
 
@@ -462,6 +464,8 @@ def g1_objective_outputs(
         pelvis_position: ``"pelvis"`` tracks ``ref.com_pos_w`` with the pelvis origin (the
             reference generator's convention: "CoM (pelvis)", z0 = pelvis height above the
             stance sole); ``"com"`` tracks it with the whole-body centre of mass.
+        check: Validate ``qpos`` and ``qvel`` (shapes, finite, a pelvis quaternion with a
+            direction; synchronises) instead of letting NaN through to the reward.
 
     Returns:
         ``{"pelvis": [pos, rot], "swing_foot": [pos, rot], "joints": [angles]}``; the swing
@@ -469,6 +473,9 @@ def g1_objective_outputs(
     """
     if pelvis_position not in ("pelvis", "com"):
         raise ConfigError(f"pelvis_position must be 'pelvis' or 'com', got {pelvis_position!r}")
+    if check:
+        kin.forward(qpos)  # the checked entry point: shape, dtype, device, finite, quaternion
+        check_finite("qvel", check_tensor("qvel", qvel, (qpos.shape[0], g1.NV)))
     R_w, p_w = kin.forward_unchecked(qpos)
     spec = kin.frame_spec(list(g1.SOLE_FRAMES))
     R_s, p_s = kin.frames_unchecked(R_w, p_w, spec)
@@ -565,6 +572,8 @@ class G1CLFReward:
         outputs: dict[str, Sequence[Output]],
         V_prev: dict[str, torch.Tensor],
         has_prev: torch.Tensor,
+        *,
+        check: bool = False,
     ) -> dict[str, CLFTerms]:
         """CLF terms of every objective.
 
@@ -572,11 +581,16 @@ class G1CLFReward:
             outputs: From :func:`g1_objective_outputs`.
             V_prev: Previous V per objective name. Each Shape: (B,).
             has_prev: Where ``V_prev`` is valid. Shape: (B,), bool.
+            check: Validate every input (names, shapes, finite values; synchronises): a NaN
+                anywhere is a :class:`~torchref.exceptions.NonFiniteError` naming it instead of
+                a NaN reward. The training step leaves it off (sync-free).
 
         Returns:
             Objective name -> :class:`CLFTerms`.
         """
         names = list(self.objectives)
+        if check:
+            _check_clf_inputs(names, outputs, V_prev, has_prev)
         e, e_dot = _fused_errors([outputs[n] for n in names])
         W = self._p11 * e * e + 2.0 * self._p12 * e * e_dot + self._p22 * e_dot * e_dot
         V = torch.stack([W[:, a:b].sum(-1) for a, b in self._slices], dim=-1)  # (B, n_obj)
@@ -591,6 +605,19 @@ class G1CLFReward:
             n: CLFTerms(V=V[:, k], V_dot=V_dot[:, k], r_v=r_v[:, k], r_vdot=r_vdot[:, k], r=r[:, k])
             for k, n in enumerate(names)
         }
+
+
+def _check_clf_inputs(names, outputs, V_prev, has_prev) -> None:
+    missing = [n for n in names if n not in outputs or n not in V_prev]
+    if missing:
+        raise ShapeError(f"outputs and V_prev need every objective {names}; missing {missing}")
+    check_tensor("has_prev", has_prev, (None,), dtype=torch.bool)
+    B = has_prev.shape[0]
+    for n in names:
+        check_finite(f"V_prev[{n!r}]", check_tensor(f"V_prev[{n!r}]", V_prev[n], (B,)))
+        for i, o in enumerate(outputs[n]):
+            for field_name, x in vars(o).items():
+                check_finite(f"outputs[{n!r}][{i}].{field_name}", x)
 
 
 def _fused_errors(groups: Sequence[Sequence[Output]]) -> tuple[torch.Tensor, torch.Tensor]:
