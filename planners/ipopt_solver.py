@@ -36,10 +36,15 @@ class IpoptSettings:
     """``warm_start_bound_push`` / ``mult_bound_push`` / ``slack_bound_push`` for warm solves."""
     warm_mu_init: float = 1e-4
     """``mu_init`` for warm solves (starting near the solution, a small barrier is right)."""
+    max_wall_time_s: float = 2.0
+    """IPOPT ``max_wall_time`` per solve: a real-time planner must return (20 identical
+    obstacles took 28 s per warm solve without it); a capped solve reports not converged."""
 
     def __post_init__(self) -> None:
         if self.tol <= 0 or self.max_iter < 1:
             raise ConfigError("tol must be > 0 and max_iter >= 1")
+        if not (self.max_wall_time_s > 0 and self.max_wall_time_s < float("inf")):
+            raise ConfigError(f"max_wall_time_s must be finite and > 0, got {self.max_wall_time_s}")
 
 
 class IpoptSolver:
@@ -101,6 +106,7 @@ class IpoptSolver:
             "print_time": False,
             "ipopt.tol": st.tol,
             "ipopt.max_iter": st.max_iter,
+            "ipopt.max_wall_time": st.max_wall_time_s,
         }
         warm = dict(base)
         warm.update(

@@ -224,3 +224,17 @@ def test_deadline_and_obstacle_slots():
     ids = list(full._slot_ids)
     full.solve(p.z[2], np.array([6.0, 0.0, 0.0]))
     assert full._slot_ids == ids  # same nearby obstacles keep their slots (dual warm start)
+
+
+def test_ipopt_has_a_wall_clock_cap():
+    from planners.ipopt_solver import IpoptSettings
+
+    obstacles = [Ellipse((2.0, 0.1), (0.5, 0.4))]
+    nav = NavMPC(obstacles, solver="ipopt", ipopt=IpoptSettings(max_wall_time_s=1e-4))
+    nav.solve(np.zeros(3), np.array([4.0, 0.0, 0.0]))  # the first call builds the NLP
+    plan = nav.solve(np.zeros(3), np.array([4.0, 0.0, 0.0]), guess=None)
+    # Stopped by the clock at its guess: not labelled solved (the guess violates the DCBFs).
+    assert plan.status != "solved" and plan.iterations <= 3
+    assert plan.solve_time_s < 1.0
+    with pytest.raises(ConfigError, match="max_wall_time_s"):
+        IpoptSettings(max_wall_time_s=float("inf"))
