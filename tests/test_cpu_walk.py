@@ -200,3 +200,18 @@ def test_observation_of_the_mirrored_state_is_the_mirrored_observation():
     env.close()
     mirror = LayoutMirror(env.policy_layout(), env.actuated_joint_names)
     torch.testing.assert_close(obs_m, mirror(obs), atol=1e-5, rtol=0)
+
+
+def test_heading_target_integrates_the_command_within_its_lag(legs_env):
+    c = legs_env.consts
+    dt, lag = c.cfg.control_dt, c.cfg.rewards.heading_lag_rad
+    heading = torch.tensor([0.0, 0.0, 3.1])
+    command = torch.tensor([[0.0, 0.0, 0.5], [0.0, 0.0, 0.5], [0.0, 0.0, 0.5]])
+    # Yaw on target, yaw far behind (a push), and a target across the +-pi seam.
+    yaw = torch.tensor([0.0, -2.0, -3.1])
+    got = step_graphs._heading_target(c, heading, command, yaw)
+    # 0 + 0.5 * 0.02 = 0.01; far behind: pulled to yaw + lag; 3.1 + 0.01 is 0.0932 rad from
+    # -3.1 across the seam (2 pi - 6.21), inside the lag: kept as is.
+    torch.testing.assert_close(got[:2], torch.tensor([0.5 * dt, -2.0 + lag]))
+    torch.testing.assert_close(torch.remainder(got[2], 2 * math.pi), torch.tensor(3.1 + 0.5 * dt))
+    assert "track_heading" in legs_env.episode_sums

@@ -176,6 +176,14 @@ class RewardConfig:
     """Weight of ``exp(-(omega_z - cmd_wz)^2 / track_yaw_sigma^2)``."""
     track_sigma: float = 0.5
     """Scale of the linear-velocity kernel (m/s)."""
+    track_heading: float = 0.0
+    """Weight of ``exp(-wrap(yaw - heading_w)^2 / track_heading_sigma^2)``, ``heading_w`` the
+    yaw-rate command integrated from the start heading (a drift-free turning signal)."""
+    track_heading_sigma: float = 0.25
+    """Scale of the heading kernel (rad)."""
+    heading_lag_rad: float = 0.5
+    """The heading target is kept within this of the measured yaw, so an old disturbance is
+    not paid for forever (rad)."""
     track_yaw_sigma: float = 0.5
     """Scale of the yaw-rate kernel (rad/s): the instantaneous pelvis yaw rate of a stepping
     robot swings by about 1 rad/s within a step, so a kernel much sharper than that pays
@@ -475,12 +483,26 @@ def cpu_walk() -> TrainConfig:
     # them) put both sigma-0.25 kernels at exp(-4) and exp(-27), no signal; at 0.5 / 1.0 they pay
     # exp(-1) and exp(-1.7) there.
     r.track_sigma, r.track_yaw_sigma = 0.5, 1.0
+    # Stage 3: at 7M steps it survived 12 s but walked backwards (-0.06 m/s at 0.3 commanded)
+    # and turned left at 0.5-0.7 rad/s whatever the command: the reference re-anchors on the
+    # feet, so only the velocity kernels see drift, and they were small beside the contact
+    # schedule (6). Tracking now weighs more than contact timing, and the mirror augmentation
+    # removes the one-sided turn (a symmetric policy cannot prefer a side at zero command).
+    r.track_lin_vel, r.track_yaw_rate = 5.0, 3.0
+    r.track_sigma, r.track_yaw_sigma = 0.5, 0.5
+    r.contact_schedule = 3.0
+    # Stage 4: it now walks forward (0.15 / 0.33 m/s at 0.3 / 0.6 commanded) but spins left at
+    # 0.8 rad/s at every command: the stepping wobble puts the instantaneous yaw-rate error at
+    # 1.3 rad/s, where the kernel is flat. The integrated heading sees the drift.
+    r.track_heading, r.track_heading_sigma = 4.0, 0.25
+    r.track_yaw_rate = 1.0
     p = cfg.policy
     p.actor_hidden, p.critic_hidden = (256, 128, 64), (256, 128, 64)
     p.init_std = 0.5
     # 256 x 24 = 6,144 samples per iteration in 2 mini-batches: the update's fixed Python cost
     # per gradient step is amortised (4 x 5 small steps took 40 % of each CPU iteration).
     cfg.ppo.num_learning_epochs, cfg.ppo.num_mini_batches = 4, 2
+    cfg.ppo.symmetry = True
     return cfg
 
 

@@ -118,6 +118,7 @@ class G1Env(VecEnv):
         self.push_timer = torch.zeros(B, **f32)
         self.spawn_xy = torch.zeros(B, 2, **f32)
         self.commanded_m = torch.zeros(B, **f32)
+        self.heading_w = torch.zeros(B, **f32)
         self.levels = torch.zeros(B, dtype=torch.long, device=dev)
         self.cols = torch.arange(B, device=dev) % max(1, self.num_cols)
         if self.grid is not None:
@@ -442,7 +443,8 @@ class G1Env(VecEnv):
     def _reward_names(self) -> list[str]:
         regularisers = ["action_rate", "torques", "joint_limits", "self_collision"]
         rc = self.cfg.rewards
-        names = ("stance_pos", "stance_vel", "contact_schedule", "track_lin_vel", "track_yaw_rate")
+        names = ("stance_pos", "stance_vel", "contact_schedule", "track_lin_vel", "track_yaw_rate",
+                 "track_heading")  # fmt: skip
         dense = [n for n in names if getattr(rc, n) != 0.0]
         return regularisers + [f"clf_{k}" for k in self.clf.objectives] + dense + ["termination"]
 
@@ -452,6 +454,7 @@ class G1Env(VecEnv):
             command_state=self.command_state,
             command=self.command,
             commanded_m=self.commanded_m,
+            heading_w=self.heading_w,
             episode_length=self.episode_length_buf,
             V_prev=self.V_prev,
             has_prev=self.has_prev,
@@ -461,6 +464,7 @@ class G1Env(VecEnv):
     def _set_step_state(self, st: sg.StepState) -> None:
         self.gait, self.command_state, self.command = st.gait, st.command_state, st.command
         self.commanded_m, self.episode_length_buf = st.commanded_m, st.episode_length
+        self.heading_w = st.heading_w
         self.V_prev, self.has_prev, self.episode_sums = st.V_prev, st.has_prev, st.episode_sums
 
     def _refresh_after_reset(self) -> None:

@@ -160,6 +160,9 @@ class StepState:
     """Current SE(2) command. Shape: (B, 3)."""
     commanded_m: torch.Tensor
     """Distance commanded since the reset (curriculum). Shape: (B,)."""
+    heading_w: torch.Tensor
+    """The commanded yaw rate integrated from the start heading, never more than
+    ``RewardConfig.heading_lag_rad`` from the pelvis yaw (rad). Shape: (B,)."""
     episode_length: torch.Tensor
     """Control steps since the reset. Shape: (B,), long."""
     V_prev: dict
@@ -302,7 +305,17 @@ def _advance(c: StepConstants, s: StepState, out: SimOutputs, u_cmd: torch.Tenso
         cfg.commands, u_cmd,
     )  # fmt: skip
     commanded = s.commanded_m + command[:, :2].norm(dim=-1) * cfg.control_dt
-    return gait, cstate, command, commanded, switched
+    heading = _heading_target(c, s.heading_w, command, quat_yaw(out.base_quat_w))
+    return gait, cstate, command, commanded, heading, switched
+
+
+def _heading_target(c: StepConstants, heading_w, command, yaw) -> torch.Tensor:
+    """The heading target one control step on: ``+ omega_cmd dt``, then pulled back to within
+    ``heading_lag_rad`` of the measured yaw (a push that turns the robot is not undone later)."""
+    lag = c.cfg.rewards.heading_lag_rad
+    target = heading_w + command[:, 2] * c.cfg.control_dt
+    err = wrap_to_pi(yaw - target)
+    return yaw - err.clamp(-lag, lag)
 
 
 def _terminations(c: StepConstants, out: SimOutputs, diverged, episode_length):
@@ -355,8 +368,10 @@ def joint_targets(c: StepConstants, base: torch.Tensor, actions: torch.Tensor) -
     return base.index_copy(1, c.actuated_ids, driven)
 
 
-def _stance_and_tracking(c: StepConstants, out: SimOutputs, gait: GaitState, command):
-    """Stance-foot hold and no-slip kernels, velocity-tracking kernels (unweighted, (B,))."""
+def _stance_and_tracking(
+    c: StepConstants, out: SimOutputs, gait: GaitState, command, heading_w: torch.Tensor
+):
+    """Stance-foot hold and no-slip kernels, velocity and heading kernels (unweighted, (B,))."""
     rc = c.cfg.rewards
     ar = torch.arange(out.base_pos_w.shape[0], device=out.base_pos_w.device)
     stance_idx = (~gait.stance_left).long()  # left stance -> the left sole (0)
@@ -379,6 +394,11 @@ def _stance_and_tracking(c: StepConstants, out: SimOutputs, gait: GaitState, com
         if rc.track_yaw_rate != 0.0:
             wz_err = (wz - command[:, 2])[:, None]
             terms["track_yaw_rate"] = rewards.kernel(wz_err, rc.track_yaw_sigma)
+    if rc.track_heading != 0.0:
+        # The integrated yaw-rate command: drift shows here even where the stepping wobble
+        # hides it in the instantaneous yaw rate.
+        err = wrap_to_pi(quat_yaw(out.base_quat_w) - heading_w)[:, None]
+        terms["track_heading"] = rewards.kernel(err, rc.track_heading_sigma)
     return terms
 
 
@@ -396,6 +416,7 @@ def reward_terms(
     has_prev: torch.Tensor,
     gait: GaitState,
     command: torch.Tensor,
+    heading_w: torch.Tensor,
 ):
     """Weighted reward terms (each (B,), times dt) and the CLF diagnostics.
 
@@ -415,7 +436,7 @@ def reward_terms(
     clf = c.clf.terms(outputs, V_prev, has_prev)
     for name, t in clf.items():
         terms[f"clf_{name}"] = rc.clf_scale * t.r
-    for name, t in _stance_and_tracking(c, out, gait, command).items():
+    for name, t in _stance_and_tracking(c, out, gait, command, heading_w).items():
         terms[name] = getattr(rc, name) * t
     terms = {k: v * c.cfg.control_dt for k, v in terms.items()}
     terms["termination"] = rc.termination * rewards.termination(failed)
@@ -453,7 +474,7 @@ def post_physics(
     with _section(timer, "outputs"):
         out = read_outputs(c, qpos, qvel, sensordata)
     with _section(timer, "reference"):
-        gait, cstate, command, commanded, switched = _advance(c, s, out, u_cmd)
+        gait, cstate, command, commanded, heading, switched = _advance(c, s, out, u_cmd)
         ref = reference(c, command, gait)
     episode_length = s.episode_length + 1
     failed, bad, time_outs = _terminations(c, out, diverged, episode_length)
@@ -463,7 +484,7 @@ def post_physics(
     with _section(timer, "rewards"):
         terms, clf = reward_terms(
             c, out, ref, qpos, qvel, targets, actions, last_actions, failed, s.V_prev, has_prev,
-            gait, command,
+            gait, command, heading,
         )  # fmt: skip
     total = torch.stack(list(terms.values())).sum(0)
     reward = torch.where(bad, torch.zeros_like(total), torch.nan_to_num(total))
@@ -486,6 +507,7 @@ def post_physics(
         command_state=cstate,
         command=command,
         commanded_m=commanded,
+        heading_w=heading,
         episode_length=episode_length,
         # Contiguous like the buffers they replace: a stride change would recompile the graph.
         V_prev={name: t.V.contiguous() for name, t in clf.items()},
@@ -717,6 +739,7 @@ def reset_state(
         command_state=cstate,
         command=command,
         commanded_m=torch.where(mask, 0.0, s.commanded_m),
+        heading_w=torch.where(mask, quat_yaw(qpos[:, 3:7]), s.heading_w),
         episode_length=torch.where(mask, 0, s.episode_length),
         V_prev=s.V_prev,
         has_prev=s.has_prev & ~mask,
