@@ -356,3 +356,14 @@ def test_ppo_update_with_symmetry():
     losses = alg.update()
     assert math.isfinite(losses["symmetry"]) and losses["symmetry"] > 0
     assert all(math.isfinite(v) for v in losses.values())
+
+
+def test_mirror_loss_reaches_the_rsl_rl_config():
+    from training.config import cpu_walk, rsl_rl_train_cfg
+
+    cfg = cpu_walk()
+    sym = rsl_rl_train_cfg(cfg, depth=False)["algorithm"]["symmetry_cfg"]
+    assert sym["use_data_augmentation"] and sym["use_mirror_loss"]
+    assert sym["mirror_loss_coeff"] == cfg.ppo.mirror_loss_coeff == 1.0
+    cfg.ppo.symmetry = False
+    assert rsl_rl_train_cfg(cfg, depth=False)["algorithm"]["symmetry_cfg"] is None

@@ -392,6 +392,12 @@ class PPOConfig:
     symmetry: bool = False
     """Left/right mirror augmentation of every PPO batch (rsl-rl ``symmetry_cfg``, the G1
     mirror of :mod:`training.symmetry`)."""
+    mirror_loss_coeff: float = 0.0
+    """With ``symmetry``: weight of rsl-rl's mirror loss, the MSE between the action mean at a
+    mirrored observation and the mirrored action mean. Augmentation alone cannot repair a
+    policy that is already one-sided: the mirrored samples reuse the originals' old log
+    probabilities, so their PPO ratio is ~0 and so is their gradient; the mirror loss is a
+    direct regression."""
 
 
 @dataclass
@@ -503,6 +509,10 @@ def cpu_walk() -> TrainConfig:
     # per gradient step is amortised (4 x 5 small steps took 40 % of each CPU iteration).
     cfg.ppo.num_learning_epochs, cfg.ppo.num_mini_batches = 4, 2
     cfg.ppo.symmetry = True
+    # Stage 5: after 2.4M steps with augmentation the actions at mirrored states still differed
+    # from the mirrored actions by as much as the actions themselves (the policy spun left at
+    # 0.6 rad/s at every command): see PPOConfig.mirror_loss_coeff.
+    cfg.ppo.mirror_loss_coeff = 1.0
     return cfg
 
 
@@ -559,7 +569,7 @@ def rsl_rl_train_cfg(cfg: TrainConfig, depth: bool = True) -> dict:
     return {
         "algorithm": {
             "class_name": "PPO",
-            "symmetry_cfg": rsl_rl_symmetry_cfg(o.symmetry),
+            "symmetry_cfg": rsl_rl_symmetry_cfg(o.symmetry, o.mirror_loss_coeff),
             "num_learning_epochs": o.num_learning_epochs,
             "num_mini_batches": o.num_mini_batches,
             "clip_param": o.clip_param,
