@@ -445,7 +445,10 @@ def cpu_walk() -> TrainConfig:
     Lyapunov function's own size (:func:`torchref.clf.scaled_clf_config`), dense stance-foot
     terms and velocity-tracking kernels, no fall penalty (positive rewards make living longer
     pay) and early termination of hopeless episodes, smaller networks, milder pushes, half the
-    starts standing. The experiments that chose these settings: :mod:`training.experiments`.
+    starts standing; actions are residuals on the reference's leg IK, the turning signal is
+    the integrated heading, and PPO mirrors its batches with rsl-rl's mirror loss. The
+    experiments that chose these settings: :mod:`training.experiments`; the stages of the
+    shipped run: docs/training.md, "The second long run".
     """
     cfg = TrainConfig(variant="cpu_walk", max_iterations=3000)
     e = cfg.env
