@@ -93,11 +93,13 @@ def test_debug_flag_keeps_the_traceback(monkeypatch):
         main()
 
 
-def test_the_installed_console_script_exits_2():
-    exe = Path(sys.executable).with_name("torchref-train")
-    if not exe.exists():
-        pytest.skip("console scripts are not installed next to this interpreter")
-    p = subprocess.run([str(exe), "--save-interval", "0"], capture_output=True, text=True)
+def test_a_fresh_process_exits_2_with_one_line():
+    # What the torchref-train console script runs (pyproject's entry point), in its own process:
+    # the exit status and stderr a shell sees.
+    code = "import sys; from training.train import main; sys.argv[0] = 'torchref-train'; main()"
+    p = subprocess.run(
+        [sys.executable, "-c", code, "--save-interval", "0"], capture_output=True, text=True
+    )
     assert p.returncode == 2
     assert p.stderr.strip().splitlines() == [p.stderr.strip()]
     assert "--save-interval" in p.stderr

@@ -9,6 +9,7 @@ keeps the file well under a minute on 2 cores; long runs use thousands).
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 
@@ -95,8 +96,6 @@ def test_checked_flat_reference(cmd, phase, yaw, T, z0, left):
 @FUZZ
 @given(quat=st.lists(signed, min_size=4, max_size=4), pos=st.lists(signed, min_size=3, max_size=3))
 def test_checked_kinematics(quat, pos):
-    from torchref.kinematics import G1Kinematics
-
     kin = _kinematics()
 
     def run():
@@ -105,19 +104,15 @@ def test_checked_kinematics(quat, pos):
         qpos[0, 0:3] = torch.tensor(pos, dtype=qpos.dtype).clamp(-1e6, 1e6)
         return tuple(kin.forward(qpos).values()) + (kin.com(qpos),)
 
-    assert isinstance(kin, G1Kinematics)
     _finite_or_typed(run)
 
 
-_KIN = []
-
-
+@functools.cache
 def _kinematics():
+    """One model for every example (hypothesis runs a test body many times per fixture)."""
     from torchref.kinematics import G1Kinematics
 
-    if not _KIN:
-        _KIN.append(G1Kinematics(dtype=torch.float64))
-    return _KIN[0]
+    return G1Kinematics(dtype=torch.float64)
 
 
 @FUZZ

@@ -474,7 +474,7 @@ def g1_objective_outputs(
     if pelvis_position not in ("pelvis", "com"):
         raise ConfigError(f"pelvis_position must be 'pelvis' or 'com', got {pelvis_position!r}")
     if check:
-        kin.forward(qpos)  # the checked entry point: shape, dtype, device, finite, quaternion
+        kin.check_qpos(qpos)
         check_finite("qvel", check_tensor("qvel", qvel, (qpos.shape[0], g1.NV)))
     R_w, p_w = kin.forward_unchecked(qpos)
     spec = kin.frame_spec(list(g1.SOLE_FRAMES))

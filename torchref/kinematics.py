@@ -305,8 +305,13 @@ class G1Kinematics:
         check_tensor(name, x, shape, device=self.device, dtype=self.dtype)
         return check_finite(name, x)
 
-    def _check_qpos(self, qpos) -> torch.Tensor:
-        """Shape, dtype, device, finiteness, and a free-joint quaternion that has a direction."""
+    def check_qpos(self, qpos) -> torch.Tensor:
+        """Check configurations for the checked entry points: shape (B, 36), this object's dtype
+        and device, finite, and a pelvis quaternion with a direction (norm >= MIN_QUAT_NORM).
+
+        Raises:
+            ShapeError, DTypeError, DeviceError, NonFiniteError, RangeError.
+        """
         self._check("qpos", qpos, (None, g1.NQ))
         norm = qpos[:, 3:7].norm(dim=-1)
         if bool((norm < MIN_QUAT_NORM).any()):
@@ -349,7 +354,7 @@ class G1Kinematics:
             Mapping body name (``body_names``, pelvis first) -> homogeneous world pose.
             Shape of each: (B, 4, 4).
         """
-        self._check_qpos(qpos)
+        self.check_qpos(qpos)
         R, p = self.forward_unchecked(qpos)
         T = _homogeneous(R, p)
         return {name: T[:, i] for i, name in enumerate(self.body_names)}
@@ -405,7 +410,7 @@ class G1Kinematics:
         Returns:
             Mapping name -> homogeneous world pose. Shape of each: (B, 4, 4).
         """
-        self._check_qpos(qpos)
+        self.check_qpos(qpos)
         spec = self._frame_spec(names)
         R, p = self.frames_unchecked(*self.forward_unchecked(qpos), spec)
         T = _homogeneous(R, p)
@@ -451,7 +456,7 @@ class G1Kinematics:
         Returns:
             Jacobians. Shape: (B, F, 6, 35).
         """
-        self._check_qpos(qpos)
+        self.check_qpos(qpos)
         spec = self._frame_spec(names)
         return self.jacobian_unchecked(*self.forward_unchecked(qpos), spec)
 
@@ -496,7 +501,7 @@ class G1Kinematics:
         Returns:
             ``(v_w, omega_w)``. Shapes: (B, F, 3), (B, F, 3).
         """
-        self._check_qpos(qpos)
+        self.check_qpos(qpos)
         self._check("qvel", qvel, (None, g1.NV))
         check_same_batch(qpos=qpos, qvel=qvel)
         J = self.jacobian_unchecked(*self.forward_unchecked(qpos), self._frame_spec(names))
@@ -529,12 +534,12 @@ class G1Kinematics:
 
     def com(self, qpos: torch.Tensor) -> torch.Tensor:
         """Whole-body centre of mass (checked). Shape: (B, 36) -> (B, 3)."""
-        self._check_qpos(qpos)
+        self.check_qpos(qpos)
         return self.com_unchecked(*self.forward_unchecked(qpos))
 
     def com_velocity(self, qpos: torch.Tensor, qvel: torch.Tensor) -> torch.Tensor:
         """World CoM velocity ``J_com(q) qvel`` (checked). Shape: (B, 36), (B, 35) -> (B, 3)."""
-        self._check_qpos(qpos)
+        self.check_qpos(qpos)
         self._check("qvel", qvel, (None, g1.NV))
         check_same_batch(qpos=qpos, qvel=qvel)
         J = self.com_jacobian_unchecked(*self.forward_unchecked(qpos))
@@ -671,7 +676,7 @@ class G1Kinematics:
         Returns:
             Full MuJoCo ``qvel``. Shape: (B, 35).
         """
-        self._check_qpos(qpos)
+        self.check_qpos(qpos)
         self._check("base_qvel", base_qvel, (None, 6))
         self._check("sole_twist_w", sole_twist_w, (None, 2, 6))
         self._check("upper_qvel", upper_qvel, (None, 17))

@@ -146,8 +146,8 @@ def validate_args(args: TrainArgs) -> None:
     """Refuse a bad command line before anything is built (the env takes a minute).
 
     Raises:
-        ConfigError: A count or budget not positive, an unknown terrain, backend, device or
-            resume checkpoint.
+        ConfigError: A count or budget not positive, an unknown terrain, backend or device
+            (:func:`train` checks a resume checkpoint before it builds the env).
     """
     for name in ("max_iterations", "save_interval"):
         _positive(name, getattr(args, name))
@@ -165,8 +165,6 @@ def validate_args(args: TrainArgs) -> None:
         raise ConfigError(f"--device must be cpu or cuda[:i], got {args.device!r}")
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise ConfigError(f"--device {args.device!r}: CUDA is not available on this machine")
-    if args.resume not in (None, "latest"):
-        checkpoint.load(args.resume)  # CheckpointError now, not after the env is built
 
 
 def configure(args: TrainArgs) -> TrainConfig:
@@ -233,15 +231,11 @@ def check_resumable(cfg: TrainConfig, ckpt: dict) -> None:
         for key in path:
             want, fallback = want[key], fallback[key]
             got = got.get(key, fallback) if isinstance(got, dict) else fallback
-        if _plain(got) != _plain(want):
+        if got != want:
             raise CheckpointError(
                 f"the checkpoint was trained with {'.'.join(path)} = {got!r}, this run has "
                 f"{want!r}: its networks do not fit (start a new run or match the setting)"
             )
-
-
-def _plain(v):
-    return list(v) if isinstance(v, tuple) else v
 
 
 def apply_override(cfg: TrainConfig, item: str) -> None:
