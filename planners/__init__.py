@@ -18,7 +18,7 @@ from .obstacles import (
 from .osqp_sqp import OsqpSqpSettings
 from .problem import NavConfig, NavProblem, dynamics, rollout, wrap_angle
 from .simulation import PlantConfig, SE2Plant, SimConfig, SimResult, run_closed_loop
-from .tracking import PlanTrajectory, TrackingConfig, tracking_command
+from .tracking import PlanTrajectory, Tracker, TrackingConfig, tracking_command
 
 __all__ = [
     "Course",
@@ -36,6 +36,7 @@ __all__ = [
     "SE2Plant",
     "SimConfig",
     "SimResult",
+    "Tracker",
     "TrackingConfig",
     "default_course",
     "dynamics",

@@ -7,13 +7,28 @@ robot radius for the planner.
 
 from __future__ import annotations
 
+import json
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
+from torchref.exceptions import ConfigError
+
 from .obstacles import Ellipse, HalfPlane, Obstacle
 
-__all__ = ["Course", "default_course", "random_scene"]
+__all__ = [
+    "COURSE_FORMAT",
+    "Course",
+    "course_from_dict",
+    "default_course",
+    "load_course",
+    "random_scene",
+]
+
+COURSE_FORMAT = "torchref-course-1"
+"""``format`` tag of a course JSON file (:meth:`Course.to_dict`)."""
 
 
 @dataclass(frozen=True)
@@ -39,6 +54,99 @@ class Course:
         """Length of the polyline start -> waypoints [m]."""
         pts = np.vstack([self.start[None, :2], self.waypoints[:, :2]])
         return float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+
+    def to_dict(self) -> dict:
+        """The JSON form: start pose, waypoints, robot radius and the raw obstacles (metres,
+        radians); ellipses as ``center``, ``semi_axes``, ``angle``, half-planes as ``normal``,
+        ``offset`` (``h = n . p - offset``, safe where ``h >= 0``)."""
+        obstacles = []
+        for ob in self.raw_obstacles:
+            if isinstance(ob, Ellipse):
+                obstacles.append({"type": "ellipse", "center": list(ob.center),
+                                  "semi_axes": list(ob.semi_axes), "angle": ob.angle})  # fmt: skip
+            else:
+                obstacles.append({"type": "half_plane", "normal": list(ob.normal),
+                                  "offset": ob.offset})  # fmt: skip
+        return {
+            "format": COURSE_FORMAT,
+            "start": [float(v) for v in self.start],
+            "waypoints": [[float(v) for v in w] for w in self.waypoints],
+            "robot_radius": float(self.robot_radius),
+            "obstacles": obstacles,
+        }
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write :meth:`to_dict` as JSON to ``path``."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_dict(), indent=1) + "\n")
+        return path
+
+
+def _pose(value, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape[-1:] != (3,) or not np.isfinite(arr).all():
+        raise ConfigError(f"{name} must be finite [x, y, theta] poses, got {value!r}")
+    return arr
+
+
+def _obstacle(d: dict) -> Obstacle:
+    kind = d.get("type")
+    try:
+        if kind == "ellipse":
+            return Ellipse(tuple(d["center"]), tuple(d["semi_axes"]), float(d.get("angle", 0.0)))
+        if kind == "half_plane":
+            return HalfPlane(tuple(d["normal"]), float(d["offset"]))
+    except (KeyError, TypeError, ValueError) as err:
+        raise ConfigError(f"bad {kind} obstacle {d!r}: {err}") from err
+    raise ConfigError(f"obstacle type must be 'ellipse' or 'half_plane', got {kind!r}")
+
+
+def course_from_dict(d: dict) -> Course:
+    """The course of a :meth:`Course.to_dict` dictionary (obstacles inflated by its radius).
+
+    Raises:
+        ConfigError: A missing or malformed field.
+    """
+    if not isinstance(d, dict) or d.get("format", COURSE_FORMAT) != COURSE_FORMAT:
+        raise ConfigError(f"not a {COURSE_FORMAT} course")
+    for key in ("start", "waypoints", "obstacles"):
+        if key not in d:
+            raise ConfigError(f"course is missing {key!r}")
+    start = _pose(d["start"], "start")
+    waypoints = _pose(d["waypoints"], "waypoints")
+    if start.shape != (3,) or waypoints.ndim != 2 or len(waypoints) == 0:
+        raise ConfigError("start must be one pose and waypoints a non-empty list of poses")
+    radius = float(d.get("robot_radius", 0.35))
+    if not (np.isfinite(radius) and radius >= 0):
+        raise ConfigError(f"robot_radius must be finite and >= 0, got {radius}")
+    raw = tuple(_obstacle(o) for o in d["obstacles"])
+    return Course(raw, tuple(ob.inflate(radius) for ob in raw), start, waypoints, radius)
+
+
+def load_course(name: str) -> Course:
+    """``"default"``, ``"random:SEED"`` (:func:`random_scene` of ``default_rng(SEED)``) or the
+    path of a course JSON file.
+
+    Raises:
+        ConfigError: An unknown name, a bad seed or an unreadable / malformed file.
+    """
+    if name == "default":
+        return default_course()
+    if name.startswith("random:"):
+        try:
+            seed = int(name.split(":", 1)[1])
+        except ValueError as err:
+            raise ConfigError(f"random course needs an integer seed, got {name!r}") from err
+        return random_scene(np.random.default_rng(seed))
+    path = Path(name)
+    if not path.is_file():
+        raise ConfigError(f"course must be 'default', 'random:SEED' or a JSON file: {name!r}")
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ConfigError(f"cannot read course {name!r}: {err}") from err
+    return course_from_dict(data)
 
 
 def default_course(robot_radius: float = 0.35) -> Course:

@@ -1,10 +1,12 @@
-"""Closed-loop navigation: MPC + tracking controller driving an SE(2) plant.
+"""Closed-loop navigation: MPC + tracking controller driving a plant.
 
-The plant stands in for the walking robot under its locomotion policy: the body velocity
-follows the command through a first-order lag (time constant ``tau_s``) plus Gaussian noise,
-and the pose integrates the body velocity rotated into the world frame. The loop re-plans
-every ``replan_period_s`` from the measured pose, recomputes the command at ``rate_hz`` and
-integrates the plant at ``1 / plant_dt_s``. Everything random draws from one
+The loop re-plans every ``replan_period_s`` from the measured pose, recomputes the command at
+``rate_hz`` and steps the plant at ``1 / plant.dt_s``. Any object with the :class:`Plant`
+interface is driven: :class:`SE2Plant` stands in for the walking robot under its locomotion
+policy (the body velocity follows the command through a first-order lag (time constant
+``tau_s``) plus Gaussian noise, and the pose integrates the body velocity rotated into the
+world frame); ``training.navigation.PolicyWalker`` is the real thing, the exported policy
+walking in MuJoCo. Everything random in the stand-in draws from one
 ``numpy.random.Generator`` seeded by ``SimConfig.seed``, so a run is deterministic.
 """
 
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -22,17 +25,47 @@ from .course import Course
 from .mpc import NavMPC, Plan
 from .obstacles import Ellipse, HalfPlane, Obstacle
 from .problem import check_state, wrap_angle
-from .tracking import PlanTrajectory, TrackingConfig, tracking_command
+from .tracking import PlanTrajectory, Tracker, TrackingConfig
 
 __all__ = [
+    "YAW_DEADBAND_RAD_S",
+    "CommandSmoothness",
+    "Plant",
     "PlantConfig",
     "SE2Plant",
     "SimConfig",
     "SimResult",
     "densify_route",
     "clearance",
+    "command_smoothness",
     "run_closed_loop",
 ]
+
+YAW_DEADBAND_RAD_S = 0.05
+"""Yaw-rate commands smaller than this do not count as a sign in the flip count (a walking
+policy does not resolve them; without the band, noise around zero would count)."""
+
+
+class Plant(Protocol):
+    """What the closed loop drives: a robot that takes body-frame SE(2) velocity commands."""
+
+    dt_s: float
+    """Step of :meth:`step` [s]."""
+
+    @property
+    def z(self) -> np.ndarray:
+        """Measured pose ``[x, y, theta]`` (world frame). Shape: ``(3,)``."""
+
+    @property
+    def velocity_b(self) -> np.ndarray:
+        """Measured body-frame velocity ``[v_par, v_perp, omega]``. Shape: ``(3,)``."""
+
+    @property
+    def fallen(self) -> bool:
+        """The robot fell (the run stops)."""
+
+    def step(self, cmd_b: np.ndarray) -> None:
+        """Advance ``dt_s`` under the body-frame command ``cmd_b`` (shape ``(3,)``)."""
 
 
 @dataclass(frozen=True)
@@ -88,11 +121,24 @@ class SE2Plant:
         rng: Random generator for the noise.
     """
 
+    fallen = False
+    """The stand-in never falls."""
+
     def __init__(self, z0, config: PlantConfig, rng: np.random.Generator) -> None:
         self.z = check_state(z0, "z0").copy()
         self.v_b = np.zeros(3)
         self.config = config
         self.rng = rng
+
+    @property
+    def dt_s(self) -> float:
+        """The plant step [s]."""
+        return self.config.plant_dt_s
+
+    @property
+    def velocity_b(self) -> np.ndarray:
+        """The lagged body velocity (without the noise). Shape: ``(3,)``."""
+        return self.v_b.copy()
 
     def step(self, cmd_b: np.ndarray) -> None:
         """Advance one plant step under the body-frame command ``cmd_b`` (shape ``(3,)``)."""
@@ -202,12 +248,58 @@ class SimResult:
     """Start state of every solve. Each shape ``(3,)``."""
     plans: list[tuple[float, Plan]] = field(default_factory=list)
     """Kept ``(time, plan)`` pairs (every ``keep_plans_every``-th)."""
+    velocity_b: np.ndarray | None = None
+    """Measured body velocity at each plant step. Shape: ``(T, 3)``."""
+    plan_times_s: np.ndarray | None = None
+    """Time of every MPC solve [s]. Shape: ``(P,)``."""
+    fell: bool = False
+    """The plant fell (the run stopped there)."""
+    command_period_s: float = 0.1
+    """Period of the tracker's command [s] (``1 / rate_hz``)."""
+
+    def smoothness(self) -> CommandSmoothness:
+        """:func:`command_smoothness` of the tracker's commands."""
+        every = max(1, round(self.command_period_s / float(self.t[1] - self.t[0])))
+        return command_smoothness(self.cmd[::every], self.command_period_s)
+
+
+@dataclass(frozen=True)
+class CommandSmoothness:
+    """How jerky a command sequence is."""
+
+    yaw_flips_per_10s: float
+    """Sign changes of the yaw-rate command per 10 s (commands within +-
+    :data:`YAW_DEADBAND_RAD_S` carry no sign)."""
+    mean_abs_delta: tuple[float, float, float]
+    """Mean ``|cmd_k - cmd_{k-1}|`` per tick for ``(v_par, v_perp, omega)``."""
+    duration_s: float
+    """Length of the sequence [s]."""
+
+
+def command_smoothness(cmd_b: np.ndarray, period_s: float,
+                       deadband: float = YAW_DEADBAND_RAD_S) -> CommandSmoothness:  # fmt: skip
+    """Yaw-rate sign flips and mean command change per tick of a command sequence.
+
+    Args:
+        cmd_b: The commands, one per tick. Shape: ``(K, 3)``.
+        period_s: Tick period [s].
+        deadband: Yaw rates within +- this carry no sign.
+    """
+    cmd = np.asarray(cmd_b, dtype=float)
+    if cmd.ndim != 2 or cmd.shape[1] != 3 or cmd.shape[0] < 2:
+        raise ShapeError(f"cmd_b must have shape (K >= 2, 3), got {cmd.shape}")
+    w = cmd[:, 2]
+    signs = np.sign(w[np.abs(w) > deadband])
+    flips = int(np.count_nonzero(signs[1:] != signs[:-1]))
+    duration = cmd.shape[0] * period_s
+    delta = np.abs(np.diff(cmd, axis=0)).mean(axis=0)
+    return CommandSmoothness(10.0 * flips / duration, tuple(float(d) for d in delta), duration)
 
 
 def run_closed_loop(
     mpc: NavMPC,
     course: Course,
-    plant: PlantConfig | None = None,
+    plant: PlantConfig | Plant | None = None,
     tracking: TrackingConfig | None = None,
     sim: SimConfig | None = None,
     shadow: NavMPC | None = None,
@@ -227,21 +319,24 @@ def run_closed_loop(
     Returns:
         The run's traces and metrics.
     """
-    plant_cfg = plant or PlantConfig()
     trk = tracking or TrackingConfig()
     sim_cfg = sim or SimConfig()
-    rng = np.random.default_rng(sim_cfg.seed)
-    body = SE2Plant(course.start, plant_cfg, rng)
-    dt = plant_cfg.plant_dt_s
+    if plant is None or isinstance(plant, PlantConfig):
+        rng = np.random.default_rng(sim_cfg.seed)
+        body: Plant = SE2Plant(course.start, plant or PlantConfig(), rng)
+    else:
+        body = plant
+    dt = body.dt_s
     steps_per_cmd = max(1, round(1.0 / (trk.rate_hz * dt)))
     cmds_per_plan = max(1, round(trk.replan_period_s * trk.rate_hz))
     n_steps = int(math.ceil(sim_cfg.max_time_s / dt))
     wp = 0
     route = densify_route(course.start, course.waypoints, sim_cfg.waypoint_spacing_m)
-    ts, zs, cs = [], [], []
-    solve_times, statuses, costs, starts, kept = [], [], [], [], []
+    ts, zs, cs, vs = [], [], [], []
+    solve_times, statuses, costs, starts, kept, plan_t = [], [], [], [], [], []
     traj: PlanTrajectory | None = None
     cmd = np.zeros(3)
+    tracker = Tracker(trk)
     reached = False
     n_solves = 0
     if shadow is not None:
@@ -257,16 +352,20 @@ def run_closed_loop(
             statuses.append(plan.status)
             costs.append(plan.cost)
             starts.append(body.z.copy())
+            plan_t.append(t)
             if sim_cfg.keep_plans_every and n_solves % sim_cfg.keep_plans_every == 0:
                 kept.append((t, plan))
             n_solves += 1
             traj = PlanTrajectory(plan, t)
         if i % steps_per_cmd == 0:
-            cmd = tracking_command(traj, t, body.z, trk)
+            cmd = tracker(traj, t, body.z)
         ts.append(t)
         zs.append(body.z.copy())
         cs.append(cmd.copy())
+        vs.append(body.velocity_b)
         body.step(cmd)
+        if body.fallen:
+            break
         d = float(np.hypot(*(body.z[:2] - goal[:2])))
         if wp < len(route) - 1:
             if d < sim_cfg.waypoint_tol_m:
@@ -276,6 +375,7 @@ def run_closed_loop(
             ts.append(t + dt)
             zs.append(body.z.copy())
             cs.append(cmd.copy())
+            vs.append(body.velocity_b)
             break
     z = np.array(zs)
     h_min, d_min = clearance(list(course.obstacles), z[:, :2])
@@ -293,4 +393,8 @@ def run_closed_loop(
         plan_costs=np.array(costs),
         plan_states=starts,
         plans=kept,
+        velocity_b=np.array(vs),
+        plan_times_s=np.array(plan_t),
+        fell=bool(body.fallen),
+        command_period_s=1.0 / trk.rate_hz,
     )

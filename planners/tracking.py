@@ -10,6 +10,11 @@ read as: the plan's world-frame velocity ``[R(theta_MPC) [v_par, v_perp]; omega]
 proportional correction of the world-frame pose error (heading error wrapped to
 ``[-pi, pi)``), rotated into the robot's body frame by ``R(t) = R(theta(t))^T`` (angular
 part unchanged), then clipped to the policy's command limits.
+
+:class:`Tracker` is the stateful form the closed loop runs: the same law, with an optional
+first-order low-pass on the feedback term (a walking body's measured pose sways at the gait
+frequency; proportional feedback on that sway would command a yaw rate that changes sign every
+step), an optional low-pass on the whole command and a rate limit on its changes.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from torchref.exceptions import ConfigError, NonFiniteError
 from .mpc import Plan
 from .problem import check_state, wrap_angle
 
-__all__ = ["PlanTrajectory", "TrackingConfig", "tracking_command"]
+__all__ = ["PlanTrajectory", "Tracker", "TrackingConfig", "tracking_command"]
 
 
 @dataclass(frozen=True)
@@ -43,9 +48,18 @@ class TrackingConfig:
     """Lower command limits of the locomotion policy [m/s, m/s, rad/s]."""
     v_max: tuple[float, float, float] = (0.8, 0.2, 0.8)
     """Upper command limits of the locomotion policy [m/s, m/s, rad/s]."""
+    feedback_tau_s: float = 0.0
+    """:class:`Tracker` only: time constant of the low-pass on the feedback term
+    ``K (z_MPC - Pi(x))`` [s]; 0 feeds the raw pose error back (the paper's law)."""
+    command_tau_s: float = 0.0
+    """:class:`Tracker` only: time constant of the low-pass on the sent command [s]; 0: off."""
+    max_rate: tuple[float, float, float] | None = None
+    """:class:`Tracker` only: largest change of the sent command per second
+    [m/s^2, m/s^2, rad/s^2]; None: unlimited."""
 
     def __post_init__(self) -> None:
-        for name in ("k_xy", "k_theta", "rate_hz", "replan_period_s"):
+        for name in ("k_xy", "k_theta", "rate_hz", "replan_period_s", "feedback_tau_s",
+                     "command_tau_s"):  # fmt: skip
             val = float(getattr(self, name))
             if not math.isfinite(val) or val < 0.0:
                 raise ConfigError(f"{name} must be finite and >= 0, got {val}")
@@ -57,6 +71,10 @@ class TrackingConfig:
             raise ConfigError(
                 f"v_min/v_max must be 3 finite entries with v_max > v_min, got {lo}, {hi}"
             )
+        if self.max_rate is not None:
+            rate = np.asarray(self.max_rate, float)
+            if rate.shape != (3,) or not np.isfinite(rate).all() or np.any(rate <= 0):
+                raise ConfigError(f"max_rate must be 3 finite entries > 0, got {self.max_rate}")
 
 
 @dataclass(frozen=True)
@@ -97,23 +115,8 @@ class PlanTrajectory:
         return self.plan.v[k].copy()
 
 
-def tracking_command(
-    traj: PlanTrajectory, t: float, z_w, config: TrackingConfig | None = None
-) -> np.ndarray:
-    """The body-frame velocity command at time ``t``.
-
-    Args:
-        traj: The current plan as a continuous trajectory.
-        t: Time [s].
-        z_w: Measured pose ``Pi(x(t)) = [x, y, theta]`` in the world frame. Shape: ``(3,)``.
-        config: Gains and command limits.
-
-    Returns:
-        ``[v_par, v_perp, omega]`` in the robot's body frame, clipped to the limits.
-        Shape: ``(3,)``.
-    """
-    cfg = config or TrackingConfig()
-    z = check_state(z_w, "z_w")
+def _feedforward_and_error(traj: PlanTrajectory, t: float, z: np.ndarray):
+    """``(v_MPC(t) in the world frame (3,), z_MPC(t) - z with the heading wrapped (3,))``."""
     if not math.isfinite(float(t)):
         raise NonFiniteError(f"t must be finite, got {t}")
     z_ref = traj.state(t)
@@ -125,7 +128,81 @@ def tracking_command(
     ff_w = np.array([c * v_ff[0] - s * v_ff[1], s * v_ff[0] + c * v_ff[1], v_ff[2]])
     err = z_ref - z
     err[2] = wrap_angle(err[2])
-    cmd_w = ff_w + np.array([cfg.k_xy, cfg.k_xy, cfg.k_theta]) * err
-    cr, sr = math.cos(z[2]), math.sin(z[2])
-    cmd_b = np.array([cr * cmd_w[0] + sr * cmd_w[1], -sr * cmd_w[0] + cr * cmd_w[1], cmd_w[2]])
+    return ff_w, err
+
+
+def _to_body(cmd_w: np.ndarray, theta: float) -> np.ndarray:
+    cr, sr = math.cos(theta), math.sin(theta)
+    return np.array([cr * cmd_w[0] + sr * cmd_w[1], -sr * cmd_w[0] + cr * cmd_w[1], cmd_w[2]])
+
+
+def _gains(cfg: TrackingConfig) -> np.ndarray:
+    return np.array([cfg.k_xy, cfg.k_xy, cfg.k_theta])
+
+
+def tracking_command(
+    traj: PlanTrajectory, t: float, z_w, config: TrackingConfig | None = None
+) -> np.ndarray:
+    """The body-frame velocity command at time ``t`` (the paper's memoryless law).
+
+    Args:
+        traj: The current plan as a continuous trajectory.
+        t: Time [s].
+        z_w: Measured pose ``Pi(x(t)) = [x, y, theta]`` in the world frame. Shape: ``(3,)``.
+        config: Gains and command limits (the :class:`Tracker`-only fields are ignored).
+
+    Returns:
+        ``[v_par, v_perp, omega]`` in the robot's body frame, clipped to the limits.
+        Shape: ``(3,)``.
+    """
+    cfg = config or TrackingConfig()
+    z = check_state(z_w, "z_w")
+    ff_w, err = _feedforward_and_error(traj, t, z)
+    cmd_b = _to_body(ff_w + _gains(cfg) * err, z[2])
     return np.clip(cmd_b, cfg.v_min, cfg.v_max)
+
+
+class Tracker:
+    """The tracking law with memory: low-passed feedback, low-passed and rate-limited output.
+
+    With ``feedback_tau_s = command_tau_s = 0`` and ``max_rate = None`` every call equals
+    :func:`tracking_command`. The filters are discrete first-order lags at the call period
+    ``dt`` (the time since the previous call): ``y += dt / (tau + dt) * (u - y)``, which is
+    stable for every ``dt``.
+
+    Args:
+        config: Gains, limits and filters.
+    """
+
+    def __init__(self, config: TrackingConfig | None = None) -> None:
+        self.config = config or TrackingConfig()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the filter states (the next call starts from its raw command)."""
+        self._t: float | None = None
+        self._feedback_w: np.ndarray | None = None
+        self._cmd_b: np.ndarray | None = None
+
+    def __call__(self, traj: PlanTrajectory, t: float, z_w) -> np.ndarray:
+        """The body-frame command at time ``t`` (see :func:`tracking_command`). Shape: (3,)."""
+        cfg = self.config
+        z = check_state(z_w, "z_w")
+        ff_w, err = _feedforward_and_error(traj, t, z)
+        fb = _gains(cfg) * err
+        dt = 0.0 if self._t is None else max(float(t) - self._t, 0.0)
+        self._feedback_w = _lag(self._feedback_w, fb, cfg.feedback_tau_s, dt)
+        cmd = np.clip(_to_body(ff_w + self._feedback_w, z[2]), cfg.v_min, cfg.v_max)
+        if self._cmd_b is not None:
+            cmd = _lag(self._cmd_b, cmd, cfg.command_tau_s, dt)
+            if cfg.max_rate is not None:
+                step = np.asarray(cfg.max_rate) * dt
+                cmd = self._cmd_b + np.clip(cmd - self._cmd_b, -step, step)
+        self._t, self._cmd_b = float(t), cmd
+        return cmd.copy()
+
+
+def _lag(y: np.ndarray | None, u: np.ndarray, tau: float, dt: float) -> np.ndarray:
+    if y is None or tau <= 0.0:
+        return u.copy()
+    return y + dt / (tau + dt) * (u - y)

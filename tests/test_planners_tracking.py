@@ -14,10 +14,11 @@ from planners.simulation import (
     SE2Plant,
     SimConfig,
     clearance,
+    command_smoothness,
     densify_route,
     run_closed_loop,
 )
-from planners.tracking import PlanTrajectory, TrackingConfig, tracking_command
+from planners.tracking import PlanTrajectory, Tracker, TrackingConfig, tracking_command
 from torchref.exceptions import ConfigError, NonFiniteError
 
 
@@ -157,3 +158,65 @@ def test_a_nan_plan_never_becomes_a_command():
     traj = PlanTrajectory(bad, t0=0.0)
     with pytest.raises(NonFiniteError, match="not finite"):
         tracking_command(traj, 0.1, np.zeros(3))
+
+
+def _straight_plan():
+    # 1 m/s along x for 2 s (5 steps of 0.4 s), heading 0.
+    z = np.array([[0.4 * k, 0.0, 0.0] for k in range(6)])
+    return PlanTrajectory(_plan(z, np.tile([1.0, 0.0, 0.0], (5, 1))), t0=0.0)
+
+
+def test_tracker_without_filters_is_the_memoryless_law():
+    traj = _straight_plan()
+    cfg = TrackingConfig(k_xy=1.5, k_theta=0.7, v_max=(2.0, 0.5, 1.0))
+    tracker = Tracker(cfg)
+    rng = np.random.default_rng(0)
+    for k in range(20):
+        t = 0.1 * k
+        z = np.array([t, 0.0, 0.0]) + rng.normal(0.0, 0.1, 3)
+        np.testing.assert_allclose(tracker(traj, t, z), tracking_command(traj, t, z, cfg))
+
+
+def test_tracker_feedback_filter_damps_a_gait_sway():
+    # The pose sways sideways by 5 cm at 1.25 Hz (a gait cycle of 0.8 s) around the plan.
+    traj = _straight_plan()
+    raw, smooth = Tracker(TrackingConfig()), Tracker(TrackingConfig(feedback_tau_s=0.8))
+    out_raw, out_smooth = [], []
+    for k in range(20):
+        t = 0.1 * k
+        z = [t, 0.05 * math.sin(2 * math.pi * 1.25 * t), 0.0]
+        out_raw.append(raw(traj, t, z)[1])
+        out_smooth.append(smooth(traj, t, z)[1])
+    # Raw feedback: v_perp = -k_xy * sway, peak 0.05 m/s; a first-order lag at
+    # omega tau = 2 pi 1.25 0.8 = 6.3 attenuates a sine ~6.4x (after the start-up transient).
+    assert max(map(abs, out_raw)) == pytest.approx(0.05, abs=2e-3)
+    assert max(map(abs, out_smooth[5:])) < 0.3 * 0.05
+
+
+def test_tracker_rate_limit_bounds_every_change():
+    traj = _straight_plan()
+    tracker = Tracker(TrackingConfig(max_rate=(0.5, 0.5, 1.0)))
+    prev = tracker(traj, 0.0, [0.0, 0.0, 0.0])
+    np.testing.assert_allclose(prev, [0.8, 0.0, 0.0])  # the first command is not limited
+    # A 0.5 m pose error to the left and a 0.5 rad heading error: the raw command jumps by
+    # 0.2 m/s and 0.5 rad/s; per 0.1 s tick at most 0.05 m/s and 0.1 rad/s.
+    for k in range(1, 8):
+        cmd = tracker(traj, 0.1 * k, [0.1 * k, -0.5, -0.5])
+        assert np.all(np.abs(cmd - prev) <= np.array([0.05, 0.05, 0.1]) + 1e-12)
+        prev = cmd
+    assert prev[2] == pytest.approx(0.5, abs=1e-9)  # reached after 5 ticks of 0.1 rad/s
+    with pytest.raises(ConfigError):
+        TrackingConfig(max_rate=(0.5, 0.0, 1.0))
+    with pytest.raises(ConfigError):
+        TrackingConfig(feedback_tau_s=-1.0)
+
+
+def test_command_smoothness_counts_flips_outside_the_deadband():
+    # Yaw rates +0.1, -0.1, +0.1, 0.01, -0.01, +0.2: the two inside +-0.05 carry no sign,
+    # leaving + - + + -> 2 flips in 6 ticks of 0.1 s = 0.6 s -> 33.3 per 10 s.
+    w = [0.1, -0.1, 0.1, 0.01, -0.01, 0.2]
+    cmd = np.stack([np.zeros(6), np.zeros(6), w], axis=-1)
+    s = command_smoothness(cmd, 0.1)
+    assert s.yaw_flips_per_10s == pytest.approx(10 * 2 / 0.6)
+    # |diff| of the yaw rates: 0.2, 0.2, 0.09, 0.02, 0.21 -> mean 0.144.
+    assert s.mean_abs_delta == pytest.approx((0.0, 0.0, 0.144))

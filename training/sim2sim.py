@@ -63,6 +63,8 @@ from training.backends.model import DEFAULT_KEY, build_model
 __all__ = [
     "DEFAULT_COMMANDS",
     "CommandResult",
+    "Deployment",
+    "Episodes",
     "EvalReport",
     "ObsTerm",
     "PolicySpec",
@@ -72,6 +74,7 @@ __all__ = [
     "load_interface",
     "observation",
     "parse_interface",
+    "start_episodes",
 ]
 
 DEFAULT_COMMANDS: dict[str, tuple[float, float, float]] = {
@@ -738,9 +741,11 @@ class _Soles:
             yaw[b] = np.arctan2(xmat[[i, j], 3], xmat[[i, j], 0])  # yaw of the sole's x axis
 
 
-def _start_states(spec: PolicySpec, model, idx: _Index, episodes: int, seed: int):
+def _start_states(spec: PolicySpec, model, idx: _Index, episodes: int, seed: int,
+                  start_pose: np.ndarray | None = None):  # fmt: skip
     """Standing starts: ``(states (E, nstate), yaw0 (E,))``; episode e draws from
-    ``default_rng((seed, e))``, so it starts alike in every command set."""
+    ``default_rng((seed, e))``, so it starts alike in every command set. ``start_pose``
+    ``(E, 3)`` (x, y, yaw) replaces the random heading and the origin."""
     d = mujoco.MjData(model)
     states = np.empty((episodes, mujoco.mj_stateSize(model, _FULL)))
     yaw0 = np.empty(episodes)
@@ -752,6 +757,8 @@ def _start_states(spec: PolicySpec, model, idx: _Index, episodes: int, seed: int
         q[idx.legs] += rng.uniform(-LEG_OFFSET_RAD, LEG_OFFSET_RAD, idx.legs.size)
         d.qpos[idx.all_qadr] = q
         d.qpos[0:3] = 0.0
+        if start_pose is not None:
+            d.qpos[0:2], yaw0[e] = start_pose[e, :2], start_pose[e, 2]
         d.qpos[3:7] = _yaw_quat(np.array(yaw0[e]))
         d.qvel[:] = 0.0
         mujoco.mj_kinematics(model, d)
@@ -761,7 +768,7 @@ def _start_states(spec: PolicySpec, model, idx: _Index, episodes: int, seed: int
 
 
 @dataclass
-class _Episodes:
+class Episodes:
     """The batch of episodes of one command set while it runs (numpy unless noted)."""
 
     state: np.ndarray
@@ -782,12 +789,20 @@ class _Episodes:
     """Measured sole yaws (left, right). Shape: (E, 2)."""
 
 
-class _Runner:
-    """Model, session, index and thread pool shared by the command sets of one evaluation."""
+class Deployment:
+    """One exported policy deployed in a MuJoCo scene: the model, the ONNX session, the joint
+    index and a physics thread pool, shared by every batch of episodes run on it.
 
-    def __init__(self, spec: PolicySpec, nthread: int) -> None:
+    Args:
+        spec: The interface (:func:`load_interface`).
+        nthread: Physics threads of :meth:`physics`.
+        model: The scene (default: the flat plane of :func:`scene_model`); any model from
+            :func:`~training.backends.model.build_model` with extra geoms (e.g. obstacles) works.
+    """
+
+    def __init__(self, spec: PolicySpec, nthread: int = 1, model: mujoco.MjModel | None = None):
         self.spec = spec
-        self.model = scene_model(spec.physics_dt)
+        self.model = scene_model(spec.physics_dt) if model is None else model
         self.idx = _index(spec, self.model)
         self.sess = _session(spec.onnx_path)
         _check_session(spec, self.sess)
@@ -799,6 +814,7 @@ class _Runner:
         self._base: tuple[Reference, np.ndarray] | None = None
 
     def close(self) -> None:
+        """Stop the physics threads."""
         self.pool.close()
 
     def qpos(self, state: np.ndarray) -> np.ndarray:
@@ -814,7 +830,7 @@ class _Runner:
             self._base = (ref, _base_targets(self.spec, self.idx, ref))
         return self._base[1]
 
-    def obs(self, ep: _Episodes, command: np.ndarray) -> np.ndarray:
+    def obs(self, ep: Episodes, command: np.ndarray) -> np.ndarray:
         s = ep.state
         return _observe(self.spec, self.idx, self.qpos(s), self.qvel(s),
                         ep.gait.phase_time.numpy(), ep.gait.stance_left.numpy(),
@@ -827,7 +843,7 @@ class _Runner:
     def targets(self, action: np.ndarray, ref: Reference) -> np.ndarray:
         return _targets(self.spec, self.idx, action, self.base(ref))
 
-    def physics(self, ep: _Episodes, ctrl: np.ndarray) -> None:
+    def physics(self, ep: Episodes, ctrl: np.ndarray) -> None:
         """``decimation`` steps of the live episodes; a fall at any physics step freezes it."""
         live = np.flatnonzero(~ep.fallen)
         if live.size == 0:
@@ -843,6 +859,26 @@ class _Runner:
         tilted = _cos_tilt(qpos[:, :, 3:7]) < math.cos(self.spec.max_tilt_rad)
         bad = ~np.isfinite(out[:, -1]).all(axis=-1)
         ep.fallen[live] = (low | tilted).any(axis=1) | bad
+
+    def advance(self, ep: Episodes, command: torch.Tensor, action: np.ndarray,
+                stepped) -> np.ndarray:  # fmt: skip
+        """Steps 3-4 after the physics: the measured soles of the episodes ``stepped``, the gait
+        clock (a stance switch takes the measured swing sole), the reference at ``command``
+        (Shape: (E, 3), float32) and ``last_action``. Returns the swing sole (E, 3)."""
+        spec = self.spec
+        qpos = self.qpos(ep.state)
+        self.soles(qpos, ep.sole_pos, ep.sole_yaw, stepped)
+        sole_pos, sole_yaw = ep.sole_pos, ep.sole_yaw
+        ar = np.arange(qpos.shape[0])
+        swing = ep.gait.stance_left.numpy().astype(np.int64)  # left stance: the right swings
+        ep.gait = ep.gait.advance(
+            spec.control_dt, spec.reference,
+            torch.from_numpy(sole_pos[ar, swing].astype(np.float32)),
+            torch.from_numpy(sole_yaw[ar, swing].astype(np.float32)),
+        )  # fmt: skip
+        ep.ref = flat_reference(command, ep.gait, spec.reference)
+        ep.last_action = action
+        return sole_pos[ar, ep.gait.stance_left.numpy().astype(np.int64)]
 
 
 def _velocity_metrics(xy: np.ndarray, yaw: np.ndarray, ok: np.ndarray, cmd, steps_per_cycle: int,
@@ -889,10 +925,28 @@ class _Trace:
         self.xy[k], self.yaw[k] = qpos[:, :2], _yaw(qpos[:, 3:7])
 
 
-def _start(runner: _Runner, command: torch.Tensor, seed: int, n_steps: int):
-    """``(episodes, initial yaw (E,))`` of the standing start."""
-    spec, E = runner.spec, command.shape[0]
-    state, yaw0 = _start_states(spec, runner.model, runner.idx, E, seed)
+def start_episodes(
+    dep: Deployment,
+    command: torch.Tensor,
+    seed: int,
+    n_steps: int = 0,
+    start_pose: np.ndarray | None = None,
+) -> tuple[Episodes, np.ndarray]:
+    """Standing starts of E episodes (module docstring) and their gait state and reference.
+
+    Args:
+        dep: The deployment.
+        command: The first SE(2) command of each episode. Shape: (E, 3), float32.
+        seed: Seed of the start poses (heading, leg offsets); episode e uses ``(seed, e)``.
+        n_steps: Episode length in control steps (the fall step of episodes that do not fall).
+        start_pose: Pelvis ``(x, y, yaw)`` per episode (None: the origin, a random heading).
+            Shape: (E, 3).
+
+    Returns:
+        ``(episodes, initial yaw (E,))``.
+    """
+    spec, E = dep.spec, command.shape[0]
+    state, yaw0 = _start_states(spec, dep.model, dep.idx, E, seed, start_pose)
     gait = GaitState.standing(
         E, spec.reference,
         base_xy_w=torch.from_numpy(state[:, 1:3].astype(np.float32)),
@@ -900,42 +954,30 @@ def _start(runner: _Runner, command: torch.Tensor, seed: int, n_steps: int):
         stance_left=torch.full((E,), spec.first_stance_left, dtype=torch.bool),
         phase_time=torch.zeros(E),
     )  # fmt: skip
-    ep = _Episodes(state=state, gait=gait, ref=flat_reference(command, gait, spec.reference),
-                   last_action=np.zeros((E, spec.num_actions), np.float32),
-                   fallen=np.zeros(E, bool), fall_step=np.full(E, n_steps),
-                   sole_pos=np.empty((E, 2, 3)), sole_yaw=np.empty((E, 2)))  # fmt: skip
-    runner.soles(state[:, 1 : 1 + runner.nq], ep.sole_pos, ep.sole_yaw, range(E))
+    ep = Episodes(state=state, gait=gait, ref=flat_reference(command, gait, spec.reference),
+                  last_action=np.zeros((E, spec.num_actions), np.float32),
+                  fallen=np.zeros(E, bool), fall_step=np.full(E, n_steps),
+                  sole_pos=np.empty((E, 2, 3)), sole_yaw=np.empty((E, 2)))  # fmt: skip
+    dep.soles(state[:, 1 : 1 + dep.nq], ep.sole_pos, ep.sole_yaw, range(E))
     return ep, yaw0
 
 
-def _control_step(runner: _Runner, ep: _Episodes, command: torch.Tensor, obs: np.ndarray,
+def _control_step(runner: Deployment, ep: Episodes, command: torch.Tensor, obs: np.ndarray,
                   k: int, trace: _Trace) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """One control step k (the module docstring's 1-4); returns ``(a_k, swing sole (E, 3))``."""
-    spec = runner.spec
     a = runner.act(obs)
     stepped = np.flatnonzero(~ep.fallen)
     runner.physics(ep, runner.targets(a, ep.ref))  # targets from ref_k, before the advance
     ep.fall_step[ep.fallen & (ep.fall_step > k + 1)] = k + 1
+    swing_pos = runner.advance(ep, command, a, stepped)
     qpos = runner.qpos(ep.state)
-    runner.soles(qpos, ep.sole_pos, ep.sole_yaw, stepped)
-    sole_pos, sole_yaw = ep.sole_pos, ep.sole_yaw
-    ar = np.arange(qpos.shape[0])
-    swing = ep.gait.stance_left.numpy().astype(np.int64)  # left stance: the right (1) swings
-    ep.gait = ep.gait.advance(
-        spec.control_dt, spec.reference,
-        torch.from_numpy(sole_pos[ar, swing].astype(np.float32)),
-        torch.from_numpy(sole_yaw[ar, swing].astype(np.float32)),
-    )  # fmt: skip
-    ep.ref = flat_reference(command, ep.gait, spec.reference)
-    ep.last_action = a
-    swing_pos = sole_pos[ar, ep.gait.stance_left.numpy().astype(np.int64)]
     trace.errs[k, :, 0] = np.linalg.norm(swing_pos - ep.ref.swing_pos_w.numpy(), axis=-1)
     trace.errs[k, :, 1] = np.linalg.norm(qpos[:, :3] - ep.ref.com_pos_w.numpy(), axis=-1)
     trace.pose(k + 1, qpos)
     return a, swing_pos
 
 
-def _summary(spec: PolicySpec, name: str, cmd, ep: _Episodes, trace: _Trace, yaw0: np.ndarray,
+def _summary(spec: PolicySpec, name: str, cmd, ep: Episodes, trace: _Trace, yaw0: np.ndarray,
              t_wall: float) -> CommandResult:  # fmt: skip
     dt, ok = spec.control_dt, ~ep.fallen
     n_steps = trace.errs.shape[0]
@@ -963,12 +1005,12 @@ def _summary(spec: PolicySpec, name: str, cmd, ep: _Episodes, trace: _Trace, yaw
     )
 
 
-def _run_command(runner: _Runner, name: str, cmd, episodes: int, duration_s: float, seed: int,
+def _run_command(runner: Deployment, name: str, cmd, episodes: int, duration_s: float, seed: int,
                  record: bool) -> tuple[CommandResult, Recording | None]:  # fmt: skip
     t_wall = time.perf_counter()
     n_steps = int(round(duration_s / runner.spec.control_dt))
     command = torch.tensor(cmd, dtype=torch.float32).expand(episodes, 3).contiguous()
-    ep, yaw0 = _start(runner, command, seed, n_steps)
+    ep, yaw0 = start_episodes(runner, command, seed, n_steps)
     trace = _Trace.empty(n_steps, episodes)
     trace.pose(0, runner.qpos(ep.state))
     rec = _RecordBuffer(runner, ep) if record else None
@@ -985,7 +1027,7 @@ def _run_command(runner: _Runner, name: str, cmd, episodes: int, duration_s: flo
 class _RecordBuffer:
     """Collects the :class:`Recording` of episode 0."""
 
-    def __init__(self, runner: _Runner, ep: _Episodes) -> None:
+    def __init__(self, runner: Deployment, ep: Episodes) -> None:
         self.runner = runner
         swing = int(ep.gait.stance_left[0])
         self.rows = {k: [] for k in ("time", "qpos", "ref_com_pos_w", "ref_swing_pos_w",
@@ -993,7 +1035,7 @@ class _RecordBuffer:
         self.actions: list[np.ndarray] = []
         self._row(ep, ep.sole_pos[0, swing], 0.0)
 
-    def _row(self, ep: _Episodes, swing_sole: np.ndarray, t: float) -> None:
+    def _row(self, ep: Episodes, swing_sole: np.ndarray, t: float) -> None:
         r = self.rows
         r["time"].append(t)
         r["qpos"].append(self.runner.qpos(ep.state)[0].copy())
@@ -1003,7 +1045,7 @@ class _RecordBuffer:
         r["stance_left"].append(bool(ep.gait.stance_left[0]))
         r["phase_time"].append(float(ep.gait.phase_time[0]))
 
-    def add(self, ep: _Episodes, action: np.ndarray, swing_sole: np.ndarray, t: float) -> None:
+    def add(self, ep: Episodes, action: np.ndarray, swing_sole: np.ndarray, t: float) -> None:
         self.actions.append(action[0].copy())
         self._row(ep, swing_sole, t)
 
@@ -1041,7 +1083,7 @@ def evaluate(
     spec = load_interface(onnx_path)
     commands = DEFAULT_COMMANDS if commands is None else commands
     t0 = time.perf_counter()
-    runner = _Runner(spec, min(nthread or os.cpu_count() or 1, episodes))
+    runner = Deployment(spec, min(nthread or os.cpu_count() or 1, episodes))
     report = EvalReport(policy=str(onnx_path), variant=spec.variant, results=[])
     try:
         with torch.inference_mode():

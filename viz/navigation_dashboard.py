@@ -7,28 +7,39 @@ CBF-MPC re-planning every 0.8 s, the 10 Hz tracking controller, an SE(2) plant w
 noisy velocity) on the default long course or a random scene. The run is computed once per
 "Run" click; play / scrub only move scene nodes and the command plot's window.
 
+``python -m viz.navigation_dashboard --replay run.npz`` replays a MuJoCo run of
+``torchref-navigate --out run.npz`` instead (:func:`load_navigation_run`): the G1 meshes posed
+from the recorded ``qpos`` walk the executed path among the course's obstacles, with every
+re-plan and the tracker's commands; the panel's "Run" is then disabled.
+
 Scene tree (all under ``/navigation``)::
 
     obstacles/ellipse{i}, obstacles/inflated, obstacles/walls, waypoints,
-    path_full, path_done, plan, plans_all (every cycle's plan, toggled), robot
+    path_full, path_done, plan, plans_all (every cycle's plan, toggled), robot (a box; in a
+    replay the G1 meshes under robot_g1/...)
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import os
 import threading
+import zipfile
 from dataclasses import dataclass
+from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import viser
 import viser.uplot
 
-from planners.course import Course, default_course, random_scene
+from planners.course import Course, course_from_dict, default_course, random_scene
 from planners.mpc import NavMPC
 from planners.obstacles import Ellipse, HalfPlane
 from planners.simulation import SimConfig, SimResult, run_closed_loop
-from torchref.exceptions import ConfigError
+from torchref.exceptions import CheckpointError, ConfigError
 from viz.dashboard_server import (
     guarded,
     server_url,
@@ -66,6 +77,8 @@ class NavigationConfig:
     """Scene updates per second while playing."""
     play: bool = False
     """Start playing right away."""
+    replay: str | None = None
+    """A ``torchref-navigate --out`` file to replay instead of running the stand-in plant."""
 
     def __post_init__(self) -> None:
         if self.course not in COURSES:
@@ -83,6 +96,55 @@ def make_course(name: str, seed: int) -> Course:
     if name == "random":
         return random_scene(np.random.default_rng(int(seed)))
     raise ConfigError(f"course must be one of {COURSES}, got {name!r}")
+
+
+@dataclass
+class NavigationReplay:
+    """A MuJoCo navigation run loaded from ``torchref-navigate --out`` (see the module doc)."""
+
+    course: Course
+    """The course driven."""
+    result: SimResult
+    """The loop's traces (``plans`` holds every re-plan as ``(time, plan)`` with ``plan.z``)."""
+    qpos: np.ndarray
+    """MuJoCo ``qpos`` per control step. Shape: (T, nq)."""
+    metrics: dict
+    """The run's metrics (:meth:`training.navigation.NavigationRun.metrics`)."""
+
+
+_REPLAY_KEYS = ("t", "z", "cmd", "qpos", "plan_times_s", "plan_states", "statuses",
+                "solve_times_s", "course_json", "metrics_json")  # fmt: skip
+
+
+def load_navigation_run(path: str | os.PathLike) -> NavigationReplay:
+    """Read a ``torchref-navigate --out`` file.
+
+    Raises:
+        CheckpointError: Unreadable, or missing arrays, or inconsistent lengths.
+    """
+    try:
+        with np.load(Path(path), allow_pickle=False) as f:
+            missing = [k for k in _REPLAY_KEYS if k not in f.files]
+            if missing:
+                raise CheckpointError(f"{path} is not a navigation run (missing {missing})")
+            a = {k: f[k] for k in _REPLAY_KEYS}
+    except (OSError, ValueError, zipfile.BadZipFile) as err:
+        raise CheckpointError(f"cannot read navigation run {path}: {err}") from err
+    t, z, cmd, qpos = a["t"], a["z"], a["cmd"], a["qpos"]
+    if not (len(t) == len(z) == len(cmd) and len(qpos) >= len(t) >= 2):
+        raise CheckpointError(f"{path}: inconsistent trace lengths")
+    course = course_from_dict(json.loads(str(a["course_json"])))
+    metrics = json.loads(str(a["metrics_json"]))
+    plans = [(float(tp), SimpleNamespace(z=pz)) for tp, pz in zip(a["plan_times_s"],
+                                                                   a["plan_states"])]  # fmt: skip
+    result = SimResult(
+        t=t, z=z, cmd=cmd, reached_goal=bool(metrics["reached"]), time_s=float(t[-1]),
+        path_length_m=float(metrics["path_length_m"]), min_h=float(metrics["min_h_planner"]),
+        min_clearance_m=float(metrics["min_clearance_m"]), solve_times_s=a["solve_times_s"],
+        statuses=[str(s) for s in a["statuses"]], plan_costs=np.zeros(len(plans)),
+        plan_states=[p.z[0] for _, p in plans], plans=plans, fell=bool(metrics["falls"]),
+    )  # fmt: skip
+    return NavigationReplay(course, result, qpos[: len(t)], metrics)
 
 
 def prism_mesh(outline_xy: np.ndarray, height: float) -> tuple[np.ndarray, np.ndarray]:
@@ -167,8 +229,14 @@ class NavigationDashboard:
         server.scene.configure_fog(near=200.0, far=400.0, enabled=False)
         # Shadow maps triple the cost of a frame under software WebGL (headless checks).
         server.scene.configure_default_lights(enabled=True, cast_shadow=False)
+        self.replay: NavigationReplay | None = None
+        self._poses = None
+        self._robot_g1 = None
         self._build_gui()
-        self.rerun(self.config.course, self.config.seed)
+        if self.config.replay:
+            self.load_replay(self.config.replay)
+        else:
+            self.rerun(self.config.course, self.config.seed)
         self._thread = threading.Thread(
             target=self._animate, name="navigation-animate", daemon=True
         )
@@ -193,6 +261,27 @@ class NavigationDashboard:
             self._show_time()
             self._status("ok")
         return res
+
+    def load_replay(self, path: str | os.PathLike) -> NavigationReplay:
+        """Show a MuJoCo run of ``torchref-navigate --out`` (the G1 walking, every re-plan)."""
+        from viz.dashboard_robot import RobotView  # deferred: the stand-in view needs no meshes
+        from viz.policy_replay import forward_kinematics
+
+        rep = load_navigation_run(path)
+        poses = forward_kinematics(rep.qpos)
+        with self._lock:
+            self.replay, self._poses = rep, poses
+            self.course, self.result = rep.course, rep.result
+            self.config.replay = str(path)
+            self.time_s = 0.0
+            if self._robot_g1 is None:
+                self._robot_g1 = RobotView(self.server.scene, f"{ROOT}/robot_g1")
+            self.gui_run.disabled = True
+            self._draw_static()
+            self.nodes["robot"].visible = False  # type: ignore[attr-defined]
+            self._show_time()
+            self._status("replay")
+        return rep
 
     def set_time(self, t: object) -> float:
         """Show the run at time ``t`` seconds (clamped); returns the time shown."""
@@ -317,6 +406,10 @@ class NavigationDashboard:
         cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
         span = max(x1 - x0, y1 - y0)
         # The control panel covers the right of the page: aim right of the centre.
+        if self.replay is not None:  # close enough to see the robot walk
+            span = min(span, 14.0)
+            z0 = self.result.z[0]
+            cx, cy = float(z0[0]) + 0.3 * span, float(z0[1])
         self.server.initial_camera.position = (cx + 0.1 * span, cy - 0.3 * span, 0.42 * span)
         self.server.initial_camera.look_at = (cx + 0.1 * span, cy + 0.02 * span, 0.0)
         end = float(r.t[-1])
@@ -335,6 +428,8 @@ class NavigationDashboard:
         robot = self.nodes["robot"]
         robot.position = (z[0], z[1], 0.15)  # type: ignore[attr-defined]
         robot.wxyz = _yaw_wxyz(z[2])  # type: ignore[attr-defined]
+        if self._poses is not None:
+            self._robot_g1.set_poses(*self._poses.frame(min(k, len(self._poses.xyz) - 1)))
         done = r.z[: k + 1 : PATH_DECIMATION, :2]
         if len(done) < 2:
             done = r.z[:2, :2]
@@ -383,6 +478,17 @@ class NavigationDashboard:
             self.gui_status.content = text
             return
         solve_ms = 1e3 * np.median(r.solve_times_s) if len(r.solve_times_s) else float("nan")
+        if self.replay is not None:
+            m = self.replay.metrics
+            self.gui_status.content = (
+                f"{text}: {self.config.replay}  \nMuJoCo run, "
+                f"{'goal reached' if r.reached_goal else 'goal NOT reached'} in {r.time_s:.1f} s, "
+                f"falls {m['falls']}, contacts {m['contacts']}  \n"
+                f"path {r.path_length_m:.1f} m, min robot-obstacle distance "
+                f"{m['min_clearance_m']:.2f} m  \nyaw flips {m['yaw_flips_per_10s']:.1f} / 10 s, "
+                f"{len(r.solve_times_s)} MPC solves, median {solve_ms:.1f} ms"
+            )
+            return
         self.gui_status.content = (
             f"{text}  \ncourse: {self.config.course} (seed {self.config.seed}), "
             f"{'goal reached' if r.reached_goal else 'goal NOT reached'} in {r.time_s:.1f} s  \n"
@@ -413,14 +519,18 @@ class NavigationDashboard:
             aspect=1.6,
         )
         self.gui_status = gui.add_markdown("starting")
-        self.gui_run.on_click(
-            self._guard(lambda: self.rerun(self.gui_course.value, self.gui_seed.value))
-        )
+        self.gui_run.on_click(self._guard(self._run_clicked))
         self.gui_play.on_update(
             self._guard(lambda: self.play() if self.gui_play.value else self.pause())
         )
         self.gui_time.on_update(self._guard(lambda: self.set_time(self.gui_time.value)))
         self.gui_all_plans.on_update(self._guard(self._toggle_all_plans))
+
+    def _run_clicked(self) -> None:
+        if self.replay is not None:
+            self._status("replay: Run is disabled")
+            return
+        self.rerun(self.gui_course.value, self.gui_seed.value)
 
     def _toggle_all_plans(self) -> None:
         with self._lock:
@@ -459,9 +569,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--course", default="default", choices=COURSES)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--play", action="store_true")
+    p.add_argument("--replay", help="a torchref-navigate --out .npz to replay")
     a = p.parse_args(argv)
     server = start_server(a.port)
-    dash = NavigationDashboard(server, NavigationConfig(course=a.course, seed=a.seed, play=a.play))
+    cfg = NavigationConfig(course=a.course, seed=a.seed, play=a.play, replay=a.replay)
+    dash = NavigationDashboard(server, cfg)
     print(f"torchref navigation dashboard: {server_url(server)}", flush=True)
     try:
         wait_until_interrupted()

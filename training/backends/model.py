@@ -21,6 +21,7 @@ contacts; a separate torch FK of the same qpos would repeat that work on the hot
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
@@ -73,6 +74,7 @@ def build_model(
     iterations: int | None = None,
     ls_iterations: int | None = None,
     contacts: str = "full",
+    edit: Callable[[mujoco.MjSpec], None] | None = None,
 ) -> mujoco.MjModel:
     """Compile the G1 (primitive collisions) on ``terrain`` (None: the flat plane).
 
@@ -86,6 +88,7 @@ def build_model(
             feet-ground, feet-feet, feet-shin and hand-thigh/hip pairs (MuJoCo Playground's
             ``g1_mjx_feetonly.xml`` choice): falls are then detected by the env's height and tilt
             terminations, not by a knee or a hand hitting the ground.
+        edit: Called with the finished spec just before it compiles (e.g. to add obstacles).
 
     Returns:
         The compiled model.
@@ -139,6 +142,8 @@ def build_model(
     s.reftype = mujoco.mjtObj.mjOBJ_XBODY
     s.refname = "pelvis"
     s.intprm = [1, 0, 1] + [0] * (len(s.intprm) - 3)
+    if edit is not None:
+        edit(spec)
     try:
         return spec.compile()
     except Exception as err:
