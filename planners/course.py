@@ -25,6 +25,7 @@ __all__ = [
     "default_course",
     "load_course",
     "random_scene",
+    "short_course",
 ]
 
 COURSE_FORMAT = "torchref-course-1"
@@ -125,14 +126,16 @@ def course_from_dict(d: dict) -> Course:
 
 
 def load_course(name: str) -> Course:
-    """``"default"``, ``"random:SEED"`` (:func:`random_scene` of ``default_rng(SEED)``) or the
-    path of a course JSON file.
+    """``"default"``, ``"short"``, ``"random:SEED"`` (:func:`random_scene` of
+    ``default_rng(SEED)``) or the path of a course JSON file.
 
     Raises:
         ConfigError: An unknown name, a bad seed or an unreadable / malformed file.
     """
     if name == "default":
         return default_course()
+    if name == "short":
+        return short_course()
     if name.startswith("random:"):
         try:
             seed = int(name.split(":", 1)[1])
@@ -141,7 +144,9 @@ def load_course(name: str) -> Course:
         return random_scene(np.random.default_rng(seed))
     path = Path(name)
     if not path.is_file():
-        raise ConfigError(f"course must be 'default', 'random:SEED' or a JSON file: {name!r}")
+        raise ConfigError(
+            f"course must be 'default', 'short', 'random:SEED' or a JSON file: {name!r}"
+        )
     try:
         data = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as err:
@@ -179,6 +184,18 @@ def default_course(robot_radius: float = 0.35) -> Course:
     inflated = tuple(ob.inflate(robot_radius) for ob in raw)
     waypoints = np.array([[22.0, 1.5, 0.0], [34.0, 9.5, 0.6], [57.0, 11.5, 0.0], [74.0, 1.0, -0.5]])
     return Course(raw, inflated, np.array([0.0, 0.0, 0.0]), waypoints, robot_radius)
+
+
+def short_course(robot_radius: float = 0.35) -> Course:
+    """A 6 m route past two ellipses with a fence 2.5 m to the right: the closed loop's smoke
+    test (the MuJoCo test and the demo walk it in ~15 s of simulated time)."""
+    raw = (
+        Ellipse((2.5, 0.5), (0.4, 0.4)),
+        Ellipse((4.5, -0.6), (0.5, 0.3), 0.3),
+        HalfPlane((0.0, 1.0), -2.5),  # y >= -2.5
+    )
+    inflated = tuple(ob.inflate(robot_radius) for ob in raw)
+    return Course(raw, inflated, np.zeros(3), np.array([[6.0, 0.0, 0.0]]), robot_radius)
 
 
 def random_scene(

@@ -12,7 +12,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from planners.course import course_from_dict, default_course, load_course, random_scene
+from planners.course import (
+    course_from_dict,
+    default_course,
+    load_course,
+    random_scene,
+    short_course,
+)
 from planners.obstacles import Ellipse, HalfPlane
 from torchref.exceptions import CheckpointError, ConfigError
 from training.navigate_cli import course_names, table
@@ -42,9 +48,13 @@ SHORT_COURSE = {
 """Two obstacles on a 6 m route and a fence 2.5 m to the right."""
 
 
+def test_the_short_course_file_is_the_short_course():
+    assert course_from_dict(SHORT_COURSE).to_dict() == short_course().to_dict()
+
+
 @pytest.fixture(scope="module")
 def short_run():
-    course = course_from_dict(SHORT_COURSE)
+    course = short_course()
     return navigate(POLICY, course, NavigationConfig(tracking=navigation_tracking()))
 
 

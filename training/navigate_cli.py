@@ -34,7 +34,7 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="torchref-navigate", description=__doc__.split("\n")[0])
     p.add_argument("--policy", default=DEFAULT_POLICY, help="policy.onnx (sidecar next to it)")
     p.add_argument("--course", default="default",
-                   help="default | random:SEED | random:A..B | PATH.json")  # fmt: skip
+                   help="default | short | random:SEED | random:A..B | PATH.json")  # fmt: skip
     p.add_argument("--out", help="save the run's traces (.npz; one course only)")
     p.add_argument("--json", help="write the metrics (a list for several courses) as JSON")
     p.add_argument("--table", action="store_true", help="print a markdown table at the end")
