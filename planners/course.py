@@ -56,6 +56,11 @@ class Course:
         pts = np.vstack([self.start[None, :2], self.waypoints[:, :2]])
         return float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
 
+    def with_radius(self, robot_radius: float) -> Course:
+        """The same course with the raw obstacles inflated by ``robot_radius`` instead."""
+        inflated = tuple(ob.inflate(robot_radius) for ob in self.raw_obstacles)
+        return Course(self.raw_obstacles, inflated, self.start, self.waypoints, robot_radius)
+
     def to_dict(self) -> dict:
         """The JSON form: start pose, waypoints, robot radius and the raw obstacles (metres,
         radians); ellipses as ``center``, ``semi_axes``, ``angle``, half-planes as ``normal``,

@@ -42,6 +42,7 @@ from planners.simulation import SimConfig, SimResult, run_closed_loop
 from planners.tracking import TrackingConfig
 from torchref.exceptions import ConfigError
 from torchref.reference import flat_reference
+from torchref.robots import g1
 from training.backends.model import build_model
 from training.sim2sim import Deployment, load_interface, start_episodes
 
@@ -299,8 +300,13 @@ class NavigationConfig:
     """Extra :class:`planners.mpc.NavMPC` arguments (e.g. weights of the cost)."""
     seed: int = 0
     """Seed of the start's leg offsets."""
+    robot_radius_m: float | None = g1.NAV_RADIUS_M
+    """Inflation of the raw obstacles for the planner (the G1's reach around its pelvis); None
+    keeps the course's own."""
 
     def __post_init__(self) -> None:
+        if self.robot_radius_m is not None and not 0.0 <= self.robot_radius_m < 5.0:
+            raise ConfigError(f"robot_radius_m must be in [0, 5) m, got {self.robot_radius_m}")
         if self.solver not in ("osqp", "ipopt"):
             raise ConfigError(f"solver must be 'osqp' or 'ipopt', got {self.solver!r}")
 
@@ -424,7 +430,8 @@ def navigate(onnx_path, course: Course, config: NavigationConfig | None = None) 
 
     Args:
         onnx_path: ``policy.onnx`` with its sidecar.
-        course: Start, waypoints and obstacles (the planner gets the inflated ones).
+        course: Start, waypoints and raw obstacles (the planner gets them inflated by
+            ``config.robot_radius_m``).
         config: Tracker, loop, solver and seed.
 
     Returns:
@@ -433,6 +440,8 @@ def navigate(onnx_path, course: Course, config: NavigationConfig | None = None) 
     import time
 
     cfg = config or NavigationConfig()
+    if cfg.robot_radius_m is not None:
+        course = course.with_radius(cfg.robot_radius_m)
     t0 = time.perf_counter()
     walker = PolicyWalker(onnx_path, course, seed=cfg.seed)
     mpc = _PlanLog(list(course.obstacles), solver=cfg.solver, **cfg.mpc_kwargs)

@@ -104,6 +104,12 @@ SOLE_OFFSET_B = (0.0, 0.0, -0.035)
 """Sole point in the ankle-roll link frame (m): the four contact spheres have centres at z = -0.03
 and radius 0.005, so their lowest points lie 0.035 m below the ankle-roll origin."""
 
+NAV_RADIUS_M = 0.45
+"""Radius of the disk around the pelvis axis that holds every collision geom of the walking G1
+(m), the inflation of obstacles for the navigation planner's point model: the hands reach
+0.445 m from the pelvis axis (capsule ends plus radius) over the ~80 m default course walked by
+the shipped policy; the feet 0.41 m."""
+
 SOLE_FRAMES: tuple[str, str] = ("left_sole", "right_sole")
 """Sole frames ``(left, right)``: foot-link orientation, origin at ``SOLE_OFFSET_B``."""
 
