@@ -68,6 +68,12 @@ class OsqpSqpSettings:
     """OSQP ADMM iteration cap per QP."""
     check_termination: int = 25
     """OSQP checks its termination criteria every this many ADMM iterations."""
+    elastic_weight: float = 1e4
+    """With hard DCBFs (``slack_weight=None``) each QP still gets the per-step slack, at this
+    L1 weight (elastic mode, > 0): the linearisation around a guess through an obstacle is
+    often infeasible, and OSQP would return nothing. A plan that keeps slack is labelled
+    ``infeasible_recovered``; the exact penalty drives the slack to 0 where the hard problem
+    is feasible and its multipliers are below the weight."""
 
     def __post_init__(self) -> None:
         if self.max_iter < 1 or self.max_iter_cold < 1:
@@ -78,6 +84,8 @@ class OsqpSqpSettings:
             raise ConfigError(f"step_tol must be > 0, got {self.step_tol}")
         if self.deadline_s is not None and self.deadline_s <= 0.0:
             raise ConfigError(f"deadline_s must be > 0 or None, got {self.deadline_s}")
+        if not 0.0 < self.elastic_weight < float("inf"):
+            raise ConfigError(f"elastic_weight must be finite and > 0, got {self.elastic_weight}")
 
 
 @dataclass
@@ -182,6 +190,9 @@ class OsqpSqpSolver:
         cfg = pb.config
         t0 = time.perf_counter()
         cap = st.max_iter if warm else st.max_iter_cold
+        # Hard DCBFs still get the slack in each QP, at the elastic weight (see the settings).
+        hard = cfg.slack_weight is None
+        rho_cap = np.inf if hard else cfg.slack_weight
         v_bar = np.clip(v_guess, cfg.v_min, cfg.v_max)
         z_bar = rollout(z0, v_bar, cfg.dt)
         # Exact-penalty weight of the merit: just above the DCBF multipliers (Han's rule), not
@@ -206,6 +217,8 @@ class OsqpSqpSolver:
             data.u[rb["heading"]] = z_bar[1:, 2] + tr_th
             data.l[rb["input"]] = np.maximum(data.l[rb["input"]], v_bar.ravel() - tr_v)
             data.u[rb["input"]] = np.minimum(data.u[rb["input"]], v_bar.ravel() + tr_v)
+            if hard:
+                data.u[rb["slack"]] = np.inf
             x_bar = pb.join(z_bar, v_bar, s_bar)
             y_dyn = None if y is None or y.shape != (pb.m,) else y[pb.rows["dynamics"]]
             if st.exact_hessian and y_dyn is not None:
@@ -219,6 +232,8 @@ class OsqpSqpSolver:
             else:
                 h_data = self._P.data
                 q = data.q - self._prox * x_bar
+            if hard:
+                q[pb.n_z + pb.n_v :] = st.elastic_weight
             if self._solver is None:
                 self._setup(data, q)
             else:
@@ -241,9 +256,8 @@ class OsqpSqpSolver:
             if pb.num_slots:
                 lam = np.abs(y[pb.rows["dcbf"]]).reshape(data.dcbf_scale.shape) * data.dcbf_scale
                 need = 1.5 * float(np.max(np.sum(lam, axis=1)))
-                cap = cfg.slack_weight if cfg.slack_weight is not None else np.inf
                 if need > rho_m:
-                    rho_m = min(max(need, 2.0 * rho_m), cap) if np.isfinite(cap) else need
+                    rho_m = min(max(need, 2.0 * rho_m), rho_cap) if np.isfinite(rho_cap) else need
                     phi = J + rho_m * float(np.sum(V))
             dv = np.clip(v_qp, cfg.v_min, cfg.v_max) - v_bar
             if float(np.max(np.abs(dv))) < st.step_tol:
