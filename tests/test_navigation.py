@@ -30,6 +30,7 @@ from training.navigation import (
     navigate,
     navigation_model,
     navigation_tracking,
+    tracking_by_command,
     tracking_error,
 )
 
@@ -193,6 +194,19 @@ def test_tracking_error_averages_over_gait_cycles():
     vel = cmd + np.stack([0.1 + sway, sway, -sway], axis=-1)
     err = tracking_error(t, cmd, vel, window_s=0.8, skip_s=0.0)
     np.testing.assert_allclose(err, [0.1, 0.0, 0.0], atol=1e-9)
+
+
+def test_tracking_by_command_bins_the_cycle_means():
+    # Two 0.8 s cycles at 0.8 m/s achieving 0.7, then two at 0.3 achieving 0.45.
+    t = np.arange(160) * 0.02
+    cmd = np.zeros((160, 3))
+    vel = np.zeros((160, 3))
+    cmd[:80, 0], vel[:80, 0] = 0.8, 0.7
+    cmd[80:, 0], vel[80:, 0] = 0.3, 0.45
+    rows = tracking_by_command(t, cmd, vel, 0.8, 0, [0.0, 0.5, 1.0], skip_s=0.0)
+    assert [r["cycles"] for r in rows] == [2, 2]
+    assert rows[0]["achieved"] == pytest.approx(0.45) and rows[0]["abs_err"] == pytest.approx(0.15)
+    assert rows[1]["command"] == pytest.approx(0.8) and rows[1]["abs_err"] == pytest.approx(0.1)
 
 
 def test_the_metrics_table_counts_clean_runs():

@@ -56,6 +56,7 @@ __all__ = [
     "navigate",
     "navigation_model",
     "navigation_tracking",
+    "tracking_by_command",
     "tracking_error",
 ]
 
@@ -335,6 +336,36 @@ def tracking_error(t: np.ndarray, cmd_b: np.ndarray, vel_b: np.ndarray, window_s
     c = cmd_b[seg].reshape(k, n, 3).mean(1)
     v = vel_b[seg].reshape(k, n, 3).mean(1)
     return tuple(float(e) for e in np.abs(c - v).mean(0))
+
+
+def tracking_by_command(t: np.ndarray, cmd_b: np.ndarray, vel_b: np.ndarray, window_s: float,
+                        axis: int, edges, skip_s: float = 2.0) -> list[dict]:  # fmt: skip
+    """Which commands the policy tracks: gait-cycle means binned by the commanded value.
+
+    Args:
+        t, cmd_b, vel_b, window_s, skip_s: As :func:`tracking_error`.
+        axis: 0 (v_par), 1 (v_perp) or 2 (omega).
+        edges: Bin edges of the cycle-mean command. Shape: (E,).
+
+    Returns:
+        One row per non-empty bin: ``lo``, ``hi``, ``cycles``, ``command`` and ``achieved``
+        (means) and ``abs_err`` (mean ``|command - achieved|``).
+    """
+    dt = float(t[1] - t[0])
+    n = max(1, round(window_s / dt))
+    first = round(skip_s / dt)
+    k = (len(t) - first) // n
+    seg = slice(first, first + k * n)
+    c = cmd_b[seg].reshape(k, n, 3).mean(1)[:, axis]
+    v = vel_b[seg].reshape(k, n, 3).mean(1)[:, axis]
+    rows = []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        m = (c >= lo) & (c < hi)
+        if m.any():
+            rows.append({"lo": float(lo), "hi": float(hi), "cycles": int(m.sum()),
+                         "command": float(c[m].mean()), "achieved": float(v[m].mean()),
+                         "abs_err": float(np.abs(c[m] - v[m]).mean())})  # fmt: skip
+    return rows
 
 
 @dataclass
