@@ -5,19 +5,40 @@ paper's CasADi + IPOPT transcription (:mod:`planners.ipopt_solver`). Both solve 
 problem (:mod:`planners.problem`); consecutive :meth:`NavMPC.solve` calls warm start from the
 previous plan, shifted to the step nearest the new start state.
 
-Plan status values:
+Safety (:mod:`planners.safety`): every plan is checked with the nonlinear barriers of *all*
+obstacles, at every knot and exactly along every segment between knots, before it is
+returned as a go plan. A guess through the inner part of an ellipse (where the barrier has
+almost no gradient) is replaced before the solve by detour guesses around it on both sides;
+a plan that fails the check is repaired (a longer re-solve of a real-time warm start, the
+detour guesses, the guess brought to rest before the obstacle; the cheapest verified plan
+is kept, see :class:`planners.safety.SafetySettings`). When nothing verifies, a stop plan is
+returned. A goal farther than the horizon can reach is replaced by an intermediate goal on
+the way (heading kept).
+
+Go statuses (:data:`GO_STATUSES`; the plan passed the check):
 
 * ``"solved"``: converged, all DCBFs met without slack;
 * ``"solved_inaccurate"``: the solver stopped at reduced accuracy;
 * ``"max_iter"``: the SQP iteration cap (or deadline) was hit before the step tolerance;
 * ``"infeasible_recovered"``: the start violates an obstacle (``h(z0) < 0``) or the DCBFs
-  needed slack; the plan is the L1-slack recovery plan that moves back to safety;
-* ``"failed"``: the solver returned nothing usable; the plan is a stop (zero inputs).
+  needed slack; the plan is the L1-slack recovery plan. It never goes deeper into an
+  obstacle the start is inside, nor into any other.
+
+Stop statuses (:data:`STOP_STATUSES`; no verified plan exists, the solver failed, or every
+plan it found enters an obstacle):
+
+* ``"stop"``: zero inputs; ``z`` repeats ``z0``;
+* ``"backoff"``: the start is inside an obstacle or closer than the DCBF steady state
+  (``h < delta / alpha``, :attr:`SafetySettings.backoff_level`): the first
+  ``backoff_steps`` inputs move straight away from the obstacle with the smallest ``h``
+  (also verified), then zero.
+
+A stop plan is a valid :class:`Plan` (``z`` the rollout of the finite ``v`` from ``z0``), so
+the tracker follows it unchanged. (The former ``"failed"`` status is now ``"stop"``.)
 """
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -37,8 +58,23 @@ from .problem import (
     rollout,
     wrap_angle,
 )
+from .safety import (
+    ObstacleSet,
+    SafetyReport,
+    SafetySettings,
+    backoff_inputs,
+    clip_goal,
+    detour_path,
+    follow_path,
+    segment_safe,
+)
 
-__all__ = ["NavMPC", "Plan", "initial_guess"]
+__all__ = ["GO_STATUSES", "STOP_STATUSES", "NavMPC", "Plan", "initial_guess"]
+
+GO_STATUSES = ("solved", "solved_inaccurate", "max_iter", "infeasible_recovered")
+"""Statuses of a plan that passed the nonlinear safety check (see the module docstring)."""
+STOP_STATUSES = ("stop", "backoff")
+"""Statuses of a stop plan: no verified plan was found (see the module docstring)."""
 
 SLACK_TOL = 1e-2
 """A step slack above this (barrier units) marks the plan ``infeasible_recovered``; smaller
@@ -59,6 +95,8 @@ class Plan:
         slack: Per-step DCBF slack the returned plan needs (``>= 0``). Shape: ``(N,)``.
         iterations: SQP iterations (osqp) or IPOPT iterations (ipopt).
         solver: ``"osqp"`` or ``"ipopt"``.
+        safety: The nonlinear barrier check of the returned plan against all obstacles.
+        repairs: Solver runs after the first one (0 on the normal path).
     """
 
     z: np.ndarray
@@ -70,6 +108,8 @@ class Plan:
     slack: np.ndarray
     iterations: int
     solver: str
+    safety: SafetyReport | None = None
+    repairs: int = 0
 
 
 def initial_guess(z0: np.ndarray, goal: np.ndarray, config: NavConfig) -> np.ndarray:
@@ -79,28 +119,24 @@ def initial_guess(z0: np.ndarray, goal: np.ndarray, config: NavConfig) -> np.nda
     guess feasible under the narrow ``v_perp`` bounds and away from the heading cost's
     stationary point at ``|e| = pi``, where the Gauss-Newton step would not turn at all.
     """
-    N, dt = config.horizon, config.dt
-    vmin, vmax = np.asarray(config.v_min), np.asarray(config.v_max)
-    v = np.zeros((N, 3))
-    z = np.asarray(z0, dtype=float).copy()
-    for k in range(N):  # sequential feedback rollout, only for cold starts
-        d = goal[:2] - z[:2]
-        dist = float(np.hypot(*d))
-        if dist > 0.5:
-            bearing = math.atan2(d[1], d[0])
-            err = float(wrap_angle(bearing - z[2]))
-            fwd = dist * max(math.cos(err), 0.0) / (4 * dt)
-            cmd = np.array([fwd, 0.0, err / (2 * dt)])
-        else:
-            c, s = math.cos(z[2]), math.sin(z[2])
-            body = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]]) / (4 * dt)
-            cmd = np.array([body[0], body[1], float(wrap_angle(goal[2] - z[2])) / (2 * dt)])
-        # A start exactly facing away gives err = -pi: nudge it so the turn direction is defined.
-        if abs(abs(cmd[2]) * 2 * dt - math.pi) < 1e-9:
-            cmd[2] -= 1e-3
-        v[k] = np.clip(cmd, vmin, vmax)
-        z = rollout(z, v[k : k + 1], dt)[1]
-    return v
+    goal = np.asarray(goal, dtype=float)
+    return follow_path(z0, goal[None, :2], goal, config)
+
+
+@dataclass
+class _Attempt:
+    """One solver run turned into a candidate plan (caller's heading convention)."""
+
+    z: np.ndarray
+    v: np.ndarray
+    status: str
+    cost: float
+    slack: np.ndarray
+    iterations: int
+    y: np.ndarray | None
+    x_dual: np.ndarray | None
+    report: SafetyReport
+    slot_ids: list[int]
 
 
 class NavMPC:
@@ -115,6 +151,8 @@ class NavMPC:
             used. ``None`` uses every obstacle (one slot each).
         sqp: Settings of the OSQP SQP.
         ipopt: Settings of the IPOPT solver (:class:`planners.ipopt_solver.IpoptSettings`).
+        safety: Verification, repair, far-goal and stop settings
+            (:class:`planners.safety.SafetySettings`).
 
     Example:
         >>> mpc = NavMPC([Ellipse((2.0, 0.1), (0.5, 0.4))], solver="osqp")
@@ -141,6 +179,7 @@ class NavMPC:
         max_obstacles: int | None = None,
         sqp: OsqpSqpSettings | None = None,
         ipopt=None,
+        safety: SafetySettings | None = None,
     ) -> None:
         if solver not in ("osqp", "ipopt"):
             raise ConfigError(f"solver must be 'osqp' or 'ipopt', got {solver!r}")
@@ -162,6 +201,7 @@ class NavMPC:
         self.max_obstacles = max_obstacles
         self._sqp_settings = sqp
         self._ipopt_settings = ipopt
+        self.safety = safety or SafetySettings()
         self._problem: NavProblem | None = None
         self._solver = None
         self.set_obstacles(obstacles)
@@ -182,7 +222,16 @@ class NavMPC:
             if not isinstance(ob, (Ellipse, HalfPlane)):
                 raise ShapeError(f"obstacles[{i}] must be an Ellipse or HalfPlane, got {ob!r}")
         self._obstacles = obs
+        self._obs = ObstacleSet(obs)
         self._M, self._w, self._c0 = obstacle_quadratic(obs)
+        # Repairs solve with ellipses scaled so that knot constraints also bound the segments
+        # (thin obstacles can otherwise sit between two knots).
+        cfg = self.config
+        step = cfg.dt * float(
+            np.hypot(max(-cfg.v_min[0], cfg.v_max[0]), max(-cfg.v_min[1], cfg.v_max[1]))
+        )
+        tight = [segment_safe(ob, step) if isinstance(ob, Ellipse) else ob for ob in obs]
+        self._tight = obstacle_quadratic(tight)
         ell = [i for i, ob in enumerate(obs) if isinstance(ob, Ellipse)]
         hp = [i for i, ob in enumerate(obs) if isinstance(ob, HalfPlane)]
         self._ell_idx, self._hp_idx = np.asarray(ell, dtype=int), np.asarray(hp, dtype=int)
@@ -205,8 +254,10 @@ class NavMPC:
 
     def reset(self) -> None:
         """Forget the previous plan (the next solve is a cold start, bit-identical to the
-        first solve: the solver object, with OSQP's adapted step size, is rebuilt too)."""
-        self._solver = None
+        first solve: the OSQP solver, with its adapted step size, is rebuilt too; IPOPT's
+        CasADi functions keep no state between calls and are kept, their build is slow)."""
+        if self.solver_name == "osqp":
+            self._solver = None
         self._prev: Plan | None = None
         self._prev_y: np.ndarray | None = None
         self._prev_xd: np.ndarray | None = None
@@ -262,97 +313,151 @@ class NavMPC:
         self._slot_ids = new
         return [obs[i] if i >= 0 else None for i in new], slot_map
 
-    def _quad(self, slots: list[Obstacle | None]):
+    def _quad(self, tight: bool = False):
+        """Quadratic forms of the current slots (of the scaled ellipses when ``tight``)."""
+        Ms, ws, cs = self._tight if tight else (self._M, self._w, self._c0)
         ids = np.asarray(self._slot_ids, dtype=int)
         used = ids >= 0
         M = np.zeros((len(ids), 2, 2))
         w = np.zeros((len(ids), 2))
         c0 = np.full(len(ids), UNUSED_SLOT_C0)
-        M[used], w[used], c0[used] = self._M[ids[used]], self._w[ids[used]], self._c0[ids[used]]
+        M[used], w[used], c0[used] = Ms[ids[used]], ws[ids[used]], cs[ids[used]]
         return M, w, c0
 
     # --- solve ------------------------------------------------------------------------------
 
     def solve(self, z0, goal, *, guess: Plan | None = None) -> Plan:
-        """Plan from ``z0`` to ``goal``.
+        """Plan from ``z0`` to ``goal``; the returned plan is verified or a stop plan.
 
         Args:
             z0: Current pose ``[x, y, theta]`` (world frame). Shape: ``(3,)``.
-            goal: Goal pose ``[x_g, y_g, theta_g]``. Shape: ``(3,)``.
+            goal: Goal pose ``[x_g, y_g, theta_g]``. Shape: ``(3,)``. One farther than
+                :attr:`SafetySettings.goal_reach_m` is planned to via an intermediate goal
+                (``cost`` then refers to that goal).
             guess: Optional plan to start from instead of this object's previous plan
                 (primal values only, shifted like a warm start). Lets two solvers start from
                 the same point; the next call warm starts from the returned plan as usual.
 
         Returns:
-            The plan; see :class:`Plan`.
+            The plan; see :class:`Plan` and the module docstring for its status.
         """
         t0 = time.perf_counter()
         z0 = check_state(z0, "z0")
         goal = check_state(goal, "goal")
-        cfg, pb = self.config, self._problem
-        N = cfg.horizon
-        solver = self._get_solver()
+        self._get_solver()
         if guess is not None:
-            if not isinstance(guess, Plan) or guess.v.shape != (N, 3):
-                raise ShapeError(f"guess must be a Plan with v of shape ({N}, 3)")
-            if not (np.isfinite(guess.v).all() and np.isfinite(guess.z).all()):
-                raise NonFiniteError("guess holds NaN or inf (its v or z)")
-            self._prev, self._prev_y, self._prev_xd = guess, None, None
+            self._take_guess(guess)
         warm = self._prev is not None
-        if warm:
-            prev = self._prev
-            d = np.hypot(*(prev.z[:, :2] - z0[:2]).T)
-            d = d + 0.1 * np.abs(wrap_angle(prev.z[:, 2] - z0[2]))
-            shift = int(np.argmin(d[: N + 1]))
-            idx = np.minimum(np.arange(N) + shift, N - 1)
-            v_guess = prev.v[idx].copy()
-            if shift:
-                v_guess[N - shift :] = 0.0  # the new tail comes to rest
-            # The previous plan is unwrapped around its own start; keep the new one continuous.
-            z0_unwrapped = z0.copy()
-            z0_unwrapped[2] = prev.z[shift, 2] + wrap_angle(z0[2] - prev.z[shift, 2])
-        else:
-            shift = 0
-            v_guess = initial_guess(z0, goal, cfg)
-            z0_unwrapped = z0
-        z_guess = rollout(z0_unwrapped, v_guess, cfg.dt)
-        slots, slot_map = self._select(z_guess[:, :2])
-        quad = self._quad(slots)
-        y_guess = xd_guess = None
-        if warm and self._prev_y is not None:
-            if self.solver_name == "osqp":
-                y_guess = solver.shift_duals(self._prev_y, shift, slot_map)
-            else:
-                y_guess, xd_guess = solver.shift_duals(self._prev_y, self._prev_xd, shift, slot_map)
+        shift, v_guess, z0u = self._shifted_guess(z0)
+        goal_u = self._planning_goal(z0, z0u, goal)
+        if v_guess is None:
+            v_guess = initial_guess(z0, goal_u, self.config)
+        # A new goal moves the optimum far from the shifted plan: allow the cold iteration cap.
+        rti = warm and self._prev_goal is not None and np.array_equal(goal, self._prev_goal)
+        ctx = (z0, z0u, goal_u, list(self._slot_ids))
+        shift_d = shift if warm else None
+        first, runs = None, 0
+        # A real-time iteration's shifted plan was verified from a nearby state: it is only
+        # checked after the solve, like every plan (this keeps the normal path cheap).
+        if rti or not self._crosses_deep(ctx, v_guess):
+            first, runs = self._attempt(ctx, v_guess, shift_d, rti), 1
+        chosen = first
+        if first is None or not first.report.safe:
+            candidates, more = self._repair(ctx, first, v_guess, shift_d, rti, t0)
+            chosen = min(candidates, key=lambda a: a.cost) if candidates else None
+            runs += more
+        self._prev_goal = goal.copy()
+        if chosen is None:
+            chosen = self._stop(z0, goal_u, ctx[3])
+        self._keep(chosen)
+        return Plan(
+            z=chosen.z,
+            v=chosen.v,
+            status=chosen.status,
+            cost=float(chosen.cost),
+            solve_time_s=time.perf_counter() - t0,
+            dt=self.config.dt,
+            slack=chosen.slack,
+            iterations=chosen.iterations,
+            solver=self.solver_name,
+            safety=chosen.report,
+            repairs=max(runs - 1, 0),
+        )
+
+    def _take_guess(self, guess: Plan) -> None:
+        N = self.config.horizon
+        if not isinstance(guess, Plan) or guess.v.shape != (N, 3):
+            raise ShapeError(f"guess must be a Plan with v of shape ({N}, 3)")
+        if not (np.isfinite(guess.v).all() and np.isfinite(guess.z).all()):
+            raise NonFiniteError("guess holds NaN or inf (its v or z)")
+        self._prev, self._prev_y, self._prev_xd = guess, None, None
+
+    def _shifted_guess(self, z0: np.ndarray):
+        """``(shift, v_guess (N, 3), z0 unwrapped next to the guess's headings)``; the
+        guess is None without a previous plan (a cold start)."""
+        N = self.config.horizon
+        prev = self._prev
+        if prev is None:
+            return 0, None, z0
+        d = np.hypot(*(prev.z[:, :2] - z0[:2]).T)
+        d = d + 0.1 * np.abs(wrap_angle(prev.z[:, 2] - z0[2]))
+        shift = int(np.argmin(d[: N + 1]))
+        idx = np.minimum(np.arange(N) + shift, N - 1)
+        v_guess = prev.v[idx].copy()
+        if shift:
+            v_guess[N - shift :] = 0.0  # the new tail comes to rest
+        # The previous plan is unwrapped around its own start; keep the new one continuous.
+        z0u = z0.copy()
+        z0u[2] = prev.z[shift, 2] + wrap_angle(z0[2] - prev.z[shift, 2])
+        return shift, v_guess, z0u
+
+    def _planning_goal(self, z0: np.ndarray, z0u: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """The goal the OCP uses: an intermediate goal for a far one, heading unwrapped."""
+        st, cfg = self.safety, self.config
+        if st.clip_goal:
+            # At full speed in the faster of the two longitudinal directions.
+            speed = max(cfg.v_max[0], -cfg.v_min[0])
+            reach = st.goal_reach_m or cfg.horizon * cfg.dt * speed
+            goal = clip_goal(z0[:2], goal, reach, self._obs, st.detour_level)
         # The goal heading is moved next to the unwrapped start so the cost's sin/cos see the
         # same wrapped error while the plan's theta stays continuous.
         goal_u = goal.copy()
-        goal_u[2] = z0_unwrapped[2] + wrap_angle(goal[2] - z0_unwrapped[2])
+        goal_u[2] = z0u[2] + wrap_angle(goal[2] - z0u[2])
+        return goal_u
+
+    def _attempt(
+        self, ctx, v_guess: np.ndarray, shift: int | None, rti: bool, tight: bool = False
+    ) -> _Attempt | None:
+        """One solver run from ``v_guess`` (duals shifted by ``shift``, None: no duals; with
+        the scaled ellipses when ``tight``), verified against all obstacles; None when the
+        solver returned nothing usable."""
+        z0, z0u, goal_u, base_ids = ctx
+        cfg, pb = self.config, self._problem
+        self._slot_ids = list(base_ids)  # each attempt re-slots from the previous solve's slots
+        z_guess = rollout(z0u, v_guess, cfg.dt)
+        slot_map = self._select(z_guess[:, :2])[1]
+        quad = self._quad(tight)
+        y_guess = xd_guess = None
+        if shift is not None and self._prev_y is not None:
+            if self.solver_name == "osqp":
+                y_guess = self._solver.shift_duals(self._prev_y, shift, slot_map)
+            else:
+                y_guess, xd_guess = self._solver.shift_duals(
+                    self._prev_y, self._prev_xd, shift, slot_map
+                )
         # Solve in a frame translated to the start: OSQP's tolerances are relative to the
         # magnitudes of A x, and world coordinates tens of metres out would loosen them.
         origin = np.array([z0[0], z0[1], 0.0])
         M, w, c0 = quad
         o = origin[:2]
         quad_l = (M, w + 2.0 * M @ o, np.einsum("i,kij,j->k", o, M, o) + w @ o + c0)
-        # A new goal moves the optimum far from the shifted plan: allow the cold iteration cap.
-        same_goal = self._prev_goal is not None and np.array_equal(goal, self._prev_goal)
-        res = solver.solve(
-            z0_unwrapped - origin,
-            goal_u - origin,
-            quad_l,
-            z_guess - origin,
-            v_guess,
-            y_guess,
-            warm and same_goal,
-            xd_guess,
+        res = self._solver.solve(
+            z0u - origin, goal_u - origin, quad_l, z_guess - origin, v_guess, y_guess, rti, xd_guess
         )
-        self._prev_goal = goal.copy()
         if res.failed:
-            v = np.zeros((N, 3))
-            z = rollout(z0_unwrapped, v, cfg.dt)
-        else:
-            v, z = res.v, res.z + origin
-        if res.failed or res.cost is None:
+            return None
+        v, z = res.v, res.z + origin
+        if res.cost is None:
             slack = np.maximum(-np.min(pb.dcbf(z, *quad), axis=1, initial=0.0), 0.0)
             cost = pb.cost(z, v, goal_u, slack)
         else:  # the SQP already evaluated its final plan (translation-invariant)
@@ -360,10 +465,8 @@ class NavMPC:
             cost = res.cost
             if cfg.slack_weight is not None:
                 cost += cfg.slack_weight * float(np.sum(slack))
-        h0 = np.min(pb.barrier(z0[None, :2], *quad)[0], initial=np.inf)
-        if res.failed:
-            status = "failed"
-        elif h0 < 0.0 or float(np.max(res.s, initial=0.0)) > SLACK_TOL:
+        h0 = np.min(pb.barrier(z0[None, :2], *self._quad())[0], initial=np.inf)
+        if h0 < 0.0 or float(np.max(res.s, initial=0.0)) > SLACK_TOL:
             status = "infeasible_recovered"
         elif res.inaccurate:
             status = "solved_inaccurate"
@@ -373,22 +476,134 @@ class NavMPC:
             status = "solved"
         # Report the plan in the caller's heading convention: z[0] == z0 exactly.
         z = z.copy()
-        z[:, 2] += z0[2] - z0_unwrapped[2]
+        z[:, 2] += z0[2] - z0u[2]
         z[0] = z0
-        if res.failed:
+        report = self._obs.verify(z[:, :2], self._obs.start_floor(z0[:2]))
+        return _Attempt(
+            z, v, status, float(cost), slack, res.iterations, res.y, res.x_dual, report,
+            list(self._slot_ids),
+        )  # fmt: skip
+
+    def _crosses_deep(self, ctx, v_guess: np.ndarray) -> bool:
+        """Whether the guess runs through the inner part of an ellipse (below
+        :attr:`SafetySettings.guess_repair_level`), where the barrier's gradient is too weak
+        to push a linearisation out and the side to pass on is arbitrary."""
+        level = self.safety.guess_repair_level
+        if level is None or not len(self._obs):
+            return False
+        z0, z0u, _, _ = ctx
+        floor = np.minimum(self._obs.start_floor(z0[:2]), level)
+        return bool(self._obs.entered_ellipses(rollout(z0u, v_guess, self.config.dt)[:, :2], floor))
+
+    def _repair(self, ctx, first, v_guess, shift, rti, t0) -> tuple[list[_Attempt], int]:
+        """Further solver runs after an unverified or failed first one, or instead of it
+        when the guess crosses an ellipse deeply (``first`` is None; the guess itself is then
+        tried last).
+
+        The runs come in tiers, cheapest and closest to the first plan first; the first tier
+        that gives a verified plan ends the repair (both detour sides are always compared).
+
+        Returns:
+            The verified candidates and the number of runs made.
+        """
+        st = self.safety
+        _, z0u, goal_u, _ = ctx
+        tiers = []
+        if rti and self.solver_name == "osqp":
+            # A real-time iteration from a shifted plan: more iterations from the same start.
+            tiers.append([lambda: self._attempt(ctx, v_guess, shift, False)])
+        # Repairs solve with the segment-safe ellipses: their knot constraints keep the segments
+        # out of the real ones (measured: a thin ellipse next to the start otherwise ends 15 of
+        # 500 such scenes in a stop, with them 2).
+        detours = [follow_path(z0u, path, goal_u, self.config)
+                   for path in self._detours(ctx, first, v_guess)]  # fmt: skip
+        tiers.append([lambda v=v: self._attempt(ctx, v, None, False, True) for v in detours])
+        last = []
+        v_t = self._truncated(ctx, first, v_guess)
+        if v_t is not None:
+            last.append(lambda: self._attempt(ctx, v_t, None, False, True))
+        if first is None:
+            last.append(lambda: self._attempt(ctx, v_guess, shift, rti))
+        tiers.append(last)
+        # Without a first run the first repair takes its place: one run always happens.
+        budget = st.max_repair_solves + (first is None)
+        found, runs = [], 0
+        for tier in tiers:
+            for attempt in tier:
+                late = st.repair_deadline_s is not None and (
+                    time.perf_counter() - t0 > st.repair_deadline_s
+                )
+                if runs >= budget or (late and (runs or first is not None)):
+                    return found, runs
+                runs += 1
+                cand = attempt()
+                if cand is not None and cand.report.safe:
+                    found.append(cand)
+            if found:
+                break
+        return found, runs
+
+    def _detours(self, ctx, first, v_guess) -> list[np.ndarray]:
+        """Detour paths around the first ellipse the plan (or else the guess) enters, shorter
+        side first; empty when neither enters an ellipse."""
+        z0, z0u, goal_u, _ = ctx
+        floor = self._obs.start_floor(z0[:2])
+        hit = [] if first is None else self._obs.entered_ellipses(first.z[:, :2], floor)
+        if not hit:
+            z_guess = rollout(z0u, v_guess, self.config.dt)
+            hit = self._obs.entered_ellipses(z_guess[:, :2], floor)
+        if not hit:
+            return []
+        ell = self._obstacles[hit[0]].inflate(self.safety.detour_margin_m)
+        paths = [detour_path(z0[:2], goal_u[:2], ell, side, self.safety.detour_level)
+                 for side in (1, -1)]  # fmt: skip
+        length = [float(np.sum(np.hypot(*np.diff(np.vstack([z0[:2], p]), axis=0).T)))
+                  for p in paths]  # fmt: skip
+        return [paths[i] for i in np.argsort(length, kind="stable")]
+
+    def _truncated(self, ctx, first, v_guess) -> np.ndarray | None:
+        """The guess (or failed plan) brought to rest before it first goes below its floor:
+        a start for the local optimum that waits in front of an obstacle; None if it is
+        safe or violates from the first step."""
+        z0, z0u, _, _ = ctx
+        floor = self._obs.start_floor(z0[:2])
+        for v in ([first.v] if first is not None else []) + [v_guess]:
+            report = self._obs.verify(rollout(z0u, v, self.config.dt)[:, :2], floor)
+            if not report.safe and report.first_violation > 0:
+                out = v.copy()
+                out[report.first_violation - 1 :] = 0.0
+                return out
+        return None
+
+    def _stop(self, z0: np.ndarray, goal_u: np.ndarray, base_ids: list[int]) -> _Attempt:
+        """The stop plan: a verified back-off when near or inside an obstacle, else rest."""
+        cfg, st, obs = self.config, self.safety, self._obs
+        level = st.backoff_level if st.backoff_level is not None else cfg.delta / cfg.alpha
+        floor = obs.start_floor(z0[:2])
+        status, v = "stop", np.zeros((cfg.horizon, 3))
+        if len(obs) and float(np.min(obs.h(z0[None, :2])[0])) < level:
+            v_b = backoff_inputs(z0, obs, cfg, st.backoff_steps)
+            report = obs.verify(rollout(z0, v_b, cfg.dt)[:, :2], floor)
+            if report.safe and np.any(v_b != 0.0):
+                status, v = "backoff", v_b
+        z = rollout(z0, v, cfg.dt)
+        report = obs.verify(z[:, :2], floor)
+        slack = np.zeros(cfg.horizon)
+        if len(obs):
+            h = obs.h(z[:, :2])
+            g = h[1:] - (1.0 - cfg.alpha) * h[:-1] - cfg.delta
+            slack = np.maximum(-np.min(g, axis=1, initial=0.0), 0.0)
+        cost = self._problem.cost(z, v, goal_u, slack)
+        return _Attempt(z, v, status, cost, slack, 0, None, None, report, [-1] * len(base_ids))
+
+    def _keep(self, chosen: _Attempt) -> None:
+        """Make ``chosen`` the warm start of the next solve (none after a stop plan)."""
+        self._slot_ids = list(chosen.slot_ids)
+        if chosen.status in STOP_STATUSES:
             self._prev = None
             self._prev_y = self._prev_xd = None
-        else:
-            self._prev = Plan(z, v, status, cost, 0.0, cfg.dt, slack, res.iterations, "")
-            self._prev_y, self._prev_xd = res.y, res.x_dual
-        return Plan(
-            z=z,
-            v=v,
-            status=status,
-            cost=float(cost),
-            solve_time_s=time.perf_counter() - t0,
-            dt=cfg.dt,
-            slack=slack,
-            iterations=res.iterations,
-            solver=self.solver_name,
-        )
+            return
+        cfg = self.config
+        self._prev = Plan(chosen.z, chosen.v, chosen.status, chosen.cost, 0.0, cfg.dt,
+                          chosen.slack, chosen.iterations, "")  # fmt: skip
+        self._prev_y, self._prev_xd = chosen.y, chosen.x_dual

@@ -190,12 +190,22 @@ def test_bad_input_typed_errors():
     assert np.all(np.isfinite(plan.v)) and np.all(np.isfinite(plan.z))
 
 
-def test_hard_dcbf_inside_obstacle_stops_instead_of_nan():
+@pytest.mark.parametrize("solver", ["osqp", "ipopt"])
+def test_hard_dcbf_inside_obstacle_leaves_or_backs_off(solver):
     ell = Ellipse((0.0, 0.0), (1.0, 1.0))
-    mpc = NavMPC([ell], slack_weight=None, **PAPER)
-    plan = mpc.solve(np.array([0.05, 0.0, 0.0]), np.array([4.0, 0.0, 0.0]))
-    assert plan.status in ("failed", "infeasible_recovered")
+    mpc = NavMPC([ell], slack_weight=None, solver=solver, **PAPER)
+    z0 = np.array([0.05, 0.0, 0.0])
+    plan = mpc.solve(z0, np.array([4.0, 0.0, 0.0]))
     assert np.all(np.isfinite(plan.v))
+    np.testing.assert_allclose(plan.z, rollout(z0, plan.v, 0.4), atol=1e-12)
+    inside = np.minimum(ell.h(plan.z[:, :2]), 0.0)
+    assert np.all(np.diff(inside) >= -1e-12)  # out, never deeper on the way
+    h = ell.h(plan.z[:, :2])
+    if solver == "osqp":  # the elastic QPs give a recovery plan that leaves the obstacle
+        assert plan.status == "infeasible_recovered" and h[-1] > 0.0
+    else:  # IPOPT finds the hard problem infeasible: back off along the gradient (+x), rest
+        assert plan.status == "backoff" and np.all(plan.v[2:] == 0.0)
+        assert plan.v[0, 0] == PAPER["v_max"][0] and plan.v[0, 1] == 0.0
 
 
 def test_ipopt_warm_start_uses_fewer_iterations():
