@@ -193,10 +193,12 @@ def default_course(robot_radius: float = 0.35) -> Course:
 
 def short_course(robot_radius: float = 0.35) -> Course:
     """A 6 m route past two ellipses with a fence 2.5 m to the right: the closed loop's smoke
-    test (the MuJoCo test and the demo walk it in ~15 s of simulated time)."""
+    test (the MuJoCo test and the demo walk it in ~15 s of simulated time). Inflated by the
+    G1's 0.45 m each ellipse reaches 0.1-0.2 m across the straight line, on opposite sides, so
+    the route is an S between them."""
     raw = (
-        Ellipse((2.5, 0.5), (0.4, 0.4)),
-        Ellipse((4.5, -0.6), (0.5, 0.3), 0.3),
+        Ellipse((2.5, 0.7), (0.4, 0.4)),
+        Ellipse((4.5, -0.8), (0.5, 0.3), 0.3),
         HalfPlane((0.0, 1.0), -2.5),  # y >= -2.5
     )
     inflated = tuple(ob.inflate(robot_radius) for ob in raw)

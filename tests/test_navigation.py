@@ -41,8 +41,8 @@ SHORT_COURSE = {
     "waypoints": [[6.0, 0.0, 0.0]],
     "robot_radius": 0.35,
     "obstacles": [
-        {"type": "ellipse", "center": [2.5, 0.5], "semi_axes": [0.4, 0.4], "angle": 0.0},
-        {"type": "ellipse", "center": [4.5, -0.6], "semi_axes": [0.5, 0.3], "angle": 0.3},
+        {"type": "ellipse", "center": [2.5, 0.7], "semi_axes": [0.4, 0.4], "angle": 0.0},
+        {"type": "ellipse", "center": [4.5, -0.8], "semi_axes": [0.5, 0.3], "angle": 0.3},
         {"type": "half_plane", "normal": [0.0, 1.0], "offset": -2.5},
     ],
 }

@@ -94,7 +94,7 @@ def plot_run(replay, out_path: Path, velocity_b: np.ndarray | None = None,
     """Draw a :class:`viz.navigation_dashboard.NavigationReplay` into ``out_path`` (PNG)."""
     m = replay.metrics
     wide = np.ptp(replay.result.z[:, 0]) > 3 * max(np.ptp(replay.result.z[:, 1]), 1.0)
-    fig = plt.figure(figsize=(16, 6.5) if wide else (14, 6.5))
+    fig = plt.figure(figsize=(16, 6.5) if wide else (14, 6.5), layout="constrained")
     grid = fig.add_gridspec(3, 2, width_ratios=[2.4 if wide else 1.6, 1])
     ax = fig.add_subplot(grid[:, 0])
     _map(ax, replay, plans_every)
@@ -108,7 +108,6 @@ def plot_run(replay, out_path: Path, velocity_b: np.ndarray | None = None,
     )
     axes = [fig.add_subplot(grid[i, 1]) for i in range(3)]
     _velocities(axes, replay, velocity_b)
-    fig.tight_layout()
     out_path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out_path, dpi=100)
     plt.close(fig)
@@ -165,7 +164,7 @@ def comparison_figure(course, stand_in, run, path: Path | None = None):
     """
     from types import SimpleNamespace
 
-    fig = plt.figure(figsize=(15, 6))
+    fig = plt.figure(figsize=(15, 6), layout="constrained")
     grid = fig.add_gridspec(3, 2, width_ratios=[1.8, 1])
     ax = fig.add_subplot(grid[:, 0])
     _map(ax, SimpleNamespace(course=course, result=run.result, metrics=run.metrics()), 10**9)
@@ -184,7 +183,6 @@ def comparison_figure(course, stand_in, run, path: Path | None = None):
         a.grid(alpha=0.3)
     a.set_xlabel("time [s]")
     fig.axes[1].legend(fontsize=7)
-    fig.tight_layout()
     if path is not None:
         fig.savefig(path, dpi=100)
     return fig
