@@ -137,3 +137,15 @@ def test_quaternion_without_direction_maps_to_identity_not_nan():
     assert torch.equal(R[0], torch.eye(3)) and torch.equal(R[1], torch.eye(3))
     # A non-unit quaternion is still normalised: (0, 0, 0, 2) is a half turn about z.
     assert torch.allclose(R[2], torch.diag(torch.tensor([-1.0, -1.0, 1.0])))
+
+
+def test_quaternion_with_huge_entries_keeps_its_rotation():
+    """Fuzz find: (3e38, 1e38, 0, 0) in float32 overflowed the norm to inf and became the
+    identity; the norm is now taken after scaling by the largest entry."""
+    from torchref.rotations import quat_to_matrix
+
+    R = quat_to_matrix(torch.tensor([[3e38, 1e38, 0.0, 0.0]]))  # float32
+    torch.testing.assert_close(R[0], quat_to_matrix(torch.tensor([[3.0, 1.0, 0.0, 0.0]]))[0])
+    R64 = quat_to_matrix(torch.tensor([[1.7e308, 0.0, 0.0, 1.7e308]], dtype=torch.float64))
+    half_turn = torch.tensor([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]).double()
+    torch.testing.assert_close(R64[0], half_turn, atol=1e-15, rtol=0)  # 90 deg about z

@@ -71,7 +71,9 @@ def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
 
     A quaternion of norm below ``QUAT_EPS`` (zero, denormal) has no direction: it maps to the
     identity instead of NaN, so the unchecked training path cannot produce NaN from it
-    (the checked entry points refuse such input).
+    (the checked entry points refuse such input). The norm is taken after scaling by the
+    largest entry, so huge entries (1e30 in float32) give their rotation, not an overflowed
+    norm and the identity.
 
     Args:
         q: Quaternions ``(w, x, y, z)``. Shape: (..., 4).
@@ -79,10 +81,12 @@ def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
     Returns:
         Rotation matrices. Shape: (..., 3, 3).
     """
+    s = q.abs().amax(dim=-1, keepdim=True).clamp_min(QUAT_EPS)
+    q = q / s  # entries in [-1, 1] (or tiny): the norm below cannot overflow
     n = q.norm(dim=-1, keepdim=True)
     identity = torch.zeros_like(q)
     identity[..., 0] = 1.0
-    q = torch.where(n > QUAT_EPS, q / n.clamp_min(QUAT_EPS), identity)
+    q = torch.where(n * s > QUAT_EPS, q / n.clamp_min(QUAT_EPS), identity)
     w, x, y, z = q.unbind(-1)
     xx, yy, zz = x * x, y * y, z * z
     xy, xz, yz = x * y, x * z, y * z
