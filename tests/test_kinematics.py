@@ -370,3 +370,21 @@ def test_checked_entry_points_refuse_a_quaternion_without_direction():
             kin.com(qpos)
     R, p = kin.forward_unchecked(torch.zeros(1, 36))  # the unchecked path: finite, no raise
     assert torch.isfinite(R).all() and torch.isfinite(p).all()
+
+
+def test_checked_entry_points_refuse_an_overflowing_output():
+    """Fuzz find: a float32 pelvis 1e38 m out gave com -inf and com_velocity NaN; the checked
+    entry points now raise a RangeError naming qpos / qvel instead."""
+    from torchref.exceptions import RangeError
+
+    kin = G1Kinematics()  # float32
+    qpos = kin.default_qpos.clone().reshape(1, 36)
+    qpos[0, 2] = -3.4e38
+    qvel = torch.full((1, 35), 1.2e16)
+    with pytest.raises(RangeError, match="com\\(qpos\\) overflows torch.float32 for qpos"):
+        kin.com(qpos)
+    with pytest.raises(RangeError, match="com_velocity\\(qpos, qvel\\) overflows.*qpos and qvel"):
+        kin.com_velocity(qpos, qvel)
+    qpos[0, 2] = 1e6  # far out, but representable: finite everywhere
+    assert torch.isfinite(kin.com(qpos)).all()
+    assert torch.isfinite(kin.jacobian(qpos, ["left_sole"])).all()

@@ -305,6 +305,17 @@ class G1Kinematics:
         check_tensor(name, x, shape, device=self.device, dtype=self.dtype)
         return check_finite(name, x)
 
+    def _check_output(self, what: str, out: torch.Tensor, **inputs: torch.Tensor) -> torch.Tensor:
+        """Raise :class:`RangeError` naming ``inputs`` if a checked entry point's output
+        overflowed (finite but huge positions or rates: a centre of mass 1e38 m out in float32,
+        a Jacobian times rates of 1e300); return ``out`` otherwise."""
+        if not bool(torch.isfinite(out).all()):
+            sizes = ", ".join(f"max |{k}| {float(v.abs().max()):.3g}" for k, v in inputs.items())
+            raise RangeError(
+                f"{what} overflows {self.dtype} for {' and '.join(inputs)} this large ({sizes})"
+            )
+        return out
+
     def check_qpos(self, qpos) -> torch.Tensor:
         """Check configurations for the checked entry points: shape (B, 36), this object's dtype
         and device, finite, and a pelvis quaternion with a direction (norm >= MIN_QUAT_NORM).
@@ -356,7 +367,7 @@ class G1Kinematics:
         """
         self.check_qpos(qpos)
         R, p = self.forward_unchecked(qpos)
-        T = _homogeneous(R, p)
+        T = self._check_output("forward(qpos)", _homogeneous(R, p), qpos=qpos)
         return {name: T[:, i] for i, name in enumerate(self.body_names)}
 
     def forward_unchecked(self, qpos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -413,7 +424,7 @@ class G1Kinematics:
         self.check_qpos(qpos)
         spec = self._frame_spec(names)
         R, p = self.frames_unchecked(*self.forward_unchecked(qpos), spec)
-        T = _homogeneous(R, p)
+        T = self._check_output("frame_poses(qpos)", _homogeneous(R, p), qpos=qpos)
         return {n: T[:, k] for k, n in enumerate([names] if isinstance(names, str) else names)}
 
     def frame_spec(self, names: Sequence[str]):
@@ -458,7 +469,8 @@ class G1Kinematics:
         """
         self.check_qpos(qpos)
         spec = self._frame_spec(names)
-        return self.jacobian_unchecked(*self.forward_unchecked(qpos), spec)
+        J = self.jacobian_unchecked(*self.forward_unchecked(qpos), spec)
+        return self._check_output("jacobian(qpos)", J, qpos=qpos)
 
     def jacobian_unchecked(self, R_w: torch.Tensor, p_w: torch.Tensor, spec) -> torch.Tensor:
         """Jacobians from precomputed body poses (see :meth:`jacobian`). Shape: (B, F, 6, 35)."""
@@ -506,6 +518,7 @@ class G1Kinematics:
         check_same_batch(qpos=qpos, qvel=qvel)
         J = self.jacobian_unchecked(*self.forward_unchecked(qpos), self._frame_spec(names))
         y = (J @ qvel[:, None, :, None]).squeeze(-1)
+        self._check_output("frame_velocities(qpos, qvel)", y, qpos=qpos, qvel=qvel)
         return y[..., :3], y[..., 3:]
 
     # --- centre of mass -----------------------------------------------------------------
@@ -535,7 +548,9 @@ class G1Kinematics:
     def com(self, qpos: torch.Tensor) -> torch.Tensor:
         """Whole-body centre of mass (checked). Shape: (B, 36) -> (B, 3)."""
         self.check_qpos(qpos)
-        return self.com_unchecked(*self.forward_unchecked(qpos))
+        return self._check_output(
+            "com(qpos)", self.com_unchecked(*self.forward_unchecked(qpos)), qpos=qpos
+        )
 
     def com_velocity(self, qpos: torch.Tensor, qvel: torch.Tensor) -> torch.Tensor:
         """World CoM velocity ``J_com(q) qvel`` (checked). Shape: (B, 36), (B, 35) -> (B, 3)."""
@@ -543,7 +558,8 @@ class G1Kinematics:
         self._check("qvel", qvel, (None, g1.NV))
         check_same_batch(qpos=qpos, qvel=qvel)
         J = self.com_jacobian_unchecked(*self.forward_unchecked(qpos))
-        return (J @ qvel.unsqueeze(-1)).squeeze(-1)
+        v = (J @ qvel.unsqueeze(-1)).squeeze(-1)
+        return self._check_output("com_velocity(qpos, qvel)", v, qpos=qpos, qvel=qvel)
 
     # --- inverse kinematics -------------------------------------------------------------
 
