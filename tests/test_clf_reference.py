@@ -105,3 +105,36 @@ def test_checked_clf_path_names_a_nan_instead_of_returning_a_nan_reward(setup):
     V_prev["pelvis"][3] = float("nan")
     with pytest.raises(NonFiniteError, match="V_prev\\['pelvis'\\]"):
         reward.terms(outs, V_prev, has_prev, check=True)
+
+
+def test_checked_clf_path_refuses_finite_values_that_overflow(setup):
+    """Fuzz finds: a float32 joint angle of 3.4e38 gave V = NaN (inf * 0 in the cross term) and
+    a NaN reward; a V_prev of -3e38 gave V_dot = inf; a pelvis 3e37 m out gave an inf CoM
+    output. The checked path now raises RangeErrors naming the objective or output."""
+    from torchref.exceptions import RangeError
+
+    kin64, ref64, qpos64, qvel64, _ = setup
+    kin = G1Kinematics()  # float32, the training dtype
+    reward = clf.G1CLFReward(clf.scaled_clf_config())
+    ref = type(ref64)(**{k: (v.float() if v.is_floating_point() else v)[:2]
+                         for k, v in vars(ref64).items()})  # fmt: skip
+    qpos, qvel = qpos64[:2].float(), qvel64[:2].float()
+    V_prev = {n: torch.zeros(2) for n in reward.objectives}
+    has_prev = torch.ones(2, dtype=torch.bool)
+    terms = reward.terms(clf.g1_objective_outputs(ref, kin, qpos, qvel, check=True), V_prev,
+                         has_prev, check=True)  # fmt: skip
+    assert all(torch.isfinite(t.r).all() for t in terms.values())
+
+    big_joint = qpos.clone()
+    big_joint[0, 19] = 3.4e38
+    outs = clf.g1_objective_outputs(ref, kin, big_joint, qvel, check=True)
+    with pytest.raises(RangeError, match="V of objective 'joints' overflows"):
+        reward.terms(outs, V_prev, has_prev, check=True)
+    far_prev = dict(V_prev, pelvis=torch.tensor([0.0, -3e38]))
+    outs = clf.g1_objective_outputs(ref, kin, qpos, qvel, check=True)
+    with pytest.raises(RangeError, match="V_dot of objective 'pelvis'.*V_prev\\['pelvis'\\]"):
+        reward.terms(outs, far_prev, has_prev, check=True)
+    far = qpos.clone()
+    far[1, 1] = 3e37
+    with pytest.raises(RangeError, match="overflows torch.float32 for qpos and qvel"):
+        clf.g1_objective_outputs(ref, kin, far, qvel, pelvis_position="com", check=True)

@@ -39,7 +39,7 @@ import numpy as np
 import scipy.linalg
 import torch
 
-from torchref.exceptions import ConfigError, ShapeError
+from torchref.exceptions import ConfigError, RangeError, ShapeError
 from torchref.robots import g1
 from torchref.rotations import box_minus, rpy_rate_to_omega_w, rpy_to_matrix, yaw_to_matrix
 from torchref.validation import check_finite, check_tensor
@@ -465,7 +465,9 @@ def g1_objective_outputs(
             reference generator's convention: "CoM (pelvis)", z0 = pelvis height above the
             stance sole); ``"com"`` tracks it with the whole-body centre of mass.
         check: Validate ``qpos`` and ``qvel`` (shapes, finite, a pelvis quaternion with a
-            direction; synchronises) instead of letting NaN through to the reward.
+            direction; synchronises) instead of letting NaN through to the reward, and raise a
+            :class:`~torchref.exceptions.RangeError` where finite but huge values make an
+            output overflow.
 
     Returns:
         ``{"pelvis": [pos, rot], "swing_foot": [pos, rot], "joints": [angles]}``; the swing
@@ -516,7 +518,23 @@ def g1_objective_outputs(
     q_d = q_d.index_copy(1, _idx(_ARM_PITCH_IDX, q_d), ref.arm_pitch)
     qd_d = qd_d.index_copy(1, _idx(_ARM_PITCH_IDX, qd_d), ref.arm_pitch_rate)
     joints = [EuclideanOutput(qpos[:, 19:], q_d, qvel[:, 18:], qd_d)]
-    return {"pelvis": pelvis, "swing_foot": swing, "joints": joints}
+    outputs = {"pelvis": pelvis, "swing_foot": swing, "joints": joints}
+    if check:
+        _check_outputs_finite(outputs, qpos, qvel)
+    return outputs
+
+
+def _check_outputs_finite(outputs: dict[str, list[Output]], qpos, qvel) -> None:
+    """RangeError naming the first output that overflowed from finite ``qpos``/``qvel``."""
+    for n, outs in outputs.items():
+        for i, o in enumerate(outs):
+            for field_name, x in vars(o).items():
+                if not bool(torch.isfinite(x).all()):
+                    raise RangeError(
+                        f"outputs[{n!r}][{i}].{field_name} overflows {x.dtype} for qpos and qvel "
+                        f"this large (max |qpos| {float(qpos.abs().max()):.3g}, max |qvel| "
+                        f"{float(qvel.abs().max()):.3g})"
+                    )
 
 
 _IDX_CACHE: dict = {}
@@ -583,7 +601,9 @@ class G1CLFReward:
             has_prev: Where ``V_prev`` is valid. Shape: (B,), bool.
             check: Validate every input (names, shapes, finite values; synchronises): a NaN
                 anywhere is a :class:`~torchref.exceptions.NonFiniteError` naming it instead of
-                a NaN reward. The training step leaves it off (sync-free).
+                a NaN reward, and a V or V_dot that overflows from finite but huge errors or
+                ``V_prev`` a :class:`~torchref.exceptions.RangeError` naming the objective. The
+                training step leaves it off (sync-free).
 
         Returns:
             Objective name -> :class:`CLFTerms`.
@@ -601,6 +621,8 @@ class G1CLFReward:
             -(torch.addcmul(V_dot, self._alpha, V) * self._inv_s2).clamp(0.0, _EXP_CAP)
         )
         r = self._w1 * r_v + self._w2 * r_vdot
+        if check:
+            _check_lyapunov_finite(names, V, V_dot, Vp, self.cfg.dt)
         return {
             n: CLFTerms(V=V[:, k], V_dot=V_dot[:, k], r_v=r_v[:, k], r_vdot=r_vdot[:, k], r=r[:, k])
             for k, n in enumerate(names)
@@ -618,6 +640,25 @@ def _check_clf_inputs(names, outputs, V_prev, has_prev) -> None:
         for i, o in enumerate(outputs[n]):
             for field_name, x in vars(o).items():
                 check_finite(f"outputs[{n!r}][{i}].{field_name}", x)
+
+
+def _check_lyapunov_finite(names, V, V_dot, V_prev, dt: float) -> None:
+    """RangeError naming the objective whose V (its errors) or V_dot (its V_prev) overflowed.
+
+    With V and V_dot finite the rewards are finite too (their exponents are clamped).
+    """
+    for k, n in enumerate(names):
+        if not bool(torch.isfinite(V[:, k]).all()):
+            raise RangeError(
+                f"V of objective {n!r} overflows {V.dtype}: the errors of outputs[{n!r}] are "
+                "too large"
+            )
+        if not bool(torch.isfinite(V_dot[:, k]).all()):
+            b = int((~torch.isfinite(V_dot[:, k])).nonzero()[0, 0])
+            raise RangeError(
+                f"V_dot of objective {n!r} overflows {V.dtype}: V_prev[{n!r}] "
+                f"{float(V_prev[b, k]):.3g} is too far from V {float(V[b, k]):.3g} for dt {dt}"
+            )
 
 
 def _fused_errors(groups: Sequence[Sequence[Output]]) -> tuple[torch.Tensor, torch.Tensor]:
