@@ -268,3 +268,19 @@ def test_checked_reference_refuses_nan_yaws_and_phase_out_of_range():
         ReferenceConfig(T=1e-300)
     with pytest.raises(ConfigError, match="finite"):
         ReferenceConfig(cmd_min=(float("nan"),) * 3)
+
+
+def test_checked_reference_blames_an_odd_phase_time_dtype():
+    """Fuzz find: a float64 phase_time with everything else float32 was reported as
+    'cmd must have dtype torch.float64'; phase_time, the odd one, is now named."""
+    cfg = ReferenceConfig()
+    gait = GaitState.standing(2, cfg)
+    odd = replace(gait, phase_time=gait.phase_time.double())
+    with pytest.raises(DTypeError, match="gait.phase_time has dtype torch.float64 but cmd"):
+        flat_reference(torch.zeros(2, 3), odd, cfg, check=True)
+    # one other tensor off: that one is named
+    with pytest.raises(DTypeError, match="gait.stance_yaw_w must have dtype torch.float32"):
+        flat_reference(
+            torch.zeros(2, 3), replace(gait, stance_yaw_w=gait.stance_yaw_w.double()), cfg,
+            check=True,
+        )  # fmt: skip

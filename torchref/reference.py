@@ -29,7 +29,7 @@ from functools import cached_property
 import torch
 
 from torchref.angles import rotate_xy, wrap_to_pi
-from torchref.exceptions import ConfigError, DeviceError, RangeError
+from torchref.exceptions import ConfigError, DeviceError, DTypeError, RangeError
 from torchref.gait import GaitState
 from torchref.lip import LIP
 from torchref.swing import blend_and_lift
@@ -299,6 +299,16 @@ def check_reference_inputs(
     """
     check_tensor("gait.phase_time", gait.phase_time, (None,))  # first: B and dtype come from it
     B = gait.num_envs
+    others = (cmd, gait.stance_pos_w, gait.stance_yaw_w, gait.swing_start_pos_w,
+              gait.swing_start_yaw_w)  # fmt: skip
+    dtypes = {getattr(x, "dtype", None) for x in others}
+    common = dtypes.pop() if len(dtypes) == 1 else None
+    if isinstance(common, torch.dtype) and common.is_floating_point and common != gait.dtype:
+        # phase_time sets the gait's dtype, but here it is the one tensor that differs
+        raise DTypeError(
+            f"gait.phase_time has dtype {gait.dtype} but cmd and the other gait tensors have "
+            f"{common}"
+        )
     check_tensor("gait.stance_left", gait.stance_left, (B,), dtype=torch.bool)
     check_tensor("cmd", cmd, (B, 3), dtype=gait.dtype)
     if cmd.device != gait.device:
