@@ -124,3 +124,19 @@ def test_generated_terrain_matches_mujoco(kind):
     z = hf.height_at(torch.from_numpy(xy).float()).double().numpy()
     assert np.isfinite(z_mj).all()
     assert np.abs(z_mj - z).max() <= 1e-3
+
+
+def test_config_sizes_that_overflow_or_exhaust_memory_are_typed_errors():
+    """Fuzz finds: TerrainConfig(size_m=9e306) raised OverflowError (round(inf) in the
+    multiple-of-spacing check); a spacing of 1e-300 m was accepted and would make generate()
+    allocate ~1e602 samples. Both are ConfigErrors now (max_samples bounds the heightfield)."""
+    with pytest.raises(ConfigError, match="multiple of spacing"):
+        TerrainConfig(size_m=8.98846567431158e306)
+    with pytest.raises(ConfigError, match="multiple of spacing"):
+        TerrainConfig(spacing=5e-324, edge_margin_m=0.05)
+    with pytest.raises(ConfigError, match="max_samples"):
+        TerrainConfig(spacing=1e-300, edge_margin_m=0.05)
+    with pytest.raises(ConfigError, match="max_samples"):
+        TerrainConfig(num_levels=10**6)
+    full = curriculum_config()  # accepted: 5.5 M samples, well inside the default bound
+    assert full.max_samples >= (10 * 160 + 81) * (20 * 160 + 81)

@@ -85,6 +85,10 @@ class TerrainConfig:
     """Inward shrink of rough-ground triangles (the rough surface is continuous, so 0 is exact)."""
     seed: int = 0
     """Seed of the random parts (rough heights); each sub-terrain draws from (seed, row, col)."""
+    max_samples: int = 20_000_000
+    """Largest heightfield (samples, including the border) a configuration may describe: the
+    full 10 x 20 curriculum at 5 cm has 5.5 M; sizes or spacings that need more are refused
+    instead of exhausting memory in :func:`generate`."""
 
     def __post_init__(self) -> None:
         s = self.spacing
@@ -118,6 +122,15 @@ class TerrainConfig:
         free = self.size_m / 2 - self.sub_border_m - self.platform_m / 2
         if free < self.tread_m:
             raise ConfigError("size_m is too small for the sub-border, platform and one tread")
+        n, b = self.cells_per_sub, self.border_cells  # Python ints: no overflow
+        samples = (self.num_levels * n + 2 * b + 1) * (len(self.columns) * n + 2 * b + 1)
+        if samples > self.max_samples:
+            count = f"{samples:.3g}" if samples < 10**300 else f"~1e{len(str(samples)) - 1}"
+            raise ConfigError(
+                f"a heightfield of {count} samples ({self.num_levels} x "
+                f"{len(self.columns)} sub-terrains of {self.size_m} m, border {self.border_m} m, "
+                f"spacing {s} m) exceeds TerrainConfig.max_samples {self.max_samples}"
+            )
 
     @property
     def cells_per_sub(self) -> int:
@@ -224,7 +237,7 @@ class SubTerrain:
 
 def _is_multiple(v: float, s: float) -> bool:
     q = v / s
-    return abs(q - round(q)) < 1e-6
+    return math.isfinite(q) and abs(q - round(q)) < 1e-6  # v / 5e-324 is inf: not a multiple
 
 
 def _cells(v: float, s: float) -> int:
