@@ -95,3 +95,21 @@ def test_height_and_normal_at_matches_separate_queries(device):
     z, n = hf.height_and_normal_at(xy)
     torch.testing.assert_close(z, hf.height_at(xy))
     torch.testing.assert_close(n, hf.normal_at(xy))
+
+
+def test_spacing_and_heights_outside_float32_range_are_refused():
+    """Fuzz finds: a float32 heightfield with spacing 5e-324 m (0 in float32) gave NaN normals
+    from finite points, heights of 3e38 m overflowed the slopes; both are TerrainErrors now. An
+    infinitely far point clamps to the far border (it went to the first sample)."""
+    with pytest.raises(TerrainError, match="spacing"):
+        HeightField.from_tensor(torch.zeros(3, 4), (0.0, 0.0), 5e-324)
+    with pytest.raises(TerrainError, match="spacing"):
+        HeightField.from_tensor(torch.zeros(3, 4), (0.0, 0.0), 1e300)
+    with pytest.raises(TerrainError, match="heights"):
+        HeightField.from_tensor(torch.tensor([[3e38, -3e38], [0.0, 0.0]]), (0.0, 0.0), 0.1)
+    with pytest.raises(NonFiniteError, match="origin_xy_w"):
+        HeightField.from_tensor(torch.zeros(2, 2), (float("nan"), 0.0), 0.1)
+    hf = _small("cpu")
+    z, n = hf.height_and_normal_at(torch.tensor([[float("inf"), float("inf")], [1e38, 1e38]]))
+    torch.testing.assert_close(z, torch.tensor([4.0, 4.0]))  # sample (1, 1)
+    assert torch.isfinite(n).all()

@@ -21,6 +21,7 @@ Conventions (checked against MuJoCo 4.0.1 with ``mujoco.mj_ray`` in
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import torch
@@ -33,6 +34,13 @@ from torchref.exceptions import (
     ShapeError,
     TerrainError,
 )
+
+SPACING_RANGE_M = (1e-6, 1e6)
+"""Sample spacings a :class:`HeightField` accepts (m): beyond them ``xy / spacing`` and the
+slopes ``dz / spacing`` leave float32's range."""
+MAX_HEIGHT_M = 1e6
+"""Largest ``|height|`` a :class:`HeightField` accepts (m): differences of larger heights
+overflow float32 slopes and NaN normals."""
 
 
 @dataclass(frozen=True)
@@ -64,10 +72,22 @@ class HeightField:
             raise ShapeError(f"origin_xy_w must be a (2,) tensor, got {getattr(o, 'shape', o)}")
         if o.device != h.device or o.dtype != h.dtype:
             raise DTypeError("origin_xy_w must share heights' device and dtype")
-        if not (float(self.spacing) > 0.0):
-            raise TerrainError(f"spacing must be > 0, got {self.spacing}")
+        lo, hi = SPACING_RANGE_M
+        if not lo <= float(self.spacing) <= hi:
+            raise TerrainError(f"spacing must lie in [{lo}, {hi}] m, got {self.spacing}")
         if not bool(torch.isfinite(h).all()):
             raise NonFiniteError("heights must be finite")
+        if h.numel() and float(h.abs().max()) > MAX_HEIGHT_M:
+            raise TerrainError(
+                f"heights must lie within +-{MAX_HEIGHT_M} m, got up to {float(h.abs().max()):.3g}"
+            )
+        if not bool(torch.isfinite(o).all()):
+            raise NonFiniteError(f"origin_xy_w must be finite, got {o.tolist()}")
+        if not all(math.isfinite(b) for b in self.bounds):
+            raise TerrainError(
+                f"origin_xy_w {o.tolist()} and spacing {self.spacing} put the map's far corner "
+                "at infinity"
+            )
 
     # --- construction and conversion ---------------------------------------------------------
 
@@ -150,9 +170,10 @@ class HeightField:
         return ((uv >= 0) & (uv <= limit)).all(dim=-1)
 
     def _cell(self, xy_w: torch.Tensor):
-        """Cell indices and in-cell fractions; off-map points clamp to the border, NaN to 0."""
+        """Cell indices and in-cell fractions; off-map points (infinite ones too) clamp to the
+        border, NaN to 0."""
         uv = (xy_w - self.origin_xy_w) / self.spacing
-        uv = torch.nan_to_num(uv, nan=0.0, posinf=0.0, neginf=0.0)
+        uv = torch.nan_to_num(uv, nan=0.0)  # +-inf (far off the map) clamp to the border
         u = uv[:, 0].clamp(0.0, self.ncol - 1)
         v = uv[:, 1].clamp(0.0, self.nrow - 1)
         # Clamping the cell index to ncol-2 keeps the far border inside the last cell (fu = 1).
@@ -169,9 +190,10 @@ class HeightField:
     def height_at(self, xy_w: torch.Tensor) -> torch.Tensor:
         """Terrain height on MuJoCo's triangles (fast path: no validation, no sync).
 
-        Points off the map take the height at the nearest border point; non-finite coordinates
-        are treated as 0 (use :meth:`contains` to flag them, or :meth:`height_at_checked`).
-        Differentiable in ``xy_w`` (piecewise linear) and in ``heights``.
+        Points off the map (infinitely far ones too) take the height at the nearest border
+        point; NaN coordinates are treated as 0 (use :meth:`contains` to flag them, or
+        :meth:`height_at_checked`). Differentiable in ``xy_w`` (piecewise linear) and in
+        ``heights``.
 
         Args:
             xy_w: World x, y in metres. Shape: (B, 2).
