@@ -215,3 +215,30 @@ def test_projecting_zero_points_gives_an_empty_projection(terrain):
     for project in (index.project, index.project_checked):
         r = project(torch.zeros(0, 2), torch.zeros(0))
         assert r.pos_w.shape == (0, 3) and r.poly_id.shape == (0,) and r.valid.dtype == torch.bool
+
+
+def test_index_refuses_far_vertices_steep_planes_and_too_many_pairs(terrain):
+    """Fuzz finds: a foothold vertex at (0, -1e30) made the float32 projection NaN (squared edge
+    lengths overflow); a reach of metres on a large map allocates tens of millions of
+    cell-polygon pairs; a cell of 1.8e19 m let 'on the map' points sit where the projection's
+    squares overflow. Now: TerrainError, ConfigError (max_pairs), cells clipped to the map."""
+    import dataclasses
+
+    from torchref.exceptions import ConfigError, TerrainError
+
+    grid, fh, _ = terrain
+    v = fh.vertices_xy_w.clone()
+    v[0, 0] = torch.tensor([0.0, -1e30])
+    with pytest.raises(TerrainError, match="foothold polygon 0 has a vertex"):
+        build_index(dataclasses.replace(fh, vertices_xy_w=v), grid.heightfield)
+    plane = fh.plane.clone()
+    plane[5, 1] = 1e4
+    with pytest.raises(TerrainError, match="foothold polygon 5 has a non-finite plane or a slope"):
+        build_index(dataclasses.replace(fh, plane=plane), grid.heightfield)
+    with pytest.raises(ConfigError, match="max_pairs"):
+        build_index(fh, grid.heightfield, IndexConfig(reach_m=2.0, max_pairs=100_000))
+    big = build_index(fh, grid.heightfield, IndexConfig(cell_m=1.8e19, reach_m=1.0))
+    assert big.nx == big.ny == 1
+    far = torch.tensor([[1.7e19, 1.7e19], [3e38, -3e38]])
+    pr = big.project(far, torch.zeros(2))
+    assert all(torch.isfinite(t).all() for t in (pr.pos_w, pr.normal_w, pr.distance))

@@ -38,9 +38,15 @@ from torchref.exceptions import (
     NonFiniteError,
     OffMapError,
     ShapeError,
+    TerrainError,
 )
 from torchref.terrain.footholds import Footholds
 from torchref.terrain.heightfield import HeightField
+
+MAX_SLOPE = 1e3
+"""Steepest foothold plane ``|dz/dx|``, ``|dz/dy|`` :func:`build_index` accepts (a foothold
+is walkable: 1e3 is 89.9 degrees; larger gradients are corrupted planes whose heights
+overflow)."""
 
 
 @dataclass(frozen=True)
@@ -59,12 +65,17 @@ class IndexConfig:
     max_cells: int = 4_000_000
     """Largest cell count of an index (build memory grows with it): a map and ``cell_m`` that
     need more are refused instead of exhausting memory."""
+    max_pairs: int = 20_000_000
+    """Largest number of cell-polygon pairs the build examines (~100 bytes each): a ``reach_m``
+    of metres on the full curriculum needs tens of millions (3.8 M at the default 0.6 m) and is
+    refused instead of exhausting memory."""
 
     def __post_init__(self) -> None:
-        values = (self.cell_m, self.reach_m, self.pair_chunk, self.max_cells)
+        values = (self.cell_m, self.reach_m, self.pair_chunk, self.max_cells, self.max_pairs)
         if not all(math.isfinite(v) and v > 0 for v in values):
             raise ConfigError(
-                f"cell_m, reach_m, pair_chunk and max_cells must be finite and > 0, got {values}"
+                "cell_m, reach_m, pair_chunk, max_cells and max_pairs must be finite and > 0, "
+                f"got {values}"
             )
 
 
@@ -404,8 +415,10 @@ def build_index(
         The index on the footholds' device and dtype.
     """
     cfg = cfg or IndexConfig()
-    c, reach = cfg.cell_m, cfg.reach_m
     x0, y0, x1, y1 = heightfield.bounds
+    # A cell larger than the map is one cell either way; clipped to the map's size, "on the
+    # map" cannot reach 1e19 m out (where the float32 projection's squares overflow).
+    c, reach = min(cfg.cell_m, max(x1 - x0, y1 - y0)), cfg.reach_m
     nx, ny = max(1, math.ceil((x1 - x0) / c - 1e-9)), max(1, math.ceil((y1 - y0) / c - 1e-9))
     if nx * ny > cfg.max_cells:
         raise ConfigError(
@@ -416,6 +429,25 @@ def build_index(
     if not np.isfinite(v).all():
         bad = int(np.flatnonzero(~np.isfinite(v).reshape(len(v), -1).all(-1))[0])
         raise NonFiniteError(f"foothold polygon {bad} has a non-finite vertex: {v[bad].tolist()}")
+    # A vertex far off the map is a corrupted polygon, and squared edge lengths of 1e30 m
+    # overflow float32 (the projection would return NaN): the map grown by its own size.
+    grow = max(x1 - x0, y1 - y0)
+    far = (v[..., 0] < x0 - grow) | (v[..., 0] > x1 + grow) | (v[..., 1] < y0 - grow)
+    far |= v[..., 1] > y1 + grow
+    if far.any():
+        bad = int(np.flatnonzero(far.any(-1))[0])
+        raise TerrainError(
+            f"foothold polygon {bad} has a vertex more than {grow:.3g} m outside the map "
+            f"{heightfield.bounds}: {v[bad].tolist()}"
+        )
+    plane = footholds.plane.detach().cpu().double().numpy()  # (P, 3): z0, dz/dx, dz/dy
+    ok = np.isfinite(plane).all(-1) & (np.abs(plane[:, 1:]) <= MAX_SLOPE).all(-1)
+    if not ok.all():
+        bad = int(np.flatnonzero(~ok)[0])
+        raise TerrainError(
+            f"foothold polygon {bad} has a non-finite plane or a slope above {MAX_SLOPE}: "
+            f"{plane[bad].tolist()}"
+        )
     P = v.shape[0]
     d = np.roll(v, -1, axis=1) - v
     len2 = (d**2).sum(-1)
@@ -430,6 +462,11 @@ def build_index(
     iy1 = np.clip(np.floor((hi[:, 1] + reach - y0) / c), 0, ny - 1).astype(np.int64)
     wx, wy = ix1 - ix0 + 1, iy1 - iy0 + 1
     counts = wx * wy
+    if counts.sum() > cfg.max_pairs:
+        raise ConfigError(
+            f"reach_m {reach} m over {P} polygons needs {counts.sum():.3g} cell-polygon pairs, "
+            f"more than IndexConfig.max_pairs {cfg.max_pairs}: use a smaller reach"
+        )
     pair_poly = np.repeat(np.arange(P), counts)
     local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
     pair_ix = ix0[pair_poly] + local % wx[pair_poly]
