@@ -9,11 +9,11 @@ Safety (:mod:`planners.safety`): every plan is checked with the nonlinear barrie
 obstacles, at every knot and exactly along every segment between knots, before it is
 returned as a go plan. A guess through the inner part of an ellipse (where the barrier has
 almost no gradient) is replaced before the solve by detour guesses around it on both sides;
-a plan that fails the check is repaired (a longer re-solve of a real-time warm start, the
-detour guesses, the guess brought to rest before the obstacle; the cheapest verified plan
-is kept, see :class:`planners.safety.SafetySettings`). When nothing verifies, a stop plan is
-returned. A goal farther than the horizon can reach is replaced by an intermediate goal on
-the way (heading kept).
+a plan that fails the check is repaired (the detour guesses, then the guess brought to rest
+before the obstacle; the cheapest verified plan is kept, see
+:class:`planners.safety.SafetySettings`). When nothing verifies, a stop plan is returned. A
+goal farther than the horizon can reach is replaced by an intermediate goal on the way
+(heading kept).
 
 Go statuses (:data:`GO_STATUSES`; the plan passed the check):
 
@@ -500,24 +500,23 @@ class NavMPC:
         when the guess crosses an ellipse deeply (``first`` is None; the guess itself is then
         tried last).
 
-        The runs come in tiers, cheapest and closest to the first plan first; the first tier
-        that gives a verified plan ends the repair (both detour sides are always compared).
+        Two tiers: the detours around the first ellipse entered (both sides solved, so the
+        cheaper way round wins; a longer re-solve of the failed plan's own guess was tried
+        first once and kept its basin: a route weaving between two ellipses, 0.7 m longer
+        in the MuJoCo short course), then the guess brought to rest before the obstacle. The
+        first tier that gives a verified plan ends the repair.
 
         Returns:
             The verified candidates and the number of runs made.
         """
         st = self.safety
         _, z0u, goal_u, _ = ctx
-        tiers = []
-        if rti and self.solver_name == "osqp":
-            # A real-time iteration from a shifted plan: more iterations from the same start.
-            tiers.append([lambda: self._attempt(ctx, v_guess, shift, False)])
         # Repairs solve with the segment-safe ellipses: their knot constraints keep the segments
         # out of the real ones (measured: a thin ellipse next to the start otherwise ends 15 of
         # 500 such scenes in a stop, with them 2).
         detours = [follow_path(z0u, path, goal_u, self.config)
                    for path in self._detours(ctx, first, v_guess)]  # fmt: skip
-        tiers.append([lambda v=v: self._attempt(ctx, v, None, False, True) for v in detours])
+        tiers = [[lambda v=v: self._attempt(ctx, v, None, False, True) for v in detours]]
         last = []
         v_t = self._truncated(ctx, first, v_guess)
         if v_t is not None:

@@ -57,14 +57,13 @@ def _check_int(name: str, value, low: int) -> None:
 class SafetySettings:
     """How :class:`planners.mpc.NavMPC` verifies, repairs and replaces its plans."""
 
-    max_repair_solves: int = 4
+    max_repair_solves: int = 3
     """Extra solver runs allowed when the first plan fails verification (>= 0). They come in
-    tiers, and the first tier that gives a verified plan ends the repair: a longer re-solve
-    of a real-time warm start (OSQP); a detour guess on each side of the first ellipse
-    entered (both solved, the cheaper plan kept); the guess brought to rest before its first
-    violation. The last two tiers use :func:`segment_safe` ellipses. A guess that crosses an
-    ellipse deeply (``guess_repair_level``) starts with the detours instead of a first run;
-    the guess itself is then tried last."""
+    tiers, and the first tier that gives a verified plan ends the repair: a detour guess on
+    each side of the first ellipse entered (both solved, the cheaper plan kept); the guess
+    brought to rest before its first violation. Both use :func:`segment_safe` ellipses. A
+    guess that crosses an ellipse deeply (``guess_repair_level``) starts with the detours
+    instead of a first run; the guess itself is then tried last."""
     repair_deadline_s: float | None = None
     """No new repair solve starts once ``solve`` has run this long [s] (None: no limit). An
     IPOPT solve can take up to ``IpoptSettings.max_wall_time_s`` each."""
