@@ -284,3 +284,27 @@ def test_checked_reference_blames_an_odd_phase_time_dtype():
             torch.zeros(2, 3), replace(gait, stance_yaw_w=gait.stance_yaw_w.double()), cfg,
             check=True,
         )  # fmt: skip
+
+
+def test_checked_reference_refuses_yaws_and_feet_whose_differences_overflow():
+    """Fuzz find: a float32 stance yaw of 3.4e38 rad with a swing start yaw of -1e31 rad gave a
+    NaN swing yaw (their difference overflows to -inf); foot positions of opposite huge signs
+    would give a NaN swing foot the same way. Both are RangeErrors naming the argument now."""
+    from torchref.exceptions import RangeError
+
+    cfg = ReferenceConfig()
+    gait = GaitState.standing(1, cfg)
+    cmd = torch.tensor([[1.0, 0.4, 1.0]])
+    huge_yaw = replace(
+        gait,
+        stance_yaw_w=torch.tensor([3.4028234e38]),
+        swing_start_yaw_w=torch.tensor([-1.0141204e31]),
+    )
+    with pytest.raises(RangeError, match="gait.stance_yaw_w must lie within"):
+        flat_reference(cmd, huge_yaw, cfg, check=True)
+    far = replace(gait, swing_start_pos_w=torch.tensor([[-3e38, 0.0, 0.0]]))
+    with pytest.raises(RangeError, match="gait.swing_start_pos_w must lie within"):
+        flat_reference(cmd, far, cfg, check=True)
+    turned = replace(gait, stance_yaw_w=torch.tensor([1e5]), swing_start_yaw_w=torch.tensor([-3.0]))
+    ref = flat_reference(cmd, turned, cfg, check=True)  # many turns: still a direction
+    assert torch.isfinite(ref.swing_rpy_w).all()

@@ -39,6 +39,13 @@ T_RANGE_S = (0.05, 5.0)
 """Step periods ``ReferenceConfig.T`` accepts (s): humanoid steps take 0.2-1 s; outside this
 range the LIP orbit's cosh/sinh over- or underflow long before a robot could follow it."""
 
+MAX_POSITION_M = 1e6
+"""Largest ``|coordinate|`` of a foot position the checked reference accepts (m): float32
+resolves 6 cm there, and differences of larger positions overflow (NaN swing feet)."""
+MAX_YAW_RAD = 1e6
+"""Largest ``|yaw|`` the checked reference accepts (rad): beyond it a float32 angle has no
+meaningful direction, and differences of larger yaws overflow (NaN swing yaw)."""
+
 Param = float | torch.Tensor
 
 
@@ -294,8 +301,9 @@ def check_reference_inputs(
 ) -> None:
     """Validate a command and gait state for :func:`flat_reference` (synchronises).
 
-    Every tensor of the gait state is checked (shape, dtype, finite); with ``cfg`` the phase
-    time must also lie in ``[0, T]``.
+    Every tensor of the gait state is checked (shape, dtype, finite, foot positions within
+    :data:`MAX_POSITION_M` and yaws within :data:`MAX_YAW_RAD`); with ``cfg`` the phase time
+    must also lie in ``[0, T]``.
     """
     check_tensor("gait.phase_time", gait.phase_time, (None,))  # first: B and dtype come from it
     B = gait.num_envs
@@ -323,6 +331,16 @@ def check_reference_inputs(
     check_tensor("gait.swing_start_yaw_w", gait.swing_start_yaw_w, (B,), dtype=gait.dtype)
     check_finite("gait.stance_yaw_w", gait.stance_yaw_w)
     check_finite("gait.swing_start_yaw_w", gait.swing_start_yaw_w)
+    for name, x, limit, unit in (
+        ("gait.stance_pos_w", gait.stance_pos_w, MAX_POSITION_M, "m"),
+        ("gait.swing_start_pos_w", gait.swing_start_pos_w, MAX_POSITION_M, "m"),
+        ("gait.stance_yaw_w", gait.stance_yaw_w, MAX_YAW_RAD, "rad"),
+        ("gait.swing_start_yaw_w", gait.swing_start_yaw_w, MAX_YAW_RAD, "rad"),
+    ):
+        if x.numel() and float(x.abs().max()) > limit:
+            raise RangeError(
+                f"{name} must lie within +-{limit:g} {unit}, got {float(x.abs().max()):.3g}"
+            )
     if cfg is not None and B > 0:
         t = gait.phase_time
         if bool((t < 0).any()) or bool((t > cfg.T * (1.0 + 1e-6)).any()):
