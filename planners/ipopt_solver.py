@@ -66,7 +66,7 @@ class IpoptSolver:
         ca, pb, cfg = self._ca, self.problem, self.problem.config
         N, K = cfg.horizon, pb.num_slots
         X = ca.SX.sym("x", pb.n)
-        par = ca.SX.sym("p", 6 + 6 * K)
+        par = ca.SX.sym("p", 6 + 3 * N + 6 * K)
         z = ca.reshape(X[: pb.n_z], 3, N + 1)  # column k is z_k
         v = ca.reshape(X[pb.n_z : pb.n_z + pb.n_v], 3, N)
         s = X[pb.n_z + pb.n_v :]
@@ -76,8 +76,12 @@ class IpoptSolver:
             e = z[2, k] - goal[2]
             obj += cfg.q_xy * ((z[0, k] - goal[0]) ** 2 + (z[1, k] - goal[1]) ** 2)
             obj += cfg.q_theta * (ca.sin(e) ** 2 + (1 - ca.cos(e)) ** 2)
+        v_ref = ca.reshape(par[6 : 6 + 3 * N], 3, N)
         for k in range(N):
             obj += cfg.r[0] * v[0, k] ** 2 + cfg.r[1] * v[1, k] ** 2 + cfg.r[2] * v[2, k] ** 2
+            for j in range(3):
+                if cfg.r_consistency[j] > 0.0:
+                    obj += cfg.r_consistency[j] * (v[j, k] - v_ref[j, k]) ** 2
         if cfg.slack_weight is not None:
             obj += cfg.slack_weight * ca.sum1(s)
         g = [z[:, 0] - z0]
@@ -91,7 +95,7 @@ class IpoptSolver:
             g.append(z[:, k + 1] - nxt)
 
         def h(i, k):
-            q = par[6 + 6 * i : 12 + 6 * i]  # M11, M12, M22, w1, w2, c0
+            q = par[6 + 3 * N + 6 * i : 12 + 3 * N + 6 * i]  # M11, M12, M22, w1, w2, c0
             x, y = z[0, k], z[1, k]
             return q[0] * x * x + 2 * q[1] * x * y + q[2] * y * y + q[3] * x + q[4] * y + q[5]
 
@@ -133,17 +137,20 @@ class IpoptSolver:
         self._lbx, self._ubx = lbx, ubx
         self.n_g = n_g
 
-    @staticmethod
-    def params(z0, goal, quad) -> np.ndarray:
-        """Parameter vector ``[z0, goal, (M11, M12, M22, w1, w2, c0) per slot]``."""
+    def params(self, z0, goal, quad, v_ref=None) -> np.ndarray:
+        """Parameter vector ``[z0, goal, v_ref (N x 3), (M11, M12, M22, w1, w2, c0) per
+        slot]`` (``v_ref`` None: zero)."""
         M, w, c0 = quad
         per = np.stack([M[:, 0, 0], M[:, 0, 1], M[:, 1, 1], w[:, 0], w[:, 1], c0], axis=1)
-        return np.concatenate([z0, goal, per.ravel()])
+        N = self.problem.config.horizon
+        ref = np.zeros((N, 3)) if v_ref is None else np.asarray(v_ref, dtype=float)
+        return np.concatenate([z0, goal, ref.ravel(), per.ravel()])
 
-    def solve(self, z0, goal, quad, z_guess, v_guess, y_guess, warm, x_dual_guess=None):
+    def solve(self, z0, goal, quad, z_guess, v_guess, y_guess, warm, x_dual_guess=None,
+              v_ref=None):  # fmt: skip
         """Solve from the guess; see :meth:`planners.osqp_sqp.OsqpSqpSolver.solve`."""
         pb = self.problem
-        p = self.params(z0, goal, quad)
+        p = self.params(z0, goal, quad, v_ref)
         z_g = z_guess.copy()
         z_g[0] = z0
         s_g = np.maximum(-np.min(pb.dcbf(z_g, *quad), axis=1, initial=0.0), 0.0)

@@ -144,7 +144,9 @@ class NavMPC:
 
     Args:
         obstacles: Already inflated obstacles (may be empty).
-        horizon, dt, q_xy, q_theta, r, alpha, delta, v_min, v_max: See :class:`NavConfig`.
+        horizon, dt, q_xy, q_theta, r, alpha, delta, v_min, v_max, r_consistency: See
+            :class:`NavConfig` (``r_consistency`` weighs each input's change from the previous
+            plan shifted to the new start; zero, the paper's cost, by default).
         solver: ``"osqp"`` (SQP on OSQP) or ``"ipopt"`` (CasADi + IPOPT).
         slack_weight: L1 penalty on DCBF slack; ``None`` for hard DCBFs.
         max_obstacles: Obstacle slots per solve; the nearest ones to the guessed path are
@@ -180,6 +182,7 @@ class NavMPC:
         sqp: OsqpSqpSettings | None = None,
         ipopt=None,
         safety: SafetySettings | None = None,
+        r_consistency: Sequence[float] = (0.0, 0.0, 0.0),
     ) -> None:
         if solver not in ("osqp", "ipopt"):
             raise ConfigError(f"solver must be 'osqp' or 'ipopt', got {solver!r}")
@@ -196,6 +199,7 @@ class NavMPC:
             v_min=tuple(v_min),
             v_max=tuple(v_max),
             slack_weight=slack_weight,
+            r_consistency=tuple(r_consistency),
         )
         self.solver_name = solver
         self.max_obstacles = max_obstacles
@@ -259,6 +263,7 @@ class NavMPC:
         if self.solver_name == "osqp":
             self._solver = None
         self._prev: Plan | None = None
+        self._v_ref: np.ndarray | None = None
         self._prev_y: np.ndarray | None = None
         self._prev_xd: np.ndarray | None = None
         self._prev_goal: np.ndarray | None = None
@@ -349,6 +354,8 @@ class NavMPC:
             self._take_guess(guess)
         warm = self._prev is not None
         shift, v_guess, z0u = self._shifted_guess(z0)
+        # The consistency term's reference: what the previous plan would do from here.
+        self._v_ref = None if v_guess is None else v_guess.copy()
         goal_u = self._planning_goal(z0, z0u, goal)
         if v_guess is None:
             v_guess = initial_guess(z0, goal_u, self.config)
@@ -452,14 +459,15 @@ class NavMPC:
         o = origin[:2]
         quad_l = (M, w + 2.0 * M @ o, np.einsum("i,kij,j->k", o, M, o) + w @ o + c0)
         res = self._solver.solve(
-            z0u - origin, goal_u - origin, quad_l, z_guess - origin, v_guess, y_guess, rti, xd_guess
-        )
+            z0u - origin, goal_u - origin, quad_l, z_guess - origin, v_guess, y_guess, rti,
+            xd_guess, v_ref=self._v_ref,
+        )  # fmt: skip
         if res.failed:
             return None
         v, z = res.v, res.z + origin
         if res.cost is None:
             slack = np.maximum(-np.min(pb.dcbf(z, *quad), axis=1, initial=0.0), 0.0)
-            cost = pb.cost(z, v, goal_u, slack)
+            cost = pb.cost(z, v, goal_u, slack, v_ref=self._v_ref)
         else:  # the SQP already evaluated its final plan (translation-invariant)
             slack = res.violation
             cost = res.cost
@@ -592,7 +600,7 @@ class NavMPC:
             h = obs.h(z[:, :2])
             g = h[1:] - (1.0 - cfg.alpha) * h[:-1] - cfg.delta
             slack = np.maximum(-np.min(g, axis=1, initial=0.0), 0.0)
-        cost = self._problem.cost(z, v, goal_u, slack)
+        cost = self._problem.cost(z, v, goal_u, slack, v_ref=self._v_ref)
         return _Attempt(z, v, status, cost, slack, 0, None, None, report, [-1] * len(base_ids))
 
     def _keep(self, chosen: _Attempt) -> None:

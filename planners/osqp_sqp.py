@@ -169,6 +169,7 @@ class OsqpSqpSolver:
         y_guess: np.ndarray | None,
         warm: bool,
         x_dual_guess: np.ndarray | None = None,
+        v_ref: np.ndarray | None = None,
     ) -> SolveResult:
         """Run the SQP from the guess.
 
@@ -182,6 +183,7 @@ class OsqpSqpSolver:
             warm: Whether the guess is a shifted previous plan for the same goal (selects the
                 iteration cap).
             x_dual_guess: Unused (OSQP has no separate bound duals); kept for one interface.
+            v_ref: Reference of the cost's consistency term. Shape: ``(N, 3)``; None: zero.
 
         Returns:
             The result; ``z`` is re-rolled through the nonlinear dynamics.
@@ -200,7 +202,7 @@ class OsqpSqpSolver:
         # an active, curved DCBF outweighs the cost decrease and good steps are rejected
         # (the Maratos effect, measured: warm solves stalled 1-2 % above IPOPT's cost).
         rho_m = st.merit_rho_min
-        J, V = self.cost_and_violation(z_bar, v_bar, goal, quad)
+        J, V = self.cost_and_violation(z_bar, v_bar, goal, quad, v_ref)
         phi = J + rho_m * float(np.sum(V))
         s_bar = np.zeros(cfg.horizon)
         tr_th, tr_v = st.trust_theta, st.trust_v
@@ -209,7 +211,7 @@ class OsqpSqpSolver:
         converged = inaccurate = failed = False
         it = 0
         for it in range(1, cap + 1):  # noqa: B007 (it is reported)
-            data = pb.linearise(z_bar, v_bar, z0, goal, *quad)
+            data = pb.linearise(z_bar, v_bar, z0, goal, *quad, v_ref=v_ref)
             # Trust region: the linearised heading coupling is only good for small turns, so
             # steps are boxed (rows that exist in the pattern anyway; only bounds change).
             rb = pb.rows
@@ -270,7 +272,7 @@ class OsqpSqpSolver:
             for _ in range(st.line_search_steps):
                 v_try = v_bar + tau * dv
                 z_try = rollout(z0, v_try, cfg.dt)
-                J_try, V_try = self.cost_and_violation(z_try, v_try, goal, quad)
+                J_try, V_try = self.cost_and_violation(z_try, v_try, goal, quad, v_ref)
                 phi_try = J_try + rho_m * float(np.sum(V_try))
                 if phi_try < phi:
                     accepted = True
@@ -313,11 +315,11 @@ class OsqpSqpSolver:
             violation=V,
         )
 
-    def cost_and_violation(self, z, v, goal, quad) -> tuple[float, np.ndarray]:
+    def cost_and_violation(self, z, v, goal, quad, v_ref=None) -> tuple[float, np.ndarray]:
         """``J(z, v)`` and the per-step worst DCBF violation ``(N,)`` (>= 0) of a plan."""
         pb = self.problem
         viol = np.maximum(-np.min(pb.dcbf(z, *quad), axis=1, initial=0.0), 0.0)
-        return pb.cost(z, v, goal), viol
+        return pb.cost(z, v, goal, v_ref=v_ref), viol
 
     def merit(self, z, v, goal, quad, rho: float) -> float:
         """Exact L1 merit: cost plus ``rho`` times the per-step worst DCBF violation."""

@@ -8,7 +8,12 @@ explicit Euler at ``dt``::
 Cost (every stage and the terminal state)::
 
     c(z) = q_xy |p - p_g|^2 + q_theta (sin^2 e + (1 - cos e)^2),   e = theta - theta_g
-    J = c(z_N) + sum_k c(z_k) + v_k^T R v_k
+    J = c(z_N) + sum_k c(z_k) + v_k^T R v_k + (v_k - v_ref_k)^T R_c (v_k - v_ref_k)
+
+``v_ref`` is the previous plan's inputs shifted to the new start (zero for a cold solve) and
+``R_c = diag(r_consistency)`` (zero by default: the paper's cost). Re-planning from a moved
+state otherwise changes the first inputs -- the ones executed -- from one plan to the next
+even where the plans agree on the route, and the tracker sends that jitter to the robot.
 
 Discrete-time CBFs for every obstacle slot ``i`` and step ``k = 0..N-1``, each step with one
 non-negative slack ``s_k`` shared by its obstacles (an exact L1 penalty ``rho * s_k``; with
@@ -86,6 +91,9 @@ class NavConfig:
     """Upper input bounds [m/s, m/s, rad/s]; each > the matching v_min."""
     slack_weight: float | None = 1e3
     """L1 penalty rho on the per-step DCBF slack; None makes the DCBFs hard (paper's form)."""
+    r_consistency: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Diagonal of R_c, the weight of the squared change of each input from the previous
+    plan's (shifted to the new start) for (v_par, v_perp, omega) (each >= 0; 0: off)."""
 
     def __post_init__(self) -> None:
         if isinstance(self.horizon, bool) or int(self.horizon) != self.horizon:
@@ -106,7 +114,7 @@ class NavConfig:
             raise ConfigError(f"alpha must be in (0, 1], got {self.alpha}")
         if self.delta < 0.0:
             raise ConfigError(f"delta must be >= 0, got {self.delta}")
-        for name in ("r", "v_min", "v_max"):
+        for name in ("r", "v_min", "v_max", "r_consistency"):
             arr = np.asarray(getattr(self, name), dtype=float)
             if arr.shape != (3,):
                 raise ConfigError(f"{name} must have 3 entries, got shape {arr.shape}")
@@ -115,6 +123,8 @@ class NavConfig:
             object.__setattr__(self, name, tuple(float(x) for x in arr))
         if min(self.r) <= 0.0:
             raise ConfigError(f"r must be > 0, got {self.r}")
+        if min(self.r_consistency) < 0.0:
+            raise ConfigError(f"r_consistency must be >= 0, got {self.r_consistency}")
         if np.any(np.asarray(self.v_max) <= np.asarray(self.v_min)):
             raise ConfigError(f"v_max must exceed v_min, got {self.v_min} and {self.v_max}")
         if self.slack_weight is not None:
@@ -329,7 +339,7 @@ class NavProblem:
         p = np.concatenate(
             [
                 np.tile([2 * cfg.q_xy, 2 * cfg.q_xy, 2 * cfg.q_theta], N + 1),
-                np.tile(2.0 * np.asarray(cfg.r), N),
+                np.tile(2.0 * (np.asarray(cfg.r) + np.asarray(cfg.r_consistency)), N),
                 np.zeros(N),
             ]
         )
@@ -370,9 +380,14 @@ class NavProblem:
             np.sin(e) ** 2 + (1.0 - np.cos(e)) ** 2
         )
 
-    def cost(self, z: np.ndarray, v: np.ndarray, goal: np.ndarray, s=None) -> float:
-        """Objective ``J`` (plus the slack penalty when ``s`` is given)."""
+    def cost(self, z: np.ndarray, v: np.ndarray, goal: np.ndarray, s=None, v_ref=None) -> float:
+        """Objective ``J`` (plus the slack penalty when ``s`` is given; ``v_ref`` (``(N, 3)``)
+        is the consistency term's reference, None: zero)."""
         J = float(np.sum(self.stage_cost(z, goal)) + np.sum(v**2 * np.asarray(self.config.r)))
+        r_c = np.asarray(self.config.r_consistency)
+        if np.any(r_c > 0.0):
+            dv = v if v_ref is None else v - v_ref
+            J += float(np.sum(dv**2 * r_c))
         if s is not None and self.config.slack_weight is not None:
             J += self.config.slack_weight * float(np.sum(s))
         return J
@@ -412,6 +427,7 @@ class NavProblem:
         M: np.ndarray,
         w: np.ndarray,
         c0: np.ndarray,
+        v_ref: np.ndarray | None = None,
     ) -> QPData:
         """The SQP subproblem around ``(z_bar, v_bar)``, in absolute variables.
 
@@ -421,6 +437,7 @@ class NavProblem:
             z0: Initial state. Shape: ``(3,)``.
             goal: Goal pose. Shape: ``(3,)``.
             M, w, c0: Slot quadratic forms, ``(K, 2, 2), (K, 2), (K,)``.
+            v_ref: Reference of the consistency term. Shape: ``(N, 3)``; None: zero.
 
         Returns:
             ``q``, ``A`` values (CSC order of :attr:`A_pattern`), ``l``, ``u``.
@@ -475,6 +492,9 @@ class NavProblem:
         qz[:, 0] = -2.0 * cfg.q_xy * goal[0]
         qz[:, 1] = -2.0 * cfg.q_xy * goal[1]
         qz[:, 2] = 2.0 * cfg.q_theta * (np.sin(z_bar[:, 2] - goal[2]) - z_bar[:, 2])
+        if v_ref is not None:
+            r_c = np.asarray(cfg.r_consistency)
+            q[self.n_z : self.n_z + self.n_v] = (-2.0 * r_c * v_ref).ravel()
         return QPData(q=q, A_data=A_data, l=l, u=u, dcbf_scale=scale)
 
     def _build_hessian_pattern(self) -> None:

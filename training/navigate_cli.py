@@ -24,7 +24,12 @@ from planners.course import load_course
 from planners.simulation import SimConfig
 from torchref.cli import run_cli
 from torchref.exceptions import ConfigError
-from training.navigation import NavigationConfig, navigate, navigation_tracking
+from training.navigation import (
+    NavigationConfig,
+    navigate,
+    navigation_cost,
+    navigation_tracking,
+)
 
 DEFAULT_POLICY = "policies/g1_flat_walk/policy.onnx"
 """The shipped walking policy."""
@@ -42,8 +47,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--solver", default="osqp", choices=("osqp", "ipopt"))
     p.add_argument("--max-time-s", type=float, default=400.0, help="time limit per run")
     p.add_argument("--seed", type=int, default=0, help="seed of the start's leg offsets")
-    p.add_argument("--paper-tracker", action="store_true",
-                   help="the paper's memoryless tracker (no filters, no rate limit)")  # fmt: skip
+    p.add_argument(
+        "--paper-tracker",
+        action="store_true",
+        help="the paper's memoryless tracker (no filters, no rate limit)",
+    )
+    p.add_argument("--paper-cost", action="store_true",
+                   help="the paper's MPC weights (no yaw-rate or consistency weights)")  # fmt: skip
     return p
 
 
@@ -99,7 +109,8 @@ def _main() -> None:
     _validate(args, names)
     tracking = navigation_tracking(paper=args.paper_tracker)
     cfg = NavigationConfig(tracking=tracking, sim=SimConfig(max_time_s=args.max_time_s),
-                           solver=args.solver, seed=args.seed)  # fmt: skip
+                           solver=args.solver, seed=args.seed,
+                           mpc_kwargs=navigation_cost(paper=args.paper_cost))  # fmt: skip
     rows = []
     for name, course in zip(names, courses, strict=True):
         run = navigate(args.policy, course, cfg)

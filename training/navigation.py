@@ -54,6 +54,7 @@ __all__ = [
     "NavigationRun",
     "PolicyWalker",
     "navigate",
+    "navigation_cost",
     "navigation_model",
     "navigation_tracking",
     "tracking_by_command",
@@ -297,8 +298,8 @@ class NavigationConfig:
     """Time limit, goal tolerances and route densification."""
     solver: str = "osqp"
     """MPC solver (``"osqp"`` or ``"ipopt"``)."""
-    mpc_kwargs: dict = field(default_factory=dict)
-    """Extra :class:`planners.mpc.NavMPC` arguments (e.g. weights of the cost)."""
+    mpc_kwargs: dict = field(default_factory=lambda: navigation_cost())
+    """Extra :class:`planners.mpc.NavMPC` arguments (default: :func:`navigation_cost`)."""
     seed: int = 0
     """Seed of the start's leg offsets."""
     robot_radius_m: float | None = g1.NAV_RADIUS_M
@@ -507,3 +508,18 @@ def navigation_tracking(paper: bool = False) -> TrackingConfig:
     if paper:
         return TrackingConfig()
     return TrackingConfig(feedback_tau_s=0.8, max_rate=(0.5, 0.5, 1.0))
+
+
+def navigation_cost(paper: bool = False) -> dict:
+    """The MPC cost weights the MuJoCo loop plans with (:class:`planners.mpc.NavMPC` keyword
+    arguments), or the paper's (``paper=True``: an empty dict, NavMPC's defaults).
+
+    With the paper's weights the plan's yaw rate changes sign between re-plans (5.1 flips per
+    10 s on the default course even on the stand-in plant), and each avoidance turns away
+    and back. A yaw-rate weight of 10 (paper 0.05) makes the plan sidestep small deviations
+    with ``v_perp`` and turn once for large ones; the consistency weight keeps each re-plan's
+    executed inputs near the previous plan's (docs/planners.md, the smoothness table).
+    """
+    if paper:
+        return {}
+    return {"r": (0.1, 0.1, 10.0), "r_consistency": (0.5, 0.5, 10.0)}
