@@ -273,6 +273,24 @@ def test_non_finite_rays_miss(device):
     assert bool(torch.isinf(t).all())
 
 
+def test_rays_that_overflow_grid_units_miss_instead_of_raising(device):
+    """Fuzz find: a checked render with intrinsics_scale 1.2e-38 (float32 directions ~1e38,
+    x 1 / spacing = inf) gave a NaN cell index and an IndexError; an origin 3e38 m out the
+    same. Such rays now miss like non-finite ones."""
+    hf = _plane_field(0.0, 0.0, 0.0, n=11, origin=(-0.25, -0.25), dtype=torch.float32)
+    hf = hf.to(device)
+    grid = build_heightfield_grid(hf.heights, hf.origin_xy_w, hf.spacing)
+    o = torch.tensor([[0.0, 0.0, 1.0], [3e38, -3e38, 1.0], [0.0, 0.0, 1.0]], device=device)
+    d = torch.tensor([[1e38, -1e38, -1.0], [0.0, 0.0, -1.0], [0.0, 0.0, -1.0]], device=device)
+    t = raycast_heightfield(grid, o, d, 10.0)
+    assert bool(torch.isinf(t[:2]).all())
+    torch.testing.assert_close(t[2], torch.tensor(1.0, device=device))  # a normal ray still hits
+    scene = DepthScene(CAM, hf)
+    T = _pose((0.0, 0.0, 0.5), DOWN).float()[None].to(device)
+    depth = scene.render(T, intrinsics_scale=torch.tensor([1.175494351e-38], device=device))
+    assert bool(torch.isfinite(depth).all())
+
+
 def test_camera_below_terrain_gives_defined_values(device):
     hf = _plane_field(0.5, 0.1, 0.0).to(device)
     scene = DepthScene(CAM, hf)

@@ -187,6 +187,11 @@ def raycast_heightfield(
     Gy = (o[:, 1] - org[1]) * inv_s
     Dx = d[:, 0] * inv_s
     Dy = d[:, 1] * inv_s
+    # Huge finite origins or directions (1e37 in float32) overflow in grid units: such rays
+    # miss like non-finite ones (a NaN cell index would otherwise be an IndexError).
+    over = ~(torch.isfinite(Gx) & torch.isfinite(Gy) & torch.isfinite(Dx) & torch.isfinite(Dy))
+    bad = bad | over
+    Gx, Gy, Dx, Dy = (torch.where(over, torch.zeros_like(v), v) for v in (Gx, Gy, Dx, Dy))
     oz, dz = o[:, 2].contiguous(), d[:, 2].contiguous()
     ncx, ncy = grid.ncol - 1, grid.nrow - 1
 
