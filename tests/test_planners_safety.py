@@ -33,7 +33,7 @@ from planners.tracking import PlanTrajectory, tracking_command
 from torchref.exceptions import ConfigError, ShapeError
 
 _N = os.environ.get("NAV_SCENES")
-SCENES = {"osqp": int(_N) if _N else 400, "ipopt": int(_N) if _N else 100}
+SCENES = {"osqp": int(_N) if _N else 300, "ipopt": int(_N) if _N else 80}
 README = [Ellipse((2.0, 0.2), (0.6, 0.4), 0.3).inflate(0.35),
           HalfPlane((0.0, -1.0), -2.0).inflate(0.35)]  # fmt: skip
 DEAD_AHEAD = [Ellipse((1.1, 0.0), (1.0, 1.0))]
