@@ -6,7 +6,7 @@ Imports numpy, scipy and osqp only (casadi lazily for ``solver="ipopt"``); never
 
 from .course import Course, default_course, random_scene
 from .ipopt_solver import IpoptSettings
-from .mpc import NavMPC, Plan, initial_guess
+from .mpc import GO_STATUSES, STOP_STATUSES, NavMPC, Plan, initial_guess
 from .obstacles import (
     Ellipse,
     HalfPlane,
@@ -17,10 +17,23 @@ from .obstacles import (
 )
 from .osqp_sqp import OsqpSqpSettings
 from .problem import NavConfig, NavProblem, dynamics, rollout, wrap_angle
-from .simulation import PlantConfig, SE2Plant, SimConfig, SimResult, run_closed_loop
+from .safety import SafetyReport, SafetySettings, verify_plan
+from .simulation import (
+    CommandSmoothness,
+    Plant,
+    PlantConfig,
+    SE2Plant,
+    SimConfig,
+    SimResult,
+    command_smoothness,
+    run_closed_loop,
+)
 from .tracking import PlanTrajectory, Tracker, TrackingConfig, tracking_command
 
 __all__ = [
+    "GO_STATUSES",
+    "STOP_STATUSES",
+    "CommandSmoothness",
     "Course",
     "Ellipse",
     "HalfPlane",
@@ -32,12 +45,16 @@ __all__ = [
     "OsqpSqpSettings",
     "Plan",
     "PlanTrajectory",
+    "Plant",
     "PlantConfig",
     "SE2Plant",
+    "SafetyReport",
+    "SafetySettings",
     "SimConfig",
     "SimResult",
     "Tracker",
     "TrackingConfig",
+    "command_smoothness",
     "default_course",
     "dynamics",
     "fit_ellipse",
@@ -48,5 +65,6 @@ __all__ = [
     "rollout",
     "run_closed_loop",
     "tracking_command",
+    "verify_plan",
     "wrap_angle",
 ]
