@@ -185,3 +185,36 @@ def test_integer_step_lengths_are_a_dtype_error():
 
     with pytest.raises(DTypeError, match="u must have a floating dtype"):
         LIP(0.7, 0.4).sagittal_orbit(torch.tensor([1, 2]))
+
+
+def test_turning_orbit_stays_finite_and_accurate_up_to_the_range_limit():
+    """Fuzz find: LIP(0.5, 4.0, 11.0) (lambda T = 18.8) gave a NaN float32 orbit: the closed
+    form's determinant (1 - q C)^2 - q^2 S^2 cancelled cosh^2 against sinh^2 to 0 (and lost all
+    digits from lambda T ~ 6 on). Solved in the flow's eigenbasis it keeps float32 precision
+    over the whole accepted range."""
+    u1 = torch.tensor([[0.3, 0.2], [0.5, 0.0]], dtype=F64)
+    u2 = torch.tensor([[0.3, -0.2], [0.5, 0.0]], dtype=F64)
+    dpsi = torch.tensor([0.3, 0.0], dtype=F64)
+    for z0, T, g in ((0.75, 0.4, 9.81), (0.3, 1.0, 9.81), (0.5, 4.0, 11.0), (0.1, 2.9, 9.81)):
+        lip = LIP(z0, T, g)  # lambda T 1.45, 5.7, 18.8, 28.7
+        x64 = torch.cat(lip.turning_orbit(u1, u2, dpsi), -1)
+        x32 = torch.cat(lip.turning_orbit(u1.float(), u2.float(), dpsi.float()), -1)
+        assert torch.isfinite(x32).all()
+        torch.testing.assert_close(x32.double(), x64, atol=1e-6 * x64.abs().max(), rtol=0)
+        # no turn, no lateral step: the sagittal period-one orbit
+        torch.testing.assert_close(x64[1, [0, 2]], lip.sagittal_orbit(u1[1:, 0])[0])
+        lat1, lat2 = lip.lateral_orbit(u1[:1, 1].float(), u2[:1, 1].float())
+        assert torch.isfinite(lat1).all() and torch.isfinite(lat2).all()
+
+
+def test_integer_tensor_parameters_are_a_dtype_error():
+    """Fuzz find: LIP(torch.tensor(2), torch.tensor(1), torch.tensor(1)).step_matrices() was
+    computed in int64 (the dtype of a tensor z0): cosh and lambda truncated, 0 / 0 = NaN."""
+    from torchref.exceptions import DTypeError
+
+    with pytest.raises(DTypeError, match="z0 must be a float or a floating tensor"):
+        LIP(torch.tensor(2), 1.0, 1.0)
+    with pytest.raises(DTypeError, match="g must be"):
+        LIP(0.7, 0.4, torch.tensor(10))
+    A, _ = LIP(2, 1, 1).step_matrices()  # Python ints are numbers: float64 matrices
+    assert A.dtype == torch.float64 and torch.isfinite(A).all()

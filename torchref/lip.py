@@ -22,6 +22,9 @@ Scalar = float | torch.Tensor
 
 
 def _positive(name: str, value: Scalar) -> Scalar:
+    if isinstance(value, torch.Tensor) and not value.is_floating_point():
+        # an integer tensor would also set step_matrices' dtype: cosh and 1 / lambda truncated
+        raise DTypeError(f"{name} must be a float or a floating tensor, got {value.dtype}")
     finite_positive = (
         bool(torch.all(torch.isfinite(value) & (value > 0)))
         if isinstance(value, torch.Tensor)
@@ -153,7 +156,11 @@ class LIP:
 
         The plane is treated as the complex numbers (x + i y), so ``Rot(-dpsi)`` is the
         multiplication by ``r = exp(-i dpsi)`` and the two-step fixed point is a 2 x 2
-        complex linear system solved in closed form.
+        complex linear system. It is solved in the eigenbasis of the flow, ``x = alpha [1,
+        lam] + beta [1, -lam]`` (``A_d`` scales ``alpha`` by ``e^{lam T}``, ``beta`` by
+        ``e^{-lam T}``), where it decouples into two scalar equations: the closed form has no
+        cancellation (the expanded ``cosh^2 - sinh^2`` form was 0, a NaN orbit, at
+        ``lam T ~ 9`` in float32).
 
         Args:
             u1_xy: First step [x, y] in the stance frame it is taken from. Shape: (B, 2).
@@ -169,27 +176,26 @@ class LIP:
                 raise ShapeError(f"{name} must have shape (B, 2), got {tuple(t.shape)}")
         _check_1d("dpsi", dpsi)
         c, s, lam = self._cosh_sinh(dpsi)
-        C, S, _ = self._cosh_sinh(dpsi, periods=2)
+        ea = c + s  # e^{lam T}: a sum of positives, exact where cosh - sinh would cancel
+        eb = 1 / ea
         if torch.compiler.is_compiling():
             # Inductor generates no code for complex tensors (each op would fall back to eager
             # ATen); the same closed form in real pairs fuses into the surrounding kernels.
-            return _turning_orbit_real(u1_xy, u2_xy, dpsi, c, s, lam, C, S)
+            return _turning_orbit_real(u1_xy, u2_xy, dpsi, ea, eb, lam)
         # Views, not copies: (B, 2) real pairs as (B,) complex numbers.
         u1 = torch.view_as_complex(u1_xy.contiguous())
         u2 = torch.view_as_complex(u2_xy.contiguous())
         r = torch.polar(torch.ones_like(dpsi), -dpsi)
         q = r * r
-        # (I - q A_d^2) x1 = q A_d B_d u1 + r B_d u2, with A_d^2 = [[C, S/lam], [lam S, C]].
-        qu1 = q * u1
-        rhs_p = qu1 * -c - r * u2
-        rhs_v = qu1 * (-lam * s)
-        diag = 1 - q * C
-        inv_det = 1 / (diag * diag - q * q * (S * S))
-        p1 = (diag * rhs_p + q * rhs_v * (S / lam)) * inv_det
-        v1 = (q * rhs_p * (lam * S) + diag * rhs_v) * inv_det
-        p2 = r * (p1 * c + v1 * (s / lam) - u1)
-        v2 = r * (p1 * (lam * s) + v1 * c)
-        return _planar(p1, v1), _planar(p2, v2)
+        # x1 = q A_d^2 x1 + q A_d B_d u1 + r B_d u2 per eigen-coordinate:
+        # (1 - q e^{+-2 lam T}) alpha1/beta1 = -r (r e^{+-lam T} u1 + u2) / 2, and x2 is the same
+        # with u1 and u2 swapped.
+        ka = -0.5 * r / (1 - q * (ea * ea))
+        kb = -0.5 * r / (1 - q * (eb * eb))
+        ra, rb = r * ea, r * eb
+        a1, b1 = (ra * u1 + u2) * ka, (rb * u1 + u2) * kb
+        a2, b2 = (u1 + ra * u2) * ka, (u1 + rb * u2) * kb
+        return _planar(a1 + b1, (a1 - b1) * lam), _planar(a2 + b2, (a2 - b2) * lam)
 
     # --- continuous flow ------------------------------------------------------------------
 
@@ -231,24 +237,31 @@ def _cadd(a, b):
     return a[0] + b[0], a[1] + b[1]
 
 
-def _turning_orbit_real(u1_xy, u2_xy, dpsi, c, s, lam, C, S):
+def _turning_orbit_real(u1_xy, u2_xy, dpsi, ea, eb, lam):
     """:meth:`LIP.turning_orbit`'s closed form in real (re, im) pairs (for ``torch.compile``)."""
     u1, u2 = u1_xy.unbind(-1), u2_xy.unbind(-1)
     r = (torch.cos(dpsi), -torch.sin(dpsi))
     q = _cmul(r, r)
-    qu1 = _cmul(q, u1)
-    rhs_p = _cadd(_cscale(-c, qu1), _cscale(-1.0, _cmul(r, u2)))
-    rhs_v = _cscale(-lam * s, qu1)
-    diag = (1 - C * q[0], -C * q[1])
-    q2 = _cmul(q, q)
-    det = _cadd(_cmul(diag, diag), _cscale(-(S * S), q2))
-    den = det[0] * det[0] + det[1] * det[1]
-    inv_det = (det[0] / den, -det[1] / den)
-    p1 = _cmul(_cadd(_cmul(diag, rhs_p), _cscale(S / lam, _cmul(q, rhs_v))), inv_det)
-    v1 = _cmul(_cadd(_cscale(lam * S, _cmul(q, rhs_p)), _cmul(diag, rhs_v)), inv_det)
-    p2 = _cmul(r, _cadd(_cadd(_cscale(c, p1), _cscale(s / lam, v1)), _cscale(-1.0, u1)))
-    v2 = _cmul(r, _cadd(_cscale(lam * s, p1), _cscale(c, v1)))
-    return (torch.stack([*p1, *v1], dim=-1), torch.stack([*p2, *v2], dim=-1))
+
+    def coeff(e):  # -r / (2 (1 - q e^2)), the eigen-coordinate factor
+        x, y = 1 - e * e * q[0], -e * e * q[1]
+        m = torch.maximum(x.abs(), y.abs())  # scaled: |1 - q e^2|^2 ~ e^{4 lam T} overflows
+        x, y = x / m, y / m
+        n2 = (x * x + y * y) * m
+        return _cscale(-0.5, _cmul(r, (x / n2, -y / n2)))
+
+    ka, kb = coeff(ea), coeff(eb)
+    ra, rb = _cscale(ea, r), _cscale(eb, r)
+    a1 = _cmul(_cadd(_cmul(ra, u1), u2), ka)
+    b1 = _cmul(_cadd(_cmul(rb, u1), u2), kb)
+    a2 = _cmul(_cadd(u1, _cmul(ra, u2)), ka)
+    b2 = _cmul(_cadd(u1, _cmul(rb, u2)), kb)
+
+    def state(a, b):
+        p, v = _cadd(a, b), _cscale(lam, _cadd(a, _cscale(-1.0, b)))
+        return torch.stack([*p, *v], dim=-1)
+
+    return state(a1, b1), state(a2, b2)
 
 
 def _planar(p: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
