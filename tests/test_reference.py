@@ -308,3 +308,23 @@ def test_checked_reference_refuses_yaws_and_feet_whose_differences_overflow():
     turned = replace(gait, stance_yaw_w=torch.tensor([1e5]), swing_start_yaw_w=torch.tensor([-3.0]))
     ref = flat_reference(cmd, turned, cfg, check=True)  # many turns: still a direction
     assert torch.isfinite(ref.swing_rpy_w).all()
+
+
+def test_config_refuses_sizes_and_limits_whose_rates_overflow():
+    """Fuzz find: ReferenceConfig(cmd_max=(1, 0.4, 1.2e308)) was accepted and a command at that
+    limit gave swing_rpy_rate = inf (the Bezier rate times omega T). Command limits, sizes and
+    vx_max are bounded by MAX_GAIT_SIZE now; arm_phase must be finite."""
+    from torchref.reference import MAX_GAIT_SIZE
+
+    with pytest.raises(ConfigError, match="cmd_min and cmd_max must lie within"):
+        ReferenceConfig(cmd_max=(1.0, 0.4, 1.1984620899082105e308))
+    with pytest.raises(ConfigError, match="vx_max must lie in"):
+        ReferenceConfig(vx_max=5e-324)  # ratio v_x / vx_max = inf
+    with pytest.raises(ConfigError, match="swing_height must be <="):
+        ReferenceConfig(swing_height=1e308)
+    with pytest.raises(ConfigError, match="arm_phase"):
+        ReferenceConfig(arm_phase=(0.0, math.nan))
+    cfg = ReferenceConfig(cmd_min=(-MAX_GAIT_SIZE,) * 3, cmd_max=(MAX_GAIT_SIZE,) * 3)
+    gait = GaitState.standing(1, cfg, phase_time=torch.tensor([0.5 * cfg.T]))
+    ref = flat_reference(torch.full((1, 3), MAX_GAIT_SIZE), gait, cfg, check=True)
+    assert all(torch.isfinite(v).all() for v in vars(ref).values() if v.is_floating_point())

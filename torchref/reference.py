@@ -39,6 +39,10 @@ T_RANGE_S = (0.05, 5.0)
 """Step periods ``ReferenceConfig.T`` accepts (s): humanoid steps take 0.2-1 s; outside this
 range the LIP orbit's cosh/sinh over- or underflow long before a robot could follow it."""
 
+MAX_GAIT_SIZE = 100.0
+"""Largest step width, swing height, amplitude (m, rad), ``vx_max`` and ``|command limit|``
+(m/s, rad/s) a :class:`ReferenceConfig` accepts: a humanoid needs ~1; beyond, the rates of the
+reference (a 1e308 rad/s turn limit times the Bezier rate) overflow."""
 MAX_POSITION_M = 1e6
 """Largest ``|coordinate|`` of a foot position the checked reference accepts (m): float32
 resolves 6 cm there, and differences of larger positions overflow (NaN swing feet)."""
@@ -80,11 +84,12 @@ class ReferenceConfig:
     def __post_init__(self) -> None:
         for name in ("z0", "step_width", "swing_height", "com_amplitude", "arm_amplitude"):
             value = getattr(self, name)
-            ok = bool(torch.all(torch.as_tensor(value) >= 0)) and bool(
-                torch.all(torch.isfinite(torch.as_tensor(value)))
-            )
-            if not ok:
+            # float64 for Python numbers: as_tensor would round 1e308 to a float32 inf
+            t = torch.as_tensor(value, dtype=None if torch.is_tensor(value) else torch.float64)
+            if not (bool(torch.all(t >= 0)) and bool(torch.all(torch.isfinite(t)))):
                 raise ConfigError(f"{name} must be finite and >= 0, got {value}")
+            if name != "z0" and not bool(torch.all(t <= MAX_GAIT_SIZE)):
+                raise ConfigError(f"{name} must be <= {MAX_GAIT_SIZE}, got {value}")
         if not bool(torch.all(torch.as_tensor(self.z0) > 0)):
             raise ConfigError(f"z0 must be > 0, got {self.z0}")
         if not all(math.isfinite(v) and v > 0 for v in (self.T, self.g, self.vx_max)):
@@ -93,9 +98,17 @@ class ReferenceConfig:
             )
         if not T_RANGE_S[0] <= self.T <= T_RANGE_S[1]:
             raise ConfigError(f"step period T must lie in {T_RANGE_S} s, got {self.T}")
+        if not 1e-3 <= self.vx_max <= MAX_GAIT_SIZE:
+            raise ConfigError(f"vx_max must lie in [0.001, {MAX_GAIT_SIZE}] m/s, got {self.vx_max}")
+        if len(self.arm_phase) != 2 or not all(math.isfinite(v) for v in self.arm_phase):
+            raise ConfigError(f"arm_phase needs 2 finite values, got {self.arm_phase}")
         limits = (*self.cmd_min, *self.cmd_max)
         if len(limits) != 6 or not all(math.isfinite(v) for v in limits):
             raise ConfigError(f"cmd_min and cmd_max need 3 finite values each, got {limits}")
+        if any(abs(v) > MAX_GAIT_SIZE for v in limits):
+            raise ConfigError(
+                f"cmd_min and cmd_max must lie within +-{MAX_GAIT_SIZE} (m/s, rad/s), got {limits}"
+            )
         if any(lo > hi for lo, hi in zip(self.cmd_min, self.cmd_max)):
             raise ConfigError(f"cmd_min {self.cmd_min} exceeds cmd_max {self.cmd_max}")
 
