@@ -465,7 +465,7 @@ def build_index(
     if counts.sum() > cfg.max_pairs:
         raise ConfigError(
             f"reach_m {reach} m over {P} polygons needs {counts.sum():.3g} cell-polygon pairs, "
-            f"more than IndexConfig.max_pairs {cfg.max_pairs}: use a smaller reach"
+            f"more than IndexConfig.max_pairs {cfg.max_pairs}: use a smaller reach or larger cells"
         )
     pair_poly = np.repeat(np.arange(P), counts)
     local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
