@@ -407,9 +407,9 @@ class NavigationDashboard:
         span = max(x1 - x0, y1 - y0)
         # The control panel covers the right of the page: aim right of the centre.
         if self.replay is not None:  # close enough to see the robot walk
-            span = min(span, 14.0)
+            span = min(span, 7.0)
             z0 = self.result.z[0]
-            cx, cy = float(z0[0]) + 0.3 * span, float(z0[1])
+            cx, cy = float(z0[0]) + 0.2 * span, float(z0[1])
         self.server.initial_camera.position = (cx + 0.1 * span, cy - 0.3 * span, 0.42 * span)
         self.server.initial_camera.look_at = (cx + 0.1 * span, cy + 0.02 * span, 0.0)
         end = float(r.t[-1])
