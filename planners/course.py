@@ -16,7 +16,7 @@ import numpy as np
 
 from torchref.exceptions import ConfigError
 
-from .obstacles import Ellipse, HalfPlane, Obstacle
+from .obstacles import MAX_COORD_M, Ellipse, HalfPlane, Obstacle
 
 __all__ = [
     "COURSE_FORMAT",
@@ -90,13 +90,20 @@ class Course:
 
 
 def _pose(value, name: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.shape[-1:] != (3,) or not np.isfinite(arr).all():
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as err:  # a JSON object, a string, a ragged list
+        raise ConfigError(f"{name} must be [x, y, theta] poses, got {value!r}") from err
+    if arr.ndim == 0 or arr.shape[-1:] != (3,) or not np.isfinite(arr).all():
         raise ConfigError(f"{name} must be finite [x, y, theta] poses, got {value!r}")
+    if np.any(np.abs(arr[..., :2]) > MAX_COORD_M) or np.any(np.abs(arr[..., 2]) > 1e6):
+        raise ConfigError(f"{name} must lie within +-{MAX_COORD_M:g} m (and +-1e6 rad)")
     return arr
 
 
-def _obstacle(d: dict) -> Obstacle:
+def _obstacle(d) -> Obstacle:
+    if not isinstance(d, dict):
+        raise ConfigError(f"an obstacle must be a JSON object, got {d!r}")
     kind = d.get("type")
     try:
         if kind == "ellipse":
@@ -123,9 +130,14 @@ def course_from_dict(d: dict) -> Course:
     waypoints = _pose(d["waypoints"], "waypoints")
     if start.shape != (3,) or waypoints.ndim != 2 or len(waypoints) == 0:
         raise ConfigError("start must be one pose and waypoints a non-empty list of poses")
-    radius = float(d.get("robot_radius", 0.35))
-    if not (np.isfinite(radius) and radius >= 0):
-        raise ConfigError(f"robot_radius must be finite and >= 0, got {radius}")
+    try:
+        radius = float(d.get("robot_radius", 0.35))
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"robot_radius must be a number, got {d['robot_radius']!r}") from err
+    if not (np.isfinite(radius) and 0 <= radius <= 100.0):
+        raise ConfigError(f"robot_radius must be in [0, 100] m, got {radius}")
+    if not isinstance(d["obstacles"], list):
+        raise ConfigError(f"obstacles must be a list, got {d['obstacles']!r}")
     raw = tuple(_obstacle(o) for o in d["obstacles"])
     return Course(raw, tuple(ob.inflate(radius) for ob in raw), start, waypoints, radius)
 

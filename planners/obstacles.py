@@ -35,6 +35,8 @@ SEMI_AXIS_RANGE_M = (1e-3, 1e4)
 """Semi-axes an :class:`Ellipse` accepts (m)."""
 MAX_COORD_M = 1e6
 """Largest obstacle coordinate (m): beyond it float64 squares lose the centimetres that matter."""
+MAX_NORMAL = 1e6
+"""Largest ``|normal|`` of a :class:`HalfPlane` (its ``h`` scales with it)."""
 
 
 def _finite_vec(value, name: str, size: int) -> np.ndarray:
@@ -153,10 +155,17 @@ class HalfPlane:
 
     def __post_init__(self) -> None:
         n = _finite_vec(self.normal, "normal", 2)
-        if float(np.linalg.norm(n)) < 1e-12:
-            raise RangeError(f"normal must be non-zero, got {n.tolist()}")
+        norm = float(np.hypot(n[0], n[1]))
+        if not 1e-12 <= norm <= MAX_NORMAL:
+            # Up to MAX_NORMAL, h of any point within MAX_COORD_M stays finite.
+            raise RangeError(f"|normal| must lie in [1e-12, {MAX_NORMAL:g}], got {n.tolist()}")
         if not math.isfinite(float(self.offset)):
             raise NonFiniteError(f"offset must be finite, got {self.offset}")
+        if abs(float(self.offset)) > MAX_COORD_M * norm:
+            raise RangeError(
+                f"the boundary must lie within {MAX_COORD_M:g} m of the origin "
+                f"(|offset| <= {MAX_COORD_M:g} |normal|), got {self.offset}"
+            )
         object.__setattr__(self, "normal", (float(n[0]), float(n[1])))
         object.__setattr__(self, "offset", float(self.offset))
 

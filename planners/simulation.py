@@ -19,7 +19,7 @@ from typing import Protocol
 import numpy as np
 from scipy.spatial import cKDTree
 
-from torchref.exceptions import ConfigError, ShapeError
+from torchref.exceptions import ConfigError, RangeError, ShapeError
 
 from .course import Course
 from .mpc import NavMPC, Plan
@@ -40,6 +40,10 @@ __all__ = [
     "command_smoothness",
     "run_closed_loop",
 ]
+
+MAX_COMMAND = 1e6
+"""Largest command entry :func:`command_smoothness` accepts (larger ones are no velocities,
+and differences of values near 1e308 overflow)."""
 
 YAW_DEADBAND_RAD_S = 0.05
 """Yaw-rate commands smaller than this do not count as a sign in the flip count (a walking
@@ -288,6 +292,12 @@ def command_smoothness(cmd_b: np.ndarray, period_s: float,
     cmd = np.asarray(cmd_b, dtype=float)
     if cmd.ndim != 2 or cmd.shape[1] != 3 or cmd.shape[0] < 2:
         raise ShapeError(f"cmd_b must have shape (K >= 2, 3), got {cmd.shape}")
+    if not np.isfinite(cmd).all() or float(np.abs(cmd).max()) > MAX_COMMAND:
+        raise RangeError(f"cmd_b must be finite velocities within +-{MAX_COMMAND:g}")
+    if not (math.isfinite(float(period_s)) and 1e-6 <= float(period_s) <= 1e6):
+        raise RangeError(f"period_s must lie in [1e-6, 1e6] s, got {period_s}")
+    if not (math.isfinite(float(deadband)) and float(deadband) >= 0.0):
+        raise RangeError(f"deadband must be finite and >= 0, got {deadband}")
     w = cmd[:, 2]
     signs = np.sign(w[np.abs(w) > deadband])
     flips = int(np.count_nonzero(signs[1:] != signs[:-1]))

@@ -24,12 +24,32 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from torchref.exceptions import ConfigError, NonFiniteError
+from torchref.exceptions import ConfigError, NonFiniteError, RangeError
 
 from .mpc import Plan
 from .problem import check_state, wrap_angle
 
-__all__ = ["PlanTrajectory", "Tracker", "TrackingConfig", "tracking_command"]
+__all__ = [
+    "MAX_GAIN",
+    "MAX_POSITION_M",
+    "MAX_SPEED",
+    "MAX_STEP_S",
+    "PlanTrajectory",
+    "Tracker",
+    "TrackingConfig",
+    "tracking_command",
+]
+
+MAX_STEP_S = 1e6
+"""Longest time between two :class:`Tracker` calls its filters integrate over [s] (a longer
+gap is as good as a restart: the filters have settled)."""
+MAX_GAIN = 1e3
+"""Largest feedback gain [1/s] (and, as MAX_STEP_S, the largest filter time constant [s] is
+1e6): bounds that keep every product of the law finite."""
+MAX_POSITION_M = 1e9
+"""Largest plan or pose coordinate the law accepts [m]."""
+MAX_SPEED = 1e3
+"""Largest command limit and plan input [m/s, rad/s]."""
 
 
 @dataclass(frozen=True)
@@ -65,11 +85,16 @@ class TrackingConfig:
                 raise ConfigError(f"{name} must be finite and >= 0, got {val}")
         if self.rate_hz <= 0.0 or self.replan_period_s <= 0.0:
             raise ConfigError("rate_hz and replan_period_s must be > 0")
+        if max(self.k_xy, self.k_theta) > MAX_GAIN:
+            raise ConfigError(f"k_xy and k_theta must be <= {MAX_GAIN:g} 1/s")
+        if max(self.feedback_tau_s, self.command_tau_s) > MAX_STEP_S:
+            raise ConfigError(f"feedback_tau_s and command_tau_s must be <= {MAX_STEP_S:g} s")
         lo, hi = np.asarray(self.v_min, float), np.asarray(self.v_max, float)
         finite = lo.shape == hi.shape == (3,) and np.isfinite(lo).all() and np.isfinite(hi).all()
-        if not finite or np.any(hi <= lo):
+        if not finite or np.any(hi <= lo) or max(np.abs(lo).max(), np.abs(hi).max()) > MAX_SPEED:
             raise ConfigError(
-                f"v_min/v_max must be 3 finite entries with v_max > v_min, got {lo}, {hi}"
+                f"v_min/v_max must be 3 finite entries within +-{MAX_SPEED:g} with v_max > v_min, "
+                f"got {lo}, {hi}"
             )
         if self.max_rate is not None:
             rate = np.asarray(self.max_rate, float)
@@ -89,8 +114,15 @@ class PlanTrajectory:
     plan: Plan
     t0: float
 
+    def __post_init__(self) -> None:
+        dt = float(self.plan.dt)
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise RangeError(f"plan.dt must be finite and > 0, got {self.plan.dt}")
+        if not math.isfinite(float(self.t0)):
+            raise NonFiniteError(f"t0 must be finite, got {self.t0}")
+
     def _index(self, t: float) -> tuple[int, float]:
-        s = (t - self.t0) / self.plan.dt
+        s = (t - self.t0) / self.plan.dt  # +-inf when t is ~1e308 away: clamped below
         n = self.plan.v.shape[0]
         if s <= 0.0:
             return 0, 0.0
@@ -124,11 +156,21 @@ def _feedforward_and_error(traj: PlanTrajectory, t: float, z: np.ndarray):
     if not (np.isfinite(z_ref).all() and np.isfinite(v_ff).all()):
         # A failed plan's NaN states must never reach the robot as a command.
         raise NonFiniteError(f"the plan is not finite at t = {t} (state {z_ref}, input {v_ff})")
+    _check_bounded(z_ref, v_ff, z)
     c, s = math.cos(z_ref[2]), math.sin(z_ref[2])
     ff_w = np.array([c * v_ff[0] - s * v_ff[1], s * v_ff[0] + c * v_ff[1], v_ff[2]])
     err = z_ref - z
     err[2] = wrap_angle(err[2])
     return ff_w, err
+
+
+def _check_bounded(z_ref: np.ndarray, v_ff: np.ndarray, z: np.ndarray) -> None:
+    if max(abs(z_ref[0]), abs(z_ref[1]), abs(z[0]), abs(z[1])) > MAX_POSITION_M:
+        raise RangeError(f"plan and pose positions must lie within +-{MAX_POSITION_M:g} m")
+    if max(abs(z_ref[2]), abs(z[2])) > 1e6:
+        raise RangeError("plan and pose headings must lie within +-1e6 rad")
+    if float(np.abs(v_ff).max()) > MAX_SPEED:
+        raise RangeError(f"the plan's inputs must lie within +-{MAX_SPEED:g}, got {v_ff}")
 
 
 def _to_body(cmd_w: np.ndarray, theta: float) -> np.ndarray:
@@ -190,7 +232,8 @@ class Tracker:
         z = check_state(z_w, "z_w")
         ff_w, err = _feedforward_and_error(traj, t, z)
         fb = _gains(cfg) * err
-        dt = 0.0 if self._t is None else max(float(t) - self._t, 0.0)
+        # Capped: two finite times 1e308 apart differ by inf, and inf / (tau + inf) is NaN.
+        dt = 0.0 if self._t is None else min(max(float(t) - self._t, 0.0), MAX_STEP_S)
         self._feedback_w = _lag(self._feedback_w, fb, cfg.feedback_tau_s, dt)
         cmd = np.clip(_to_body(ff_w + self._feedback_w, z[2]), cfg.v_min, cfg.v_max)
         if self._cmd_b is not None:
