@@ -28,7 +28,7 @@ import time
 import numpy as np
 import pytest
 import torch
-from hypothesis import HealthCheck, Phase, example, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from torchref.exceptions import TorchRefError
@@ -40,9 +40,6 @@ FUZZ = settings(
     derandomize=True,  # reproducible: the same examples for the same FUZZ_EXAMPLES
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
 )
-# Known failures (xfail) are not shrunk: their reproducers are explicit examples (which also
-# fail at 25 examples) and in the xfail reasons.
-FUZZ_KNOWN_FAILURE = settings(FUZZ, phases=(Phase.explicit, Phase.reuse, Phase.generate))
 HANG_S = 30.0
 """One example running longer than this counts as a hang in the report (one that never returns
 stops the run, which the report then lacks)."""
@@ -962,14 +959,7 @@ def _plan_nan_read(k: int, in_v: bool, times) -> bool:
     return False
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="planners.tracking (being rewritten, not ours to fix): hostile finite inputs give "
-    "an untyped error or NaN, e.g. PlanTrajectory(Plan(..., dt=0.0, ...), 0.0) raises "
-    "ZeroDivisionError in _index; Tracker(TrackingConfig(command_tau_s=1.0)) called at "
-    "t=-1e308 then t=1e308 gives dt=inf and a NaN command (dt / (tau + dt))",
-)
-@FUZZ_KNOWN_FAILURE
+@FUZZ
 @example([0.0], [0.0], 0.0, 0.0, [1.0], [0.0] * 3, [0.0] * 2, [1.0] * 2)
 @example([0.0], [0.1], 0.4, 0.0, [-1e308, 1e308], [0.0] * 3, [0.0, 1.0], [1.0] * 2)
 @given(
@@ -983,7 +973,9 @@ def _plan_nan_read(k: int, in_v: bool, times) -> bool:
     gains=st.lists(signed, min_size=2, max_size=2),
 )
 def test_tracker_hostile(z, v, dt, t0, times, pose, taus, gains):
-    """The tracker with any finite plan, plan step, times, pose and filters."""
+    """The tracker with any finite plan, plan step, times, pose and filters. The examples are
+    what this property found (a ZeroDivisionError for a plan step of 0; a NaN command from
+    calls 1e308 s apart with a command filter), fixed in planners.tracking."""
     from planners.tracking import PlanTrajectory, Tracker, TrackingConfig, tracking_command
 
     def run():
@@ -1014,13 +1006,7 @@ def test_command_smoothness_in_range(cmd, period, deadband, ndim):
     _finite_or_typed(lambda: command_smoothness(arr, period, deadband), "planners.simulation")
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="planners.simulation (being rewritten, not ours to fix): command_smoothness("
-    "np.zeros((2, 3)), 0.0) raises ZeroDivisionError; command_smoothness(np.array([[1.7e308, 0, "
-    "0], [-1.7e308, 0, 0]]), 0.1) returns mean_abs_delta inf",
-)
-@FUZZ_KNOWN_FAILURE
+@FUZZ
 @example([[0.0] * 3] * 2, 0.0, 0.05)
 @example([[1.7e308, 0.0, 0.0], [-1.7e308, 0.0, 0.0]], 0.1, 0.05)
 @given(
@@ -1029,6 +1015,9 @@ def test_command_smoothness_in_range(cmd, period, deadband, ndim):
     deadband=signed,
 )
 def test_command_smoothness_hostile(cmd, period, deadband):
+    """command_smoothness with commands, periods and deadbands of any size. The examples are
+    what this property found (a ZeroDivisionError for a period of 0, an inf mean change for
+    +-1.7e308 commands), fixed in planners.simulation."""
     from planners.simulation import command_smoothness
 
     arr = np.asarray(cmd, dtype=float).reshape(len(cmd), 3)
@@ -1111,16 +1100,7 @@ def test_course_from_dict(d, drop):
     _finite_or_typed(run, "planners.course")
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="planners.course (being rewritten, not ours to fix): a field of the wrong JSON "
-    "type or a ragged list is an untyped error from np.asarray(value, dtype=float) in _pose: "
-    "course_from_dict({'start': {}, 'waypoints': None, 'obstacles': []}) raises TypeError, "
-    "course_from_dict({'start': '', 'waypoints': None, 'obstacles': None}) and "
-    "course_from_dict({'start': [0, 0, 0], 'waypoints': [[], [0.0]], 'obstacles': []}) "
-    "ValueError; a start 6e307 m out gives h = -inf for a half-plane of normal (-3, 0)",
-)
-@FUZZ_KNOWN_FAILURE
+@FUZZ
 @example({"start": {}, "waypoints": None, "obstacles": []})
 @example({"start": "", "waypoints": None, "obstacles": None})
 @example({"start": [0, 0, 0], "waypoints": [[], [0.0]], "obstacles": []})
@@ -1146,7 +1126,9 @@ def test_course_from_dict(d, drop):
 )
 def test_course_from_dict_hostile(d):
     """course_from_dict on malformed dictionaries (fields of any JSON type, ragged lists, no
-    dict) and numbers up to 1.7e308."""
+    dict) and numbers up to 1.7e308. The examples are what this property found (TypeError and
+    ValueError from np.asarray in _pose, an inf half-plane barrier 6e307 m out), fixed in
+    planners.course and planners.obstacles."""
     from planners.course import course_from_dict
 
     def run():
