@@ -1067,6 +1067,14 @@ _course_obstacle = st.one_of(
 )  # fmt: skip
 
 
+def _course_arrays(course) -> tuple:
+    """Every number a loaded course holds, and each barrier at its start."""
+    arrays = [course.start, course.waypoints, course.robot_radius]
+    for ob in course.obstacles + course.raw_obstacles:
+        arrays.append(np.asarray(ob.h(course.start[:2])))
+    return tuple(arrays)
+
+
 @FUZZ
 @given(
     d=st.fixed_dictionaries(
@@ -1090,14 +1098,7 @@ def test_course_from_dict(d, drop):
 
     d.pop(drop, None)
 
-    def run():
-        course = course_from_dict(d)
-        arrays = [course.start, course.waypoints, course.robot_radius]
-        for ob in course.obstacles + course.raw_obstacles:
-            arrays.append(np.asarray(ob.h(course.start[:2])))
-        return tuple(arrays)
-
-    _finite_or_typed(run, "planners.course")
+    _finite_or_typed(lambda: _course_arrays(course_from_dict(d)), "planners.course")
 
 
 @FUZZ
@@ -1131,14 +1132,7 @@ def test_course_from_dict_hostile(d):
     planners.course and planners.obstacles."""
     from planners.course import course_from_dict
 
-    def run():
-        course = course_from_dict(d)
-        arrays = [course.start, course.waypoints, course.robot_radius]
-        for ob in course.obstacles + course.raw_obstacles:
-            arrays.append(np.asarray(ob.h(course.start[:2])))
-        return tuple(arrays)
-
-    _finite_or_typed(run, "planners.course")
+    _finite_or_typed(lambda: _course_arrays(course_from_dict(d)), "planners.course")
 
 
 # --- non-finite configs -----------------------------------------------------------------
