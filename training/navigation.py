@@ -27,6 +27,7 @@ import dataclasses
 import json
 import math
 import os
+import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -187,8 +188,8 @@ class PolicyWalker:
         self.ep, _ = start_episodes(self.dep, self._command, seed, start_pose=start)
         mujoco.mj_setState(model, self.data, self.ep.state[0], _FULL)
         self._cos_tilt = math.cos(spec.max_tilt_rad)
-        self._is_obstacle = np.zeros(model.ngeom, dtype=bool)
-        self._is_obstacle[self.obstacle_geoms] = True
+        self._obstacle_of = np.full(model.ngeom, -1, dtype=np.int64)  # geom id -> obstacle
+        self._obstacle_of[self.obstacle_geoms] = np.arange(len(self.obstacle_geoms))
         self._raw = list(course.raw_obstacles)
         self.min_clearance_m = np.full(len(self._raw), CLEARANCE_RANGE_M)
         """Smallest measured distance of the robot's geoms to each obstacle [m]."""
@@ -261,11 +262,10 @@ class PolicyWalker:
         touching = np.zeros_like(self._touching)
         if n:
             g = np.stack([self.data.contact.geom1[:n], self.data.contact.geom2[:n]], axis=-1)
-            hit = self._is_obstacle[g]
-            if hit.any():
-                obstacle_of = {int(gid): i for i, gid in enumerate(self.obstacle_geoms)}
-                for gid in g[hit]:
-                    touching[obstacle_of[int(gid)]] = True
+            hit = self._obstacle_of[g]
+            hit = hit[hit >= 0]
+            if hit.size:
+                touching[hit] = True
                 self.contact_steps += 1
         self.contacts += touching & ~self._touching
         self._touching = touching
@@ -313,6 +313,17 @@ class NavigationConfig:
             raise ConfigError(f"solver must be 'osqp' or 'ipopt', got {self.solver!r}")
 
 
+def _cycle_means(t: np.ndarray, window_s: float, skip_s: float, *series: np.ndarray):
+    """Means of each ``(T, 3)`` series over consecutive windows after ``skip_s``; each
+    ``(K, 3)`` (K may be 0)."""
+    dt = float(t[1] - t[0])
+    n = max(1, round(window_s / dt))
+    first = round(skip_s / dt)
+    k = max(0, (len(t) - first) // n)
+    seg = slice(first, first + k * n)
+    return tuple(x[seg].reshape(k, n, 3).mean(1) for x in series)
+
+
 def tracking_error(t: np.ndarray, cmd_b: np.ndarray, vel_b: np.ndarray, window_s: float,
                    skip_s: float = 2.0) -> tuple[float, float, float]:  # fmt: skip
     """Mean ``|mean(cmd) - mean(v)|`` per axis over consecutive windows of ``window_s``.
@@ -327,15 +338,9 @@ def tracking_error(t: np.ndarray, cmd_b: np.ndarray, vel_b: np.ndarray, window_s
         window_s: Window length [s] (one gait cycle).
         skip_s: Unscored start [s].
     """
-    dt = float(t[1] - t[0])
-    n = max(1, round(window_s / dt))
-    first = round(skip_s / dt)
-    k = (len(t) - first) // n
-    if k < 1:
+    c, v = _cycle_means(t, window_s, skip_s, cmd_b, vel_b)
+    if len(c) < 1:
         return (math.nan,) * 3
-    seg = slice(first, first + k * n)
-    c = cmd_b[seg].reshape(k, n, 3).mean(1)
-    v = vel_b[seg].reshape(k, n, 3).mean(1)
     return tuple(float(e) for e in np.abs(c - v).mean(0))
 
 
@@ -352,13 +357,7 @@ def tracking_by_command(t: np.ndarray, cmd_b: np.ndarray, vel_b: np.ndarray, win
         One row per non-empty bin: ``lo``, ``hi``, ``cycles``, ``command`` and ``achieved``
         (means) and ``abs_err`` (mean ``|command - achieved|``).
     """
-    dt = float(t[1] - t[0])
-    n = max(1, round(window_s / dt))
-    first = round(skip_s / dt)
-    k = (len(t) - first) // n
-    seg = slice(first, first + k * n)
-    c = cmd_b[seg].reshape(k, n, 3).mean(1)[:, axis]
-    v = vel_b[seg].reshape(k, n, 3).mean(1)[:, axis]
+    c, v = (x[:, axis] for x in _cycle_means(t, window_s, skip_s, cmd_b, vel_b))
     rows = []
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
         m = (c >= lo) & (c < hi)
@@ -448,15 +447,6 @@ class NavigationRun:
         return path
 
 
-class _PlanLog(NavMPC):
-    """A NavMPC that keeps every plan's states (for the replay)."""
-
-    def solve(self, z0, goal, *, guess=None):  # noqa: D102 - NavMPC.solve
-        plan = super().solve(z0, goal, guess=guess)
-        self.log_states.append(plan.z.copy())
-        return plan
-
-
 def navigate(onnx_path, course: Course, config: NavigationConfig | None = None) -> NavigationRun:
     """Drive the exported policy through ``course`` with the CBF-MPC and the tracker.
 
@@ -469,16 +459,13 @@ def navigate(onnx_path, course: Course, config: NavigationConfig | None = None) 
     Returns:
         The run.
     """
-    import time
-
     cfg = config or NavigationConfig()
     if cfg.robot_radius_m is not None:
         course = course.with_radius(cfg.robot_radius_m)
     t0 = time.perf_counter()
     walker = PolicyWalker(onnx_path, course, seed=cfg.seed)
-    mpc = _PlanLog(list(course.obstacles), solver=cfg.solver, **cfg.mpc_kwargs)
-    mpc.log_states = []
-    sim = dataclasses.replace(cfg.sim, keep_plans_every=0)
+    mpc = NavMPC(list(course.obstacles), solver=cfg.solver, **cfg.mpc_kwargs)
+    sim = dataclasses.replace(cfg.sim, keep_plans_every=1)  # every plan, for the replay
     with torch.inference_mode():
         result = run_closed_loop(mpc, course, walker, cfg.tracking, sim)
     window = 2.0 * walker.dep.spec.reference.T
@@ -491,7 +478,7 @@ def navigate(onnx_path, course: Course, config: NavigationConfig | None = None) 
         contacts=walker.contacts.copy(),
         tracking_error=tracking_error(result.t, result.cmd, result.velocity_b, window),
         wall_s=time.perf_counter() - t0,
-        plans=mpc.log_states,
+        plans=[plan.z for _, plan in result.plans],
         cycle_s=window,
     )
 
