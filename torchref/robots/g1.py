@@ -125,11 +125,50 @@ LEG_JOINTS: tuple[tuple[str, ...], tuple[str, ...]] = (JOINT_NAMES[0:6], JOINT_N
 SHOULDER_PITCH_JOINTS: tuple[str, str] = ("left_shoulder_pitch_joint", "right_shoulder_pitch_joint")
 """The arm joints the reference swings ``(left, right)``."""
 
+UPPER_JOINTS: tuple[str, ...] = JOINT_NAMES[12:]
+"""Waist (3) then arm (14) joints: the 17 hinges after the legs."""
+
+HINGE_QPOS_START = 7
+"""``qpos`` address of the first hinge: the free joint takes ``[x, y, z, qw, qx, qy, qz]``."""
+
+HINGE_QVEL_START = 6
+"""``qvel`` address of the first hinge: the free joint takes 3 linear and 3 angular rates."""
+
+
+def joint_indices(names: tuple[str, ...] | list[str]) -> tuple[int, ...]:
+    """Indices of hinge ``names`` among the 29 hinges (``JOINT_NAMES`` order)."""
+    unknown = [n for n in names if n not in JOINT_NAMES]
+    if unknown:
+        raise RobotModelError(f"not G1 hinges: {unknown}")
+    return tuple(JOINT_NAMES.index(n) for n in names)
+
+
+def joint_slice(names: tuple[str, ...] | list[str]) -> slice:
+    """The slice of the 29 hinges that ``names`` fill, in order (they must be contiguous)."""
+    idx = joint_indices(names)
+    if idx != tuple(range(idx[0], idx[0] + len(idx))):
+        raise RobotModelError(f"joints {names} are not contiguous in JOINT_NAMES")
+    return slice(idx[0], idx[0] + len(idx))
+
+
+SHOULDER_PITCH_IDX: tuple[int, int] = joint_indices(SHOULDER_PITCH_JOINTS)
+"""Indices of the shoulder-pitch hinges ``(left, right)`` among the 29."""
+
+UPPER_SLICE: slice = joint_slice(UPPER_JOINTS)
+"""Slice of the waist and arm hinges among the 29 (``qpos[:, HINGE_QPOS_START:][:, UPPER_SLICE]``)."""
+
+LEG_SLICES: tuple[slice, slice] = (joint_slice(LEG_JOINTS[0]), joint_slice(LEG_JOINTS[1]))
+"""Slices of the leg hinges ``(left, right)`` among the 29."""
+
 SELF_OCCLUSION_BODIES: tuple[str, ...] = (
     "left_hip_roll_link", "left_hip_yaw_link", "left_knee_link", "left_ankle_roll_link",
     "right_hip_roll_link", "right_hip_yaw_link", "right_knee_link", "right_ankle_roll_link",
 )  # fmt: skip
 """Links the depth camera sees (self-scans): hip roll, hip yaw, knee, ankle roll, both legs."""
+
+FRAME_BODIES: tuple[str, ...] = (TORSO_BODY, *SELF_OCCLUSION_BODIES)
+"""Bodies whose world pose the environment reads each step: the camera mount, then the
+self-occlusion links."""
 
 CAMERA_PARENT_BODY = TORSO_BODY
 """Body carrying the chest depth camera."""
@@ -147,6 +186,13 @@ and self-scans never start inside it. tests/test_kinematics.py checks this again
 
 CAMERA_PITCH_DOWN_RAD = 1.1344640137963142  # 65 deg
 """Camera pitch below the torso's x axis (rad): the anchor's 65 deg downward tilt."""
+
+CAMERA_IMAGE_HW: tuple[int, int] = (26, 30)
+"""Depth image ``(rows, columns)`` the policy sees (the paper's 26 x 30)."""
+
+CAMERA_INTRINSICS: tuple[float, float, float, float] = (25.99, 27.87, 14.99, 13.00)
+"""``(fx, fy, cx, cy)`` in pixels of the 26 x 30 image: a ZED Mini's intrinsics scaled to that
+resolution (the public G1 depth-camera configuration, see docs/depth_camera.md)."""
 
 CAMERA_FRAME = "camera"
 """Camera mount frame: x along the optical axis, y left, z up (robot convention)."""
