@@ -15,9 +15,10 @@ venv: $(STAMP)
 
 # The dashboard tests and the demo's screenshots drive a real headless Chromium (Debian's
 # package): installed here when missing and allowed (root, or sudo without a password);
-# otherwise stop at once with the command to run, not minutes into the suite.
+# otherwise stop at once with the command to run, not minutes into the suite. It comes before the
+# venv in the prerequisites so that a machine that cannot get a browser fails in its first second.
 browser:
-	@command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || { \
+	@for b in chromium chromium-browser google-chrome chrome; do command -v $$b >/dev/null 2>&1 && exit 0; done; { \
 	  if [ "$$(id -u)" = 0 ]; then SUDO=; \
 	  elif sudo -n true 2>/dev/null; then SUDO="sudo -n"; \
 	  else echo "make: Chromium is missing; run: sudo apt-get install chromium"; exit 1; fi; \
@@ -31,10 +32,10 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e ".[dev]"
 	touch $(STAMP)
 
-demo: $(STAMP) browser
+demo: browser $(STAMP)
 	$(PY) -m viz.demo --out $(OUT)
 
-test: $(STAMP) browser
+test: browser $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 bench: $(STAMP)
