@@ -11,7 +11,7 @@ import torch
 
 from torchref import clf
 from torchref.exceptions import ConfigError, ShapeError
-from torchref.rotations import so3_exp, yaw_to_matrix
+from torchref.rotations import box_minus, so3_exp, yaw_to_matrix
 
 
 def all_configs() -> list[clf.ObjectiveConfig]:
@@ -193,6 +193,59 @@ def test_bad_configs_and_shapes():
     obj = clf.CLFObjective(clf.ObjectiveConfig(dim=2))
     with pytest.raises(ShapeError, match="errors"):
         obj.value(torch.zeros(4, 3), torch.zeros(4, 3))
+
+
+def test_output_errors_batch_rotations_in_order():
+    """Several rotation outputs share one batched SO(3) log; each keeps its place."""
+    B, d = 6, torch.float64
+    R = [so3_exp(torch.randn(B, 3, dtype=d)) for _ in range(4)]
+    y, y_d, w = (torch.randn(B, 5, dtype=d) for _ in range(3))
+    om = [torch.randn(B, 3, dtype=d) for _ in range(4)]
+    e, ed = clf.output_errors(
+        [
+            clf.RotationOutput(R[0], R[1], om[0], om[1]),
+            clf.EuclideanOutput(y, y_d, w, y),
+            clf.RotationOutput(R[2], R[3], om[2], om[3]),
+        ]
+    )
+    torch.testing.assert_close(
+        e, torch.cat([box_minus(R[0], R[1]), y - y_d, box_minus(R[2], R[3])], -1)
+    )
+    torch.testing.assert_close(ed, torch.cat([om[0] - om[1], w - y, om[2] - om[3]], -1))
+
+
+def test_free_functions_broadcast_over_objectives():
+    """Objectives side by side, (B, n_objectives) with one setting per objective (the layout
+    of G1CLFReward.terms), give each objective's own (B,) values."""
+    B, d = 32, torch.float64
+    cfgs = [
+        clf.ObjectiveConfig(dim=6, sigma1=2.0, sigma2=3.0, alpha=1.0, w1=0.5, w2=1.5),
+        clf.ObjectiveConfig(dim=2, q_pos=4.0, sigma1=0.7, sigma2=1.1, alpha=0.0),
+        clf.ObjectiveConfig(dim=17, r=0.2, sigma1=4.5, sigma2=6.5, alpha=2.0, w1=2.0),
+    ]
+    objs = [clf.CLFObjective(c, dtype=d) for c in cfgs]
+    bounds = np.cumsum([0] + [c.dim for c in cfgs])
+    segments = list(zip(bounds[:-1].tolist(), bounds[1:].tolist()))
+    e, ed = torch.randn(B, bounds[-1], dtype=d) * 0.3, torch.randn(B, bounds[-1], dtype=d)
+    V_prev, has = torch.rand(B, 3, dtype=d) * 20, torch.rand(B) < 0.5
+    per = lambda name: torch.cat([getattr(o, name) for o in objs])  # noqa: E731
+    V = clf.lyapunov_value(e, ed, per("p11"), per("p12"), per("p22"), segments)
+    V_dot = clf.lyapunov_rate(V, V_prev, has[:, None], 0.02)
+    t = lambda vals: torch.tensor(vals, dtype=d)  # noqa: E731
+    r_v = clf.reward_v(V, t([c.sigma1 for c in cfgs]))
+    r_vdot = clf.reward_vdot(V_dot, V, t([c.alpha for c in cfgs]), t([c.sigma2 for c in cfgs]))
+    r = clf.clf_reward(r_v, r_vdot, t([c.w1 for c in cfgs]), t([c.w2 for c in cfgs]))
+    assert V.shape == V_dot.shape == r.shape == (B, 3)
+    for k, ((a, b), o, c) in enumerate(zip(segments, objs, cfgs)):
+        V_k = o.value(e[:, a:b], ed[:, a:b])
+        Vd_k = clf.lyapunov_rate(V_k, V_prev[:, k], has, 0.02)
+        rv_k = clf.reward_v(V_k, c.sigma1)
+        rvd_k = clf.reward_vdot(Vd_k, V_k, c.alpha, c.sigma2)
+        torch.testing.assert_close(V[:, k], V_k)
+        torch.testing.assert_close(V_dot[:, k], Vd_k)
+        torch.testing.assert_close(r_v[:, k], rv_k)
+        torch.testing.assert_close(r_vdot[:, k], rvd_k)
+        torch.testing.assert_close(r[:, k], clf.clf_reward(rv_k, rvd_k, c.w1, c.w2))
 
 
 def test_fused_g1_terms_match_per_objective_terms():

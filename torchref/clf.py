@@ -28,6 +28,12 @@ a rate ``a >= alpha`` it gives ``V_dot + alpha V <= 0`` exactly (``(e^{a dt} - 1
 the decrescent condition is rewarded without discretisation penalty. Where there is no valid
 previous value (first step of an episode, a stance switch that makes the reference jump) the
 caller passes ``has_prev = False`` and V_dot is taken as 0.
+
+**One code path.** The free functions below (:func:`output_errors`, :func:`lyapunov_value`,
+:func:`lyapunov_rate`, :func:`reward_v`, :func:`reward_vdot`, :func:`clf_reward`) are the only
+place each formula is written. They broadcast: :class:`CLFObjective` calls them on one
+objective's ``(B,)`` values with float settings, :class:`G1CLFReward` (the training reward) on
+all objectives side by side, ``(B, n_objectives)`` with one setting per objective.
 """
 
 from __future__ import annotations
@@ -96,7 +102,10 @@ Output = EuclideanOutput | RotationOutput
 
 
 def output_errors(outputs: Sequence[Output]) -> tuple[torch.Tensor, torch.Tensor]:
-    """Stacked errors ``e`` and ``e_dot`` of an objective's outputs.
+    """Stacked errors ``e`` and ``e_dot`` of outputs, in their order.
+
+    The outputs of one objective, or of several laid side by side (as :class:`G1CLFReward`
+    does); every rotation error comes from one batched SO(3) log.
 
     Args:
         outputs: Euclidean and rotation outputs, all with batch B.
@@ -104,11 +113,17 @@ def output_errors(outputs: Sequence[Output]) -> tuple[torch.Tensor, torch.Tensor
     Returns:
         ``(e, e_dot)``. Shapes: (B, n), (B, n) with n the summed output dimensions.
     """
-    es, eds = [], []
+    rots = [o for o in outputs if isinstance(o, RotationOutput)]
+    if rots:  # the output list is static: a trace-time branch, not a data-dependent one
+        rot_e = box_minus(
+            torch.stack([o.R_w for o in rots], dim=-3), torch.stack([o.R_d_w for o in rots], dim=-3)
+        )  # (B, n_rot, 3)
+    es, eds, k = [], [], 0
     for out in outputs:
         if isinstance(out, RotationOutput):
-            es.append(box_minus(out.R_w, out.R_d_w))
+            es.append(rot_e[..., k, :])
             eds.append(out.omega_w - out.omega_d_w)
+            k += 1
         else:
             es.append(out.y - out.y_d)
             eds.append(out.y_dot - out.y_dot_d)
@@ -379,29 +394,50 @@ class CLFTerms:
     r: torch.Tensor
 
 
-# --- reward terms (free functions, (num_envs,)) -----------------------------------------
+# --- reward terms (free functions: (B,) for one objective, (B, n_objectives) for several) --
 
 
 def lyapunov_value(
-    e: torch.Tensor, e_dot: torch.Tensor, p11: torch.Tensor, p12: torch.Tensor, p22: torch.Tensor
+    e: torch.Tensor,
+    e_dot: torch.Tensor,
+    p11: torch.Tensor,
+    p12: torch.Tensor,
+    p22: torch.Tensor,
+    segments: Sequence[tuple[int, int]] | None = None,
 ) -> torch.Tensor:
     """``V = sum_i p11_i e_i^2 + 2 p12_i e_i e_dot_i + p22_i e_dot_i^2`` (block-diagonal P).
 
     Args:
-        e: Errors. Shape: (B, n).
+        e: Errors of one objective, or of several side by side. Shape: (B, n).
         e_dot: Error rates. Shape: (B, n).
         p11, p12, p22: Per-coordinate blocks of P. Shape: (n,).
+        segments: ``(start, stop)`` coordinate range of each objective in ``e``; None: ``e``
+            is one objective.
 
     Returns:
-        V >= 0 (P is positive definite). Shape: (B,).
+        V >= 0 (P is positive definite). Shape: (B,), or (B, len(segments)).
     """
-    return (p11 * e * e + 2.0 * p12 * e * e_dot + p22 * e_dot * e_dot).sum(-1)
+    W = p11 * e * e + 2.0 * p12 * e * e_dot + p22 * e_dot * e_dot
+    if segments is None:
+        return W.sum(-1)
+    # slices, not a 0/1 matrix product: an inf in one objective must not turn the others NaN
+    return torch.stack([W[..., a:b].sum(-1) for a, b in segments], dim=-1)
 
 
 def lyapunov_rate(
     V: torch.Tensor, V_prev: torch.Tensor, has_prev: torch.Tensor, dt: float
 ) -> torch.Tensor:
-    """Backward difference ``(V - V_prev) / dt``, 0 where ``has_prev`` is False. Shape: (B,)."""
+    """Backward difference ``(V - V_prev) / dt``, 0 where ``has_prev`` is False.
+
+    Args:
+        V: Shape: (B,) or (B, n_objectives).
+        V_prev: Same shape as ``V``.
+        has_prev: Bool, broadcastable to ``V``. Shape: (B,) or (B, 1).
+        dt: Control step (s).
+
+    Returns:
+        Shape of ``V``.
+    """
     return torch.where(has_prev, (V - V_prev) / dt, torch.zeros_like(V))
 
 
@@ -420,21 +456,53 @@ def lyapunov_rate_exact(
     )
 
 
-def reward_v(V: torch.Tensor, sigma1: float) -> torch.Tensor:
-    """``r_V = exp(-V / sigma1^2)`` in (0, 1]. Shape: (B,) -> (B,)."""
+def reward_v(V: torch.Tensor, sigma1: float | torch.Tensor) -> torch.Tensor:
+    """``r_V = exp(-V / sigma1^2)`` in (0, 1].
+
+    Args:
+        V: Shape: (B,) or (B, n_objectives).
+        sigma1: A float, or one per objective. Shape: () or (n_objectives,).
+
+    Returns:
+        Shape of ``V``.
+    """
     return torch.exp(-(V / sigma1**2).clamp(min=0.0, max=_EXP_CAP))
 
 
-def reward_vdot(V_dot: torch.Tensor, V: torch.Tensor, alpha: float, sigma2: float) -> torch.Tensor:
+def reward_vdot(
+    V_dot: torch.Tensor,
+    V: torch.Tensor,
+    alpha: float | torch.Tensor,
+    sigma2: float | torch.Tensor,
+) -> torch.Tensor:
     """``r_Vdot = exp(-[V_dot + alpha V]_+ / sigma2^2)`` in (0, 1]; 1 when V decays at >= alpha.
 
-    Shapes: (B,), (B,) -> (B,).
+    Args:
+        V_dot: Shape: (B,) or (B, n_objectives).
+        V: Same shape as ``V_dot``.
+        alpha: A float, or one per objective. Shape: () or (n_objectives,).
+        sigma2: A float, or one per objective. Shape: () or (n_objectives,).
+
+    Returns:
+        Shape of ``V``.
     """
     return torch.exp(-((V_dot + alpha * V) / sigma2**2).clamp(min=0.0, max=_EXP_CAP))
 
 
-def clf_reward(r_v: torch.Tensor, r_vdot: torch.Tensor, w1: float, w2: float) -> torch.Tensor:
-    """``r = w1 r_V + w2 r_Vdot``. Shape: (B,) -> (B,)."""
+def clf_reward(
+    r_v: torch.Tensor, r_vdot: torch.Tensor, w1: float | torch.Tensor, w2: float | torch.Tensor
+) -> torch.Tensor:
+    """``r = w1 r_V + w2 r_Vdot``.
+
+    Args:
+        r_v: Shape: (B,) or (B, n_objectives).
+        r_vdot: Same shape as ``r_v``.
+        w1: A float, or one per objective. Shape: () or (n_objectives,).
+        w2: A float, or one per objective. Shape: () or (n_objectives,).
+
+    Returns:
+        Shape of ``r_v``.
+    """
     return w1 * r_v + w2 * r_vdot
 
 
@@ -570,7 +638,8 @@ class G1CLFReward:
             name: CLFObjective(c, device, dtype) for name, c in self.cfg.objectives().items()
         }
         # All objectives side by side, so one evaluation is a few ops on (B, 29) / (B, 3)
-        # tensors instead of three separate passes (eager CPU time is per-op overhead here).
+        # tensors instead of three separate passes (eager CPU time is per-op overhead here);
+        # the same free functions as CLFObjective.terms, with one setting per objective.
         objs = list(self.objectives.values())
         cat = lambda xs: torch.cat(list(xs))  # noqa: E731
         self._p11 = cat(o.p11 for o in objs)
@@ -579,8 +648,8 @@ class G1CLFReward:
         bounds = np.cumsum([0] + [o.cfg.dim for o in objs])
         self._slices = list(zip(bounds[:-1].tolist(), bounds[1:].tolist()))
         t = lambda vals: torch.tensor(vals, dtype=dtype, device=device)  # noqa: E731
-        self._inv_s1 = t([1.0 / o.sigma1_sq for o in objs])
-        self._inv_s2 = t([1.0 / o.sigma2_sq for o in objs])
+        self._sigma1 = t([o.sigma1_sq**0.5 for o in objs])
+        self._sigma2 = t([o.sigma2_sq**0.5 for o in objs])
         self._alpha = t([o.cfg.alpha for o in objs])
         self._w1 = t([o.cfg.w1 for o in objs])
         self._w2 = t([o.cfg.w2 for o in objs])
@@ -611,16 +680,13 @@ class G1CLFReward:
         names = list(self.objectives)
         if check:
             _check_clf_inputs(names, outputs, V_prev, has_prev)
-        e, e_dot = _fused_errors([outputs[n] for n in names])
-        W = self._p11 * e * e + 2.0 * self._p12 * e * e_dot + self._p22 * e_dot * e_dot
-        V = torch.stack([W[:, a:b].sum(-1) for a, b in self._slices], dim=-1)  # (B, n_obj)
+        e, e_dot = output_errors([o for n in names for o in outputs[n]])
+        V = lyapunov_value(e, e_dot, self._p11, self._p12, self._p22, self._slices)  # (B, n_obj)
         Vp = torch.stack([V_prev[n] for n in names], dim=-1)
-        V_dot = torch.where(has_prev[:, None], (V - Vp) / self.cfg.dt, torch.zeros_like(V))
-        r_v = torch.exp(-(V * self._inv_s1).clamp(0.0, _EXP_CAP))
-        r_vdot = torch.exp(
-            -(torch.addcmul(V_dot, self._alpha, V) * self._inv_s2).clamp(0.0, _EXP_CAP)
-        )
-        r = self._w1 * r_v + self._w2 * r_vdot
+        V_dot = lyapunov_rate(V, Vp, has_prev[:, None], self.cfg.dt)
+        r_v = reward_v(V, self._sigma1)
+        r_vdot = reward_vdot(V_dot, V, self._alpha, self._sigma2)
+        r = clf_reward(r_v, r_vdot, self._w1, self._w2)
         if check:
             _check_lyapunov_finite(names, V, V_dot, Vp, self.cfg.dt)
         return {
@@ -659,27 +725,6 @@ def _check_lyapunov_finite(names, V, V_dot, V_prev, dt: float) -> None:
                 f"V_dot of objective {n!r} overflows {V.dtype}: V_prev[{n!r}] "
                 f"{float(V_prev[b, k]):.3g} is too far from V {float(V[b, k]):.3g} for dt {dt}"
             )
-
-
-def _fused_errors(groups: Sequence[Sequence[Output]]) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`output_errors` of several objectives, concatenated, with one batched SO(3) log."""
-    rots = [o for g in groups for o in g if isinstance(o, RotationOutput)]
-    rot_e = None
-    if rots:
-        Ra = torch.stack([o.R_w for o in rots], dim=1)
-        Rd = torch.stack([o.R_d_w for o in rots], dim=1)
-        rot_e = box_minus(Ra, Rd)  # (B, n_rot, 3)
-    es, eds, k = [], [], 0
-    for g in groups:
-        for o in g:
-            if isinstance(o, RotationOutput):
-                es.append(rot_e[:, k])
-                eds.append(o.omega_w - o.omega_d_w)
-                k += 1
-            else:
-                es.append(o.y - o.y_d)
-                eds.append(o.y_dot - o.y_dot_d)
-    return torch.cat(es, dim=-1), torch.cat(eds, dim=-1)
 
 
 def reference_state(kin, ref, ik_cfg=None):
