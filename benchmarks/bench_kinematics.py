@@ -19,7 +19,8 @@ from common import median_seconds  # noqa: E402
 
 from torchref import clf
 from torchref.compiling import compiled  # noqa: E402
-from torchref.kinematics import G1Kinematics, IKConfig, IKTarget
+from torchref.ik import IKConfig, IKTarget, ik_unchecked
+from torchref.kinematics import G1Kinematics
 from torchref.robots import g1
 
 THREADS = int(os.environ.get("TORCHREF_BENCH_THREADS", "2"))
@@ -155,8 +156,8 @@ def main() -> None:
         R, p = kin64.forward_unchecked(qt)
         Rs, ps = kin64.frames_unchecked(R, p, kin64.frame_spec(list(g1.SOLE_FRAMES)))
         tgt = IKTarget(p[:, 0].float(), R[:, 0].float(), ps.float(), Rs.float(), qt[:, 19:].float())
-        t_ik = median_time(lambda t=tgt: kin.ik_unchecked(t, ik_cfg), 3 if B < 4096 else 1, 1)
-        res = kin.ik_unchecked(tgt, ik_cfg)
+        t_ik = median_time(lambda t=tgt: ik_unchecked(kin, t, ik_cfg), 3 if B < 4096 else 1, 1)
+        res = ik_unchecked(kin, tgt, ik_cfg)
         n_base = min(B, 64)
         feet = kin64.frames_unchecked(R, p, kin64.frame_spec(list(g1.FOOT_SITES)))[1].numpy()
         q0 = kin64.default_qpos.repeat(n_base, 1).numpy()

@@ -8,8 +8,10 @@ import pytest
 import torch
 
 from torchref import clf
+from torchref.g1_outputs import g1_objective_outputs
 from torchref.gait import GaitState
-from torchref.kinematics import G1Kinematics, IKConfig
+from torchref.ik import IKConfig, reference_state
+from torchref.kinematics import G1Kinematics
 from torchref.reference import ReferenceConfig, flat_reference
 
 
@@ -34,14 +36,14 @@ def setup():
     hi = torch.tensor([0.6, 0.2, 0.5], dtype=d)
     cmd = lo + (hi - lo) * torch.rand(B, 3, dtype=d)
     ref = flat_reference(cmd, gait, cfg, check=True)
-    qpos, qvel, ok = clf.reference_state(kin, ref, IKConfig(seeds=2))
+    qpos, qvel, ok = reference_state(kin, ref, IKConfig(seeds=2))
     return kin, ref, qpos, qvel, ok
 
 
 def test_robot_on_the_reference_has_zero_clf_error(setup):
     kin, ref, qpos, qvel, ok = setup
     assert ok.all()
-    outs = clf.g1_objective_outputs(ref, kin, qpos, qvel)
+    outs = g1_objective_outputs(ref, kin, qpos, qvel)
     reward = clf.G1CLFReward(dtype=torch.float64)
     V_prev = {k: torch.zeros(qpos.shape[0], dtype=torch.float64) for k in outs}
     terms = reward.terms(outs, V_prev, torch.ones(qpos.shape[0], dtype=torch.bool))
@@ -57,7 +59,7 @@ def test_offsets_show_up_in_the_right_objective(setup):
     reward = clf.G1CLFReward(dtype=torch.float64)
     q2 = qpos.clone()
     q2[:, 0] += 0.02  # pelvis 2 cm forward in x (world)
-    outs = clf.g1_objective_outputs(ref, kin, q2, qvel)
+    outs = g1_objective_outputs(ref, kin, q2, qvel)
     e, _ = clf.output_errors(outs["pelvis"])
     torch.testing.assert_close(e[:, 0], torch.full_like(e[:, 0], 0.02), atol=1e-6, rtol=0)
     # moving the pelvis drags the swing foot with it (its joints are unchanged)
@@ -68,7 +70,7 @@ def test_offsets_show_up_in_the_right_objective(setup):
     # an elbow offset only affects the joint objective
     q3 = qpos.clone()
     q3[:, 7 + 18] += 0.1  # left_elbow_joint
-    outs = clf.g1_objective_outputs(ref, kin, q3, qvel)
+    outs = g1_objective_outputs(ref, kin, q3, qvel)
     e_j, _ = clf.output_errors(outs["joints"])
     assert torch.allclose(e_j[:, 18 - 12], torch.full_like(e_j[:, 0], 0.1), atol=1e-9)
     V = reward.objectives["joints"].value(*clf.output_errors(outs["joints"]))
@@ -77,7 +79,7 @@ def test_offsets_show_up_in_the_right_objective(setup):
 
 def test_com_convention_uses_the_whole_body_com(setup):
     kin, ref, qpos, qvel, _ = setup
-    outs = clf.g1_objective_outputs(ref, kin, qpos, qvel, pelvis_position="com")
+    outs = g1_objective_outputs(ref, kin, qpos, qvel, pelvis_position="com")
     torch.testing.assert_close(outs["pelvis"][0].y, kin.com(qpos))
     torch.testing.assert_close(outs["pelvis"][0].y_dot, kin.com_velocity(qpos, qvel))
 
@@ -87,7 +89,7 @@ def test_checked_clf_path_names_a_nan_instead_of_returning_a_nan_reward(setup):
 
     kin, ref, qpos, qvel, _ = setup
     reward = clf.G1CLFReward(clf.scaled_clf_config(), dtype=torch.float64)
-    outs = clf.g1_objective_outputs(ref, kin, qpos, qvel, check=True)
+    outs = g1_objective_outputs(ref, kin, qpos, qvel, check=True)
     B = qpos.shape[0]
     V_prev = {n: torch.zeros(B, dtype=torch.float64) for n in reward.objectives}
     has_prev = torch.ones(B, dtype=torch.bool)
@@ -96,11 +98,11 @@ def test_checked_clf_path_names_a_nan_instead_of_returning_a_nan_reward(setup):
     bad_q = qpos.clone()
     bad_q[5, 10] = float("nan")
     with pytest.raises(NonFiniteError, match="qpos"):
-        clf.g1_objective_outputs(ref, kin, bad_q, qvel, check=True)
+        g1_objective_outputs(ref, kin, bad_q, qvel, check=True)
     bad_v = qvel.clone()
     bad_v[0, 0] = float("nan")
     with pytest.raises(NonFiniteError, match="qvel"):
-        clf.g1_objective_outputs(ref, kin, qpos, bad_v, check=True)
+        g1_objective_outputs(ref, kin, qpos, bad_v, check=True)
     V_prev["pelvis"] = V_prev["pelvis"].clone()
     V_prev["pelvis"][3] = float("nan")
     with pytest.raises(NonFiniteError, match="V_prev\\['pelvis'\\]"):
@@ -121,20 +123,20 @@ def test_checked_clf_path_refuses_finite_values_that_overflow(setup):
     qpos, qvel = qpos64[:2].float(), qvel64[:2].float()
     V_prev = {n: torch.zeros(2) for n in reward.objectives}
     has_prev = torch.ones(2, dtype=torch.bool)
-    terms = reward.terms(clf.g1_objective_outputs(ref, kin, qpos, qvel, check=True), V_prev,
+    terms = reward.terms(g1_objective_outputs(ref, kin, qpos, qvel, check=True), V_prev,
                          has_prev, check=True)  # fmt: skip
     assert all(torch.isfinite(t.r).all() for t in terms.values())
 
     big_joint = qpos.clone()
     big_joint[0, 19] = 3.4e38
-    outs = clf.g1_objective_outputs(ref, kin, big_joint, qvel, check=True)
+    outs = g1_objective_outputs(ref, kin, big_joint, qvel, check=True)
     with pytest.raises(RangeError, match="V of objective 'joints' overflows"):
         reward.terms(outs, V_prev, has_prev, check=True)
     far_prev = dict(V_prev, pelvis=torch.tensor([0.0, -3e38]))
-    outs = clf.g1_objective_outputs(ref, kin, qpos, qvel, check=True)
+    outs = g1_objective_outputs(ref, kin, qpos, qvel, check=True)
     with pytest.raises(RangeError, match="V_dot of objective 'pelvis'.*V_prev\\['pelvis'\\]"):
         reward.terms(outs, far_prev, has_prev, check=True)
     far = qpos.clone()
     far[1, 1] = 3e37
     with pytest.raises(RangeError, match="overflows torch.float32 for qpos and qvel"):
-        clf.g1_objective_outputs(ref, kin, far, qvel, pelvis_position="com", check=True)
+        g1_objective_outputs(ref, kin, far, qvel, pelvis_position="com", check=True)

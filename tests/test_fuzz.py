@@ -443,8 +443,8 @@ def _clf(dtype: torch.dtype):
 def test_clf_terms(quat, pos, joint, joint_idx, qvel, v_prev, has_prev, com, inject, at, dtype):
     """CLF path with check=True: a NaN in qpos, qvel or V_prev is refused by name; finite input
     gives finite outputs, terms and reward (or a typed error)."""
-    from torchref.clf import g1_objective_outputs
     from torchref.exceptions import NonFiniteError
+    from torchref.g1_outputs import g1_objective_outputs
     from torchref.gait import GaitState
     from torchref.reference import ReferenceConfig, flat_reference
 

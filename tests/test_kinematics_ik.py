@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from torchref.exceptions import ConfigError, NonFiniteError, ShapeError
-from torchref.kinematics import G1Kinematics, IKConfig, IKTarget
+from torchref.ik import IKConfig, IKTarget, ik, velocity_ik
+from torchref.kinematics import G1Kinematics
 from torchref.robots import g1
 
 # A walking workspace per leg (left; the right leg mirrors roll and yaw): hip pitch, hip roll,
@@ -55,7 +56,7 @@ def sole_errors(kin: G1Kinematics, qpos: torch.Tensor, target: IKTarget):
 def test_ik_reaches_1000_random_reachable_targets(kin):
     qpos = random_walking_qpos(kin, 1000)
     target = target_from_qpos(kin, qpos)
-    res = kin.ik(target, IKConfig(iterations=40, seeds=1))
+    res = ik(kin, target, IKConfig(iterations=40, seeds=1))
     dp, da = sole_errors(kin, res.qpos, target)
     assert torch.isfinite(res.qpos).all()
     assert res.converged.all(), f"{int((~res.converged).sum())} of 1000 did not converge"
@@ -80,7 +81,7 @@ def test_unreachable_targets_are_masked_not_nan(kin):
     # every other env: the left sole 2 m below the pelvis, beyond the 0.75 m leg
     drop = torch.tensor([0.0, 0.0, 2.0], dtype=torch.float64)
     target.sole_pos_w[far, 0] = target.pelvis_pos_w[far] - drop
-    res = kin.ik(target, IKConfig(seeds=2))
+    res = ik(kin, target, IKConfig(seeds=2))
     assert torch.isfinite(res.qpos).all() and torch.isfinite(res.pos_err).all()
     assert not res.converged[far].any()
     assert res.converged[~far].all()
@@ -100,7 +101,7 @@ def test_full_joint_range_mask_is_truthful(kin):
         n, 29, dtype=torch.float64
     )
     target = target_from_qpos(kin, qpos)
-    res = kin.ik(target, IKConfig(iterations=40, seeds=8))
+    res = ik(kin, target, IKConfig(iterations=40, seeds=8))
     dp, da = sole_errors(kin, res.qpos, target)
     assert torch.equal(((dp <= 1e-3) & (da <= 1e-3)).all(-1), res.converged)
     assert res.converged.float().mean() > 0.85
@@ -113,7 +114,7 @@ def test_ik_q_init_and_device(device):
         [-0.4, 0.05, 0.1, 0.8, -0.4, 0.02] * 2, dtype=torch.float64, device=device
     )
     target = target_from_qpos(kin, qpos)
-    res = kin.ik(target, IKConfig(iterations=10, seeds=1), q_init=qpos[:, 7:19] + 0.01)
+    res = ik(kin, target, IKConfig(iterations=10, seeds=1), q_init=qpos[:, 7:19] + 0.01)
     assert res.converged.all() and res.qpos.device.type == device.type
     torch.testing.assert_close(res.qpos[:, 7:19], qpos[:, 7:19], atol=1e-6, rtol=0)
 
@@ -121,9 +122,9 @@ def test_ik_q_init_and_device(device):
 def test_ik_bad_inputs(kin):
     target = target_from_qpos(kin, kin.default_qpos.repeat(2, 1))
     with pytest.raises(ConfigError):
-        kin.ik(target, IKConfig(iterations=0))
+        ik(kin, target, IKConfig(iterations=0))
     with pytest.raises(ConfigError):
-        kin.ik(target, IKConfig(seeds=0))
+        ik(kin, target, IKConfig(seeds=0))
     bad = IKTarget(
         target.pelvis_pos_w,
         target.pelvis_rot_w,
@@ -132,24 +133,26 @@ def test_ik_bad_inputs(kin):
         target.upper_joints,
     )
     with pytest.raises(ShapeError, match="sole_pos_w"):
-        kin.ik(bad)
+        ik(kin, bad)
     nan = target.upper_joints.clone()
     nan[0, 0] = float("nan")
     with pytest.raises(NonFiniteError, match="upper_joints"):
-        kin.ik(
+        ik(
+            kin,
             IKTarget(
                 target.pelvis_pos_w, target.pelvis_rot_w, target.sole_pos_w, target.sole_rot_w, nan
-            )
+            ),
         )
     with pytest.raises(ShapeError, match="batch"):
-        kin.ik(
+        ik(
+            kin,
             IKTarget(
                 target.pelvis_pos_w[:1],
                 target.pelvis_rot_w,
                 target.sole_pos_w,
                 target.sole_rot_w,
                 target.upper_joints,
-            )
+            ),
         )
 
 
@@ -160,7 +163,7 @@ def test_velocity_ik_reproduces_sole_twists(kin):
     base = torch.randn(50, 6, dtype=torch.float64)
     twist = torch.randn(50, 2, 6, dtype=torch.float64) * 0.3
     upper = torch.randn(50, 17, dtype=torch.float64)
-    qvel = kin.velocity_ik(qpos, base, twist, upper)
+    qvel = velocity_ik(kin, qpos, base, twist, upper)
     v, w = kin.frame_velocities(qpos, qvel, list(g1.SOLE_FRAMES))
     torch.testing.assert_close(torch.cat([v, w], dim=-1), twist, atol=1e-6, rtol=0)
     torch.testing.assert_close(qvel[:, :6], base)

@@ -34,6 +34,9 @@ caller passes ``has_prev = False`` and V_dot is taken as 0.
 place each formula is written. They broadcast: :class:`CLFObjective` calls them on one
 objective's ``(B,)`` values with float settings, :class:`G1CLFReward` (the training reward) on
 all objectives side by side, ``(B, n_objectives)`` with one setting per objective.
+
+The G1's outputs themselves (what the pelvis, swing-foot and joint objectives measure) are
+built in :mod:`torchref.g1_outputs`.
 """
 
 from __future__ import annotations
@@ -46,8 +49,7 @@ import scipy.linalg
 import torch
 
 from torchref.exceptions import ConfigError, RangeError, ShapeError
-from torchref.robots import g1
-from torchref.rotations import box_minus, rpy_rate_to_omega_w, rpy_to_matrix, yaw_to_matrix
+from torchref.rotations import box_minus
 from torchref.validation import check_finite, check_tensor
 
 _EXP_CAP = 80.0  # exp(-80) ~ 1.8e-35 > 0 in float32: rewards stay strictly inside (0, 1]
@@ -506,114 +508,7 @@ def clf_reward(
     return w1 * r_v + w2 * r_vdot
 
 
-# --- the G1 objectives from a reference ------------------------------------------------
-
-_UPPER = g1.JOINT_NAMES[12:]  # waist (3) then arms (14): the tracked joints
-_ARM_PITCH_IDX = [_UPPER.index(j) for j in g1.SHOULDER_PITCH_JOINTS]
-
-
-def g1_objective_outputs(
-    ref,
-    kin,
-    qpos: torch.Tensor,
-    qvel: torch.Tensor,
-    *,
-    pelvis_position: str = "pelvis",
-    check: bool = False,
-) -> dict[str, list[Output]]:
-    """Outputs of the pelvis, swing-foot and joint objectives from a MuJoCo state.
-
-    Args:
-        ref: A :class:`torchref.reference.Reference` (world frame). Pelvis roll/pitch, the waist
-            and the arm joints other than shoulder pitch are referenced to zero (paper III-A).
-        kin: A :class:`torchref.kinematics.G1Kinematics` of the state's device and dtype.
-        qpos: MuJoCo positions. Shape: (B, 36).
-        qvel: MuJoCo velocities (world linear, body angular base velocity). Shape: (B, 35).
-        pelvis_position: ``"pelvis"`` tracks ``ref.com_pos_w`` with the pelvis origin (the
-            reference generator's convention: "CoM (pelvis)", z0 = pelvis height above the
-            stance sole); ``"com"`` tracks it with the whole-body centre of mass.
-        check: Validate ``qpos`` and ``qvel`` (shapes, finite, a pelvis quaternion with a
-            direction; synchronises) instead of letting NaN through to the reward, and raise a
-            :class:`~torchref.exceptions.RangeError` where finite but huge values make an
-            output overflow.
-
-    Returns:
-        ``{"pelvis": [pos, rot], "swing_foot": [pos, rot], "joints": [angles]}``; the swing
-        foot is the right sole where ``ref.stance_left``, else the left sole.
-    """
-    if pelvis_position not in ("pelvis", "com"):
-        raise ConfigError(f"pelvis_position must be 'pelvis' or 'com', got {pelvis_position!r}")
-    if check:
-        kin.check_qpos(qpos)
-        check_finite("qvel", check_tensor("qvel", qvel, (qpos.shape[0], g1.NV)))
-    R_w, p_w = kin.forward_unchecked(qpos)
-    spec = kin.frame_spec(list(g1.SOLE_FRAMES))
-    R_s, p_s = kin.frames_unchecked(R_w, p_w, spec)
-    J_s = kin.jacobian_unchecked(R_w, p_w, spec)  # (B, 2, 6, 35)
-    twist_s = (J_s @ qvel[:, None, :, None]).squeeze(-1)  # (B, 2, 6)
-    R_pel = R_w[:, 0]
-    if pelvis_position == "com":
-        y_pel = kin.com_unchecked(R_w, p_w)
-        y_pel_dot = (kin.com_jacobian_unchecked(R_w, p_w) @ qvel.unsqueeze(-1)).squeeze(-1)
-    else:
-        y_pel, y_pel_dot = p_w[:, 0], qvel[:, 0:3]
-    omega_pel_w = (R_pel @ qvel[:, 3:6].unsqueeze(-1)).squeeze(-1)
-    zero = torch.zeros_like(ref.pelvis_yaw_rate)
-    pelvis = [
-        EuclideanOutput(y_pel, ref.com_pos_w, y_pel_dot, ref.com_vel_w),
-        RotationOutput(
-            R_pel,
-            yaw_to_matrix(ref.pelvis_yaw_w),
-            omega_pel_w,
-            torch.stack([zero, zero, ref.pelvis_yaw_rate], dim=-1),
-        ),
-    ]
-    swing_right = ref.stance_left[:, None]
-    p_sw = torch.where(swing_right, p_s[:, 1], p_s[:, 0])
-    tw_sw = torch.where(swing_right, twist_s[:, 1], twist_s[:, 0])
-    R_sw = torch.where(swing_right[..., None], R_s[:, 1], R_s[:, 0])
-    swing = [
-        EuclideanOutput(p_sw, ref.swing_pos_w, tw_sw[:, :3], ref.swing_vel_w),
-        RotationOutput(
-            R_sw,
-            rpy_to_matrix(ref.swing_rpy_w),
-            tw_sw[:, 3:],
-            rpy_rate_to_omega_w(ref.swing_rpy_w, ref.swing_rpy_rate),
-        ),
-    ]
-    q_d = torch.zeros_like(qpos[:, 19:])
-    qd_d = torch.zeros_like(qpos[:, 19:])
-    q_d = q_d.index_copy(1, _idx(_ARM_PITCH_IDX, q_d), ref.arm_pitch)
-    qd_d = qd_d.index_copy(1, _idx(_ARM_PITCH_IDX, qd_d), ref.arm_pitch_rate)
-    joints = [EuclideanOutput(qpos[:, 19:], q_d, qvel[:, 18:], qd_d)]
-    outputs = {"pelvis": pelvis, "swing_foot": swing, "joints": joints}
-    if check:
-        _check_outputs_finite(outputs, qpos, qvel)
-    return outputs
-
-
-def _check_outputs_finite(outputs: dict[str, list[Output]], qpos, qvel) -> None:
-    """RangeError naming the first output that overflowed from finite ``qpos``/``qvel``."""
-    for n, outs in outputs.items():
-        for i, o in enumerate(outs):
-            for field_name, x in vars(o).items():
-                if not bool(torch.isfinite(x).all()):
-                    raise RangeError(
-                        f"outputs[{n!r}][{i}].{field_name} overflows {x.dtype} for qpos and qvel "
-                        f"this large (max |qpos| {float(qpos.abs().max()):.3g}, max |qvel| "
-                        f"{float(qvel.abs().max()):.3g})"
-                    )
-
-
-_IDX_CACHE: dict = {}
-
-
-def _idx(idx: list[int], like: torch.Tensor) -> torch.Tensor:
-    """Index tensor on ``like``'s device, made once per device (no copies in the hot path)."""
-    key = (tuple(idx), like.device)
-    if key not in _IDX_CACHE:
-        _IDX_CACHE[key] = torch.tensor(idx, device=like.device)
-    return _IDX_CACHE[key]
+# --- the three G1 objectives together (the training reward) ---------------------------
 
 
 class G1CLFReward:
@@ -621,7 +516,7 @@ class G1CLFReward:
 
     Example:
         >>> clf = G1CLFReward(CLFConfig(), device="cpu", dtype=torch.float32)
-        >>> outs = g1_objective_outputs(ref, kin, qpos, qvel)
+        >>> outs = torchref.g1_outputs.g1_objective_outputs(ref, kin, qpos, qvel)
         >>> terms = clf.terms(outs, V_prev, has_prev)        # name -> CLFTerms
         >>> reward = sum(t.r for t in terms.values())        # (num_envs,)
         >>> V_prev = {k: t.V for k, t in terms.items()}      # keep for the next step
@@ -665,7 +560,7 @@ class G1CLFReward:
         """CLF terms of every objective.
 
         Args:
-            outputs: From :func:`g1_objective_outputs`.
+            outputs: From :func:`torchref.g1_outputs.g1_objective_outputs`.
             V_prev: Previous V per objective name. Each Shape: (B,).
             has_prev: Where ``V_prev`` is valid. Shape: (B,), bool.
             check: Validate every input (names, shapes, finite values; synchronises): a NaN
@@ -727,54 +622,14 @@ def _check_lyapunov_finite(names, V, V_dot, V_prev, dt: float) -> None:
             )
 
 
-def reference_state(kin, ref, ik_cfg=None):
-    """A G1 state that tracks ``ref`` exactly: for episode initialisation and dashboards.
+# TEMPORARY re-exports for training/env.py and training/step_graphs.py; the lead removes them.
+# Resolved on first access (PEP 562) because torchref.g1_outputs imports this module.
+_MOVED = {"g1_objective_outputs": "torchref.g1_outputs", "reference_state": "torchref.ik"}
 
-    Pelvis at ``ref.com_pos_w`` with the reference yaw (zero roll and pitch), the stance sole at
-    ``ref.stance_pos_w``/``stance_yaw_w``, the swing sole at the swing pose, waist and arms at
-    their references; legs by :meth:`G1Kinematics.ik`, leg rates by
-    :meth:`G1Kinematics.velocity_ik` so that output rates match too (stance sole at rest).
-    Uses the ``pelvis_position="pelvis"`` convention of :func:`g1_objective_outputs`.
 
-    Args:
-        kin: :class:`torchref.kinematics.G1Kinematics` in the reference's dtype and device.
-        ref: :class:`torchref.reference.Reference`.
-        ik_cfg: :class:`torchref.kinematics.IKConfig` or None for the defaults.
+def __getattr__(name: str):
+    if name in _MOVED:
+        import importlib
 
-    Returns:
-        ``(qpos (B, 36), qvel (B, 35), converged (B,) bool)``.
-    """
-    from torchref.kinematics import IKConfig, IKTarget  # deferred: clf stays importable alone
-
-    R_pel = yaw_to_matrix(ref.pelvis_yaw_w)
-    R_st, R_sw = yaw_to_matrix(ref.stance_yaw_w), rpy_to_matrix(ref.swing_rpy_w)
-    left_st = ref.stance_left[:, None]
-    p_left = torch.where(left_st, ref.stance_pos_w, ref.swing_pos_w)
-    p_right = torch.where(left_st, ref.swing_pos_w, ref.stance_pos_w)
-    R_left = torch.where(left_st[..., None], R_st, R_sw)
-    R_right = torch.where(left_st[..., None], R_sw, R_st)
-    upper = torch.zeros(
-        ref.com_pos_w.shape[0], 17, dtype=ref.com_pos_w.dtype, device=ref.com_pos_w.device
-    )
-    upper_rate = upper.index_copy(1, _idx(_ARM_PITCH_IDX, upper), ref.arm_pitch_rate)
-    upper = upper.index_copy(1, _idx(_ARM_PITCH_IDX, upper), ref.arm_pitch)
-    target = IKTarget(
-        pelvis_pos_w=ref.com_pos_w,
-        pelvis_rot_w=R_pel,
-        sole_pos_w=torch.stack([p_left, p_right], dim=1),
-        sole_rot_w=torch.stack([R_left, R_right], dim=1),
-        upper_joints=upper,
-    )
-    res = kin.ik(target, ik_cfg or IKConfig())
-    zero3 = torch.zeros_like(ref.com_pos_w)
-    yaw_rate_w = torch.stack([zero3[:, 0], zero3[:, 0], ref.pelvis_yaw_rate], dim=-1)
-    omega_pel_b = (R_pel.transpose(-1, -2) @ yaw_rate_w.unsqueeze(-1)).squeeze(-1)
-    base = torch.cat([ref.com_vel_w, omega_pel_b], dim=-1)
-    tw_sw = torch.cat(
-        [ref.swing_vel_w, rpy_rate_to_omega_w(ref.swing_rpy_w, ref.swing_rpy_rate)], -1
-    )
-    tw_st = torch.zeros_like(tw_sw)
-    tw_left = torch.where(left_st, tw_st, tw_sw)
-    tw_right = torch.where(left_st, tw_sw, tw_st)
-    qvel = kin.velocity_ik(res.qpos, base, torch.stack([tw_left, tw_right], dim=1), upper_rate)
-    return res.qpos, qvel, res.converged
+        return getattr(importlib.import_module(_MOVED[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -17,7 +17,8 @@ from dataclasses import dataclass
 import torch
 
 from .exceptions import ConfigError
-from .kinematics import G1Kinematics, IKConfig, IKTarget
+from .ik import IKConfig, IKTarget, ik_unchecked
+from .kinematics import G1Kinematics
 from .reference import Reference
 from .rotations import rpy_to_matrix, yaw_to_matrix
 
@@ -73,4 +74,4 @@ def reference_leg_joints(
     if cfg.iterations < 1:
         raise ConfigError(f"FeedforwardConfig.iterations must be >= 1, got {cfg.iterations}")
     ik_cfg = IKConfig(iterations=cfg.iterations, seeds=1)
-    return kin.ik_unchecked(reference_ik_target(ref), ik_cfg).qpos[:, 7:19]
+    return ik_unchecked(kin, reference_ik_target(ref), ik_cfg).qpos[:, 7:19]

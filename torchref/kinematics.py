@@ -1,4 +1,4 @@
-"""Batched, differentiable kinematics of the Unitree G1: FK, Jacobians, CoM and IK in torch.
+"""Batched, differentiable kinematics of the Unitree G1: FK, Jacobians and CoM in torch.
 
 The kinematic tree is read from MuJoCo's compiled ``g1.xml`` (body offsets, hinge axes and
 anchors); the floating base is composed from ``qpos[0:7] = [x, y, z, qw, qx, qy, qz]``. Two
@@ -19,21 +19,21 @@ rates. Jacobians map ``qvel`` to world-frame ``[linear; angular]`` velocities of
 so ``y_dot = J(q) qvel``.
 
 Entry points validate their inputs (shape, dtype, device, finiteness; this synchronises with the
-device) and call ``*_unchecked`` twins, which hot loops may use directly.
+device) and call ``*_unchecked`` twins, which hot loops may use directly. The leg IK built on
+:meth:`G1Kinematics.leg_chain_unchecked` lives in :mod:`torchref.ik`.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from torchref.exceptions import ConfigError, KinematicsError, RangeError, UnknownLinkError
 from torchref.robots import g1
-from torchref.rotations import matrix_to_quat, quat_to_matrix, skew, so3_log
+from torchref.rotations import quat_to_matrix, skew
 from torchref.validation import check_finite, check_same_batch, check_tensor
 
 MIN_QUAT_NORM = 1e-6
@@ -66,69 +66,8 @@ def build_pk_chain(dtype: torch.dtype = torch.float64, device: str | torch.devic
     return chain.to(dtype=dtype, device=device)
 
 
-@dataclass
-class IKTarget:
-    """Task-space target for :meth:`G1Kinematics.ik` (world frame).
-
-    Attributes:
-        pelvis_pos_w: Pelvis origin. Shape: (B, 3).
-        pelvis_rot_w: Pelvis orientation. Shape: (B, 3, 3).
-        sole_pos_w: Sole origins ``[left, right]``. Shape: (B, 2, 3).
-        sole_rot_w: Sole orientations ``[left, right]``. Shape: (B, 2, 3, 3).
-        upper_joints: Waist (3) then arm (14) joint angles, ``JOINT_NAMES[12:29]``. Shape: (B, 17).
-    """
-
-    pelvis_pos_w: torch.Tensor
-    pelvis_rot_w: torch.Tensor
-    sole_pos_w: torch.Tensor
-    sole_rot_w: torch.Tensor
-    upper_joints: torch.Tensor
-
-
-@dataclass
-class IKConfig:
-    """Settings of the batched Levenberg-Marquardt leg IK."""
-
-    iterations: int = 40
-    """Fixed number of LM iterations (one FK + Jacobian each); no early exit, no host sync."""
-    pos_tol: float = 1e-3
-    """Sole position error (m) at or below which an env counts as converged."""
-    rot_tol: float = 1e-3
-    """Sole orientation error (rad) at or below which an env counts as converged."""
-    rot_weight: float = 0.3
-    """Weight (m/rad) of orientation residuals against position residuals in the LM cost."""
-    damping: float = 1e-3
-    """Initial Levenberg damping lambda (added to J^T J as lambda * I)."""
-    damping_min: float = 1e-9
-    """Lower bound on lambda; keeps every normal-equation matrix positive definite."""
-    damping_max: float = 1e3
-    """Upper bound on lambda."""
-    max_step: float = 0.5
-    """Largest joint change per iteration (rad, infinity norm per leg)."""
-    seeds: int = 8
-    """Start configurations solved in parallel per env (best one kept per leg); >= 1."""
-
-
-@dataclass
-class IKResult:
-    """Output of :meth:`G1Kinematics.ik`.
-
-    Attributes:
-        qpos: Full configuration (MuJoCo order); legs solved, rest copied from the target.
-            Shape: (B, 36).
-        converged: Both soles within tolerance. Shape: (B,).
-        pos_err: Sole position error norms ``[left, right]`` (m). Shape: (B, 2).
-        rot_err: Sole orientation error angles ``[left, right]`` (rad). Shape: (B, 2).
-    """
-
-    qpos: torch.Tensor
-    converged: torch.Tensor
-    pos_err: torch.Tensor
-    rot_err: torch.Tensor
-
-
 class G1Kinematics:
-    """Forward kinematics, Jacobians, centre of mass and leg IK of the G1, batched in torch.
+    """Forward kinematics, Jacobians and centre of mass of the G1, batched in torch.
 
     Example:
         >>> kin = G1Kinematics(device="cpu", dtype=torch.float64)
@@ -298,6 +237,13 @@ class G1Kinematics:
         self.joint_upper = self._t(hi)
         self.default_qpos = self._t(model.key("stand").qpos).unsqueeze(0)
         self._leg_body = [names.index(b) for b in g1.FOOT_BODIES]
+        # Per-leg copies (left, right) of the hinge constants: leg_chain_unchecked runs in every
+        # IK iteration, so the (2, 6, ...) stacks are made once here.
+        legs = lambda x: torch.stack([x[s] for s in g1.LEG_SLICES])  # noqa: E731
+        self._leg_C0, self._leg_C1, self._leg_C2 = legs(self._C0), legs(self._C1), legs(self._C2)
+        self._leg_P0 = legs(self._p_off)
+        self._leg_P1, self._leg_P2 = -legs(self._C1c), -legs(self._C2c)
+        self._leg_axis_b, self._leg_anchor_b = legs(self._axis_b), legs(self._anchor_b)
 
     # --- validation ---------------------------------------------------------------------
 
@@ -384,7 +330,7 @@ class G1Kinematics:
         # Batch-last layout (3, 4, n, B) of [R | p]: each tree level is three large fused
         # multiply-adds. Batched 3x3/4x4 matmuls on (B, n) stacks run several times slower on
         # the CPU (bmm has a high per-matrix cost for tiny matrices).
-        q = qpos[:, 7:].index_select(1, self._order).T  # (29, B), level order
+        q = qpos[:, g1.HINGE_QPOS_START :].index_select(1, self._order).T  # (29, B), level order
         L = torch.addcmul(self._D0, torch.sin(q), self._D1)
         L = L.addcmul_(1.0 - torch.cos(q), self._D2)  # local [R | t] of every hinge body
         R0 = quat_to_matrix(qpos[:, 3:7]).permute(1, 2, 0)
@@ -400,7 +346,7 @@ class G1Kinematics:
         return T[..., :3], T[..., 3]
 
     def _forward_pk(self, qpos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        fk = self._pk_chain.forward_kinematics(qpos[:, 7:])
+        fk = self._pk_chain.forward_kinematics(qpos[:, g1.HINGE_QPOS_START :])
         T = torch.stack([fk[n].get_matrix() for n in self.body_names], dim=1)  # root-relative
         # The chain root already holds the pelvis offset: strip it, then apply the free joint.
         R_rel = self._root_R.T @ T[..., :3, :3]
@@ -561,187 +507,32 @@ class G1Kinematics:
         v = (J @ qvel.unsqueeze(-1)).squeeze(-1)
         return self._check_output("com_velocity(qpos, qvel)", v, qpos=qpos, qvel=qvel)
 
-    # --- inverse kinematics -------------------------------------------------------------
+    # --- legs in the pelvis frame (for the IK) -------------------------------------------
 
-    def ik(
-        self,
-        target: IKTarget,
-        cfg: IKConfig | None = None,
-        q_init: torch.Tensor | None = None,
-    ) -> IKResult:
-        """Leg IK: joint angles placing both soles at their targets (checked entry point).
+    def leg_chain_unchecked(
+        self, q_legs: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Sole poses and Jacobians of both legs in the pelvis frame, no input checks.
 
-        The pelvis pose and the waist/arm joints are taken from ``target`` as they are (they do
-        not move the soles); the 12 leg joints are solved by a fixed number of projected
-        Levenberg-Marquardt iterations (joint limits enforced), batched over envs and legs, with
-        per-env accept/reject of steps and adaptive damping. No Python branch depends on tensor
-        values, so the call never synchronises with the device.
+        A hand-written serial chain (six fixed steps, batched over rows and legs) instead of
+        :meth:`forward_unchecked` + :meth:`jacobian_unchecked`: the leg IK evaluates it in every
+        iteration and needs neither the other 17 bodies nor the base columns.
 
         Args:
-            target: Task-space target, see :class:`IKTarget`.
-            cfg: Solver settings.
-            q_init: Initial leg joints ``[left 6, right 6]``; a slightly crouched pose if None.
-                Shape: (B, 12).
+            q_legs: Leg joints ``[left, right]``, ``g1.LEG_SLICES`` order. Shape: (N, 2, 6).
 
         Returns:
-            :class:`IKResult`; ``converged`` is False where a target is out of reach.
-        """
-        cfg = cfg or IKConfig()
-        if cfg.iterations < 1 or cfg.seeds < 1 or cfg.damping_min <= 0 or cfg.max_step <= 0:
-            raise ConfigError(
-                "IKConfig needs iterations >= 1, seeds >= 1, damping_min > 0, max_step > 0"
-            )
-        self._check("target.pelvis_pos_w", target.pelvis_pos_w, (None, 3))
-        self._check("target.pelvis_rot_w", target.pelvis_rot_w, (None, 3, 3))
-        self._check("target.sole_pos_w", target.sole_pos_w, (None, 2, 3))
-        self._check("target.sole_rot_w", target.sole_rot_w, (None, 2, 3, 3))
-        self._check("target.upper_joints", target.upper_joints, (None, 17))
-        check_same_batch(
-            pelvis_pos_w=target.pelvis_pos_w,
-            pelvis_rot_w=target.pelvis_rot_w,
-            sole_pos_w=target.sole_pos_w,
-            sole_rot_w=target.sole_rot_w,
-            upper_joints=target.upper_joints,
-        )
-        if q_init is not None:
-            self._check("q_init", q_init, (target.pelvis_pos_w.shape[0], 12))
-        return self.ik_unchecked(target, cfg, q_init)
-
-    def ik_unchecked(
-        self, target: IKTarget, cfg: IKConfig, q_init: torch.Tensor | None = None
-    ) -> IKResult:
-        """:meth:`ik` without input checks."""
-        B = target.pelvis_pos_w.shape[0]
-        R_pel = target.pelvis_rot_w
-        # Sole targets in the pelvis frame: the legs hang from the pelvis only.
-        p_t = (
-            R_pel.transpose(-1, -2)[:, None]
-            @ (target.sole_pos_w - target.pelvis_pos_w[:, None]).unsqueeze(-1)
-        ).squeeze(-1)
-        R_t = R_pel.transpose(-1, -2)[:, None] @ target.sole_rot_w
-        seeds = self._ik_seeds(cfg.seeds)  # (S, 2, 6)
-        if q_init is not None:
-            seeds = torch.cat([q_init.reshape(B, 1, 2, 6), seeds.expand(B, -1, -1, -1)], dim=1)
-        else:
-            seeds = seeds.expand(B, -1, -1, -1)
-        S = seeds.shape[1]
-        lo, hi = self.joint_lower[:12].view(2, 6), self.joint_upper[:12].view(2, 6)
-        q_best = torch.minimum(torch.maximum(seeds.reshape(B * S, 2, 6), lo), hi)
-        p_t = p_t.repeat_interleave(S, 0)
-        R_t = R_t.repeat_interleave(S, 0)
-        w = torch.ones(6, dtype=self.dtype, device=self.device)
-        w[3:] = cfg.rot_weight
-        eye6 = torch.eye(6, dtype=self.dtype, device=self.device)
-
-        def evaluate(q_legs):
-            R_s, p_s, J = self._leg_chain(q_legs)
-            err = torch.cat([p_t - p_s, so3_log(R_t @ R_s.transpose(-1, -2))], dim=-1)
-            return err, J
-
-        err_best, J_best = evaluate(q_best)
-        cost_best = ((err_best * w) ** 2).sum(-1)  # (B S, 2): legs are solved independently
-        lam = torch.full_like(cost_best, cfg.damping)
-        for _ in range(cfg.iterations):
-            Jw = J_best * w[:, None]
-            A = Jw.transpose(-1, -2) @ Jw + lam[..., None, None] * eye6
-            g = (Jw.transpose(-1, -2) @ (err_best * w).unsqueeze(-1)).squeeze(-1)
-            dq = torch.nan_to_num(torch.linalg.solve_ex(A, g)[0], nan=0.0, posinf=0.0, neginf=0.0)
-            scale = (cfg.max_step / dq.abs().amax(-1, keepdim=True).clamp_min(1e-12)).clamp(max=1.0)
-            q_new = torch.minimum(torch.maximum(q_best + dq * scale, lo), hi)
-            err_new, J_new = evaluate(q_new)
-            cost_new = ((err_new * w) ** 2).sum(-1)
-            better = cost_new < cost_best  # per env, seed and leg; NaN never counts as better
-            q_best = torch.where(better[..., None], q_new, q_best)
-            err_best = torch.where(better[..., None], err_new, err_best)
-            J_best = torch.where(better[..., None, None], J_new, J_best)
-            cost_best = torch.where(better, cost_new, cost_best)
-            lam = torch.where(better, lam / 3.0, lam * 4.0).clamp(cfg.damping_min, cfg.damping_max)
-        # Best seed per env and leg.
-        cost_best = cost_best.view(B, S, 2)
-        pick = cost_best.argmin(dim=1)  # (B, 2)
-        q_legs = torch.gather(q_best.view(B, S, 2, 6), 1, pick[:, None, :, None].expand(B, 1, 2, 6))
-        err = torch.gather(err_best.view(B, S, 2, 6), 1, pick[:, None, :, None].expand(B, 1, 2, 6))
-        q_legs, err = q_legs[:, 0], err[:, 0]
-        quat = matrix_to_quat(R_pel)
-        qpos = torch.cat([target.pelvis_pos_w, quat, q_legs.reshape(B, 12), target.upper_joints], 1)
-        pos_err = err[..., :3].norm(dim=-1)
-        rot_err = err[..., 3:].norm(dim=-1)
-        converged = ((pos_err <= cfg.pos_tol) & (rot_err <= cfg.rot_tol)).all(-1)
-        return IKResult(qpos=qpos, converged=converged, pos_err=pos_err, rot_err=rot_err)
-
-    def velocity_ik(
-        self,
-        qpos: torch.Tensor,
-        base_qvel: torch.Tensor,
-        sole_twist_w: torch.Tensor,
-        upper_qvel: torch.Tensor,
-        damping: float = 1e-10,
-    ) -> torch.Tensor:
-        """Leg joint rates giving both soles a desired world twist (checked entry point).
-
-        Solves ``J_leg qd_leg = twist - J_base base_qvel`` per leg by damped least squares
-        (exact away from singularities, finite at them).
-
-        Args:
-            qpos: Configuration. Shape: (B, 36).
-            base_qvel: ``qvel[0:6]``: world linear, BODY angular pelvis velocity. Shape: (B, 6).
-            sole_twist_w: Desired ``[v_w, omega_w]`` of ``[left, right]`` soles. Shape: (B, 2, 6).
-            upper_qvel: Waist and arm joint rates. Shape: (B, 17).
-            damping: Levenberg damping of the 6x6 solves.
-
-        Returns:
-            Full MuJoCo ``qvel``. Shape: (B, 35).
-        """
-        self.check_qpos(qpos)
-        self._check("base_qvel", base_qvel, (None, 6))
-        self._check("sole_twist_w", sole_twist_w, (None, 2, 6))
-        self._check("upper_qvel", upper_qvel, (None, 17))
-        check_same_batch(
-            qpos=qpos, base_qvel=base_qvel, sole_twist_w=sole_twist_w, upper_qvel=upper_qvel
-        )
-        R_w, p_w = self.forward_unchecked(qpos)
-        J = self.jacobian_unchecked(R_w, p_w, self._frame_spec(list(g1.SOLE_FRAMES)))
-        rhs = sole_twist_w - (J[..., :6] @ base_qvel[:, None, :, None]).squeeze(-1)
-        J_leg = torch.stack([J[:, 0, :, 6:12], J[:, 1, :, 12:18]], dim=1)  # (B, 2, 6, 6)
-        Jt = J_leg.transpose(-1, -2)
-        eye = torch.eye(6, dtype=self.dtype, device=self.device)
-        A = Jt @ J_leg + damping * eye
-        qd = torch.linalg.solve_ex(A, (Jt @ rhs.unsqueeze(-1)).squeeze(-1))[0]
-        return torch.cat([base_qvel, qd.reshape(-1, 12), upper_qvel], dim=1)
-
-    def _ik_seeds(self, n: int) -> torch.Tensor:
-        """``n`` deterministic leg start configurations ``(n, 2, 6)``, the first a slight crouch.
-
-        The others are spread over the joint box (a fixed-seed uniform draw, so results are
-        reproducible); several starts are what gets LM past joint-limit local minima.
-        """
-        lo, hi = self.joint_lower[:12].view(2, 6).cpu(), self.joint_upper[:12].view(2, 6).cpu()
-        crouch = torch.tensor([-0.2, 0.0, 0.0, 0.4, -0.2, 0.0], dtype=lo.dtype).expand(1, 2, 6)
-        gen = torch.Generator().manual_seed(0)
-        rand = lo + (hi - lo) * torch.rand(max(n - 1, 0), 2, 6, generator=gen, dtype=lo.dtype)
-        return torch.cat([crouch, rand], 0)[:n].to(self.device)
-
-    def _leg_chain(self, q_legs: torch.Tensor):
-        """Sole poses and Jacobians of both legs in the pelvis frame.
-
-        Args:
-            q_legs: Leg joints ``[left, right]``. Shape: (N, 2, 6).
-
-        Returns:
-            ``(R_sole, p_sole, J)`` with ``J = d[p; theta] / dq`` per leg.
-            Shapes: (N, 2, 3, 3), (N, 2, 3), (N, 2, 6, 6).
+            ``(R_sole, p_sole, J)``: sole orientations and positions relative to the pelvis
+            frame, and ``J = d[p; theta] / dq`` per leg (rows: linear then angular velocity in
+            the pelvis frame). Shapes: (N, 2, 3, 3), (N, 2, 3), (N, 2, 6, 6).
         """
         s, vc = torch.sin(q_legs)[..., None, None], (1.0 - torch.cos(q_legs))[..., None, None]
-        C0, C1, C2 = (c[:12].view(2, 6, 3, 3) for c in (self._C0, self._C1, self._C2))
-        P0 = self._p_off[:12].view(2, 6, 3)
-        P1, P2 = -self._C1c[:12].view(2, 6, 3), -self._C2c[:12].view(2, 6, 3)
-        R_loc = C0 + s * C1 + vc * C2  # (N, 2, 6, 3, 3)
-        t_loc = P0 + s[..., 0] * P1 + vc[..., 0] * P2
+        R_loc = self._leg_C0 + s * self._leg_C1 + vc * self._leg_C2  # (N, 2, 6, 3, 3)
+        t_loc = self._leg_P0 + s[..., 0] * self._leg_P1 + vc[..., 0] * self._leg_P2
         R = torch.eye(3, dtype=q_legs.dtype, device=q_legs.device).expand(*q_legs.shape[:2], 3, 3)
         p = torch.zeros_like(t_loc[:, :, 0])
         axes, anchors = [], []
-        axis_b = self._axis_b[:12].view(2, 6, 3)
-        anchor_b = self._anchor_b[:12].view(2, 6, 3)
+        axis_b, anchor_b = self._leg_axis_b, self._leg_anchor_b
         for j in range(6):  # serial chain: 6 fixed steps, batched over envs and legs
             # matrix-vector products as broadcast sums: faster than bmm on 3x3 stacks
             p = p + (R * t_loc[:, :, j, None, :]).sum(-1)

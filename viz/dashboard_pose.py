@@ -5,8 +5,8 @@ stance sole on the stance foothold, the swing sole on the swing curve, the arms 
 pose with the reference's shoulder-pitch sinusoids added, the waist straight. Sole orientations:
 yaw only for unMod-Ref (its reference is flat); for the consistent reference the swing sole
 takes the reference's roll, pitch, yaw and the stance sole its foothold's roll and pitch.
-All B x N frames go through :meth:`torchref.kinematics.G1Kinematics.ik` as one batch (fixed
-iteration count, no per-frame Python work), warm-started from a crouch.
+All B x N frames go through :func:`torchref.ik.ik` as one batch (fixed iteration count, no
+per-frame Python work), warm-started from a crouch.
 """
 
 from __future__ import annotations
@@ -91,7 +91,7 @@ def pose_rollout(
     Returns:
         The :class:`RobotTrajectory`.
     """
-    from torchref.kinematics import IKConfig, IKTarget
+    from torchref.ik import IKConfig, IKTarget, ik
 
     kin = _kinematics()
     dt = kin.dtype
@@ -118,10 +118,10 @@ def pose_rollout(
     l3 = left[:, :, None]
     rot_left = torch.where(l3, rot_st, rot_sw)
     rot_right = torch.where(l3, rot_sw, rot_st)
-    upper = torch.as_tensor(g1.default_qpos()[7 + 12 :], dtype=dt).expand(B * N, 17).clone()
+    hinges = g1.default_qpos()[g1.HINGE_QPOS_START :]
+    upper = torch.as_tensor(hinges[g1.UPPER_SLICE], dtype=dt).expand(B * N, 17).clone()
     arm = flat(rollout.arm_pitch)
-    i_l = g1.JOINT_NAMES.index(g1.SHOULDER_PITCH_JOINTS[0]) - 12
-    i_r = g1.JOINT_NAMES.index(g1.SHOULDER_PITCH_JOINTS[1]) - 12
+    i_l, i_r = (i - g1.UPPER_SLICE.start for i in g1.SHOULDER_PITCH_IDX)
     upper[:, i_l] += arm[:, 0]
     upper[:, i_r] += arm[:, 1]
     target = IKTarget(
@@ -132,7 +132,7 @@ def pose_rollout(
         upper_joints=upper,
     )
     with torch.no_grad():
-        res = kin.ik(target, IKConfig(iterations=IK_ITERATIONS))
+        res = ik(kin, target, IKConfig(iterations=IK_ITERATIONS))
         poses = kin.forward(res.qpos)
     bodies = tuple(b for b in g1.BODY_NAMES if b in poses)
     T = torch.stack([poses[b] for b in bodies], dim=1).reshape(B, N, len(bodies), 4, 4)

@@ -11,9 +11,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
-from torchref.clf import reference_state  # noqa: E402
 from torchref.gait import GaitState  # noqa: E402
-from torchref.kinematics import G1Kinematics, IKConfig  # noqa: E402
+from torchref.ik import IKConfig, reference_state  # noqa: E402
+from torchref.kinematics import G1Kinematics  # noqa: E402
 from torchref.reference import ReferenceConfig, flat_reference  # noqa: E402
 from torchref.robots import g1  # noqa: E402
 
