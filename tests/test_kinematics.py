@@ -322,6 +322,57 @@ def test_com_and_com_velocity_match_mujoco(kin64):
     assert kin64.total_mass == pytest.approx(float(model.body_mass.sum()))
 
 
+# --- the hand-written leg chain of the IK -----------------------------------------------
+
+
+def _legs(qpos: torch.Tensor) -> torch.Tensor:
+    """Leg joints ``[left, right]`` of MuJoCo configurations. Shape: (B, 36) -> (B, 2, 6)."""
+    hinges = qpos[:, g1.HINGE_QPOS_START :]
+    return torch.stack([hinges[:, s] for s in g1.LEG_SLICES], dim=1)
+
+
+def test_leg_chain_jacobian_matches_central_differences(kin64):
+    """Each column of ``J = d[p; theta]/dq`` against central differences of the chain's own
+    FK: positions directly, orientations through ``log(R(q + h) R(q - h)^T) / 2h``."""
+    q = _legs(random_qpos(32, kin64.joint_lower, kin64.joint_upper))
+    _, _, J = kin64.leg_chain_unchecked(q)
+    assert J.shape == (32, 2, 6, 6) and J.dtype == torch.float64
+    h = 1e-6
+    for j in range(6):
+        dq = torch.zeros_like(q)
+        dq[..., j] = h  # both legs at once: they are independent chains
+        Rp, pp, _ = kin64.leg_chain_unchecked(q + dq)
+        Rm, pm, _ = kin64.leg_chain_unchecked(q - dq)
+        v_fd = (pp - pm) / (2 * h)
+        w_fd = so3_log(Rp @ Rm.transpose(-1, -2)) / (2 * h)
+        torch.testing.assert_close(J[..., :3, j], v_fd, atol=1e-8, rtol=0)
+        torch.testing.assert_close(J[..., 3:, j], w_fd, atol=1e-8, rtol=0)
+
+
+def test_leg_chain_sole_poses_match_forward_and_mujoco(kin64, mj_extra):
+    """The chain's pelvis-frame sole poses, moved by the pelvis pose, are the sole frames of
+    the full tree (:meth:`G1Kinematics.forward`) and MuJoCo's sole sites."""
+    model, data = mj_extra
+    qpos = random_qpos(40, kin64.joint_lower, kin64.joint_upper)
+    R_s, p_s, _ = kin64.leg_chain_unchecked(_legs(qpos))
+    T_pel = kin64.forward(qpos)[g1.PELVIS_BODY]
+    R0, p0 = T_pel[:, None, :3, :3], T_pel[:, None, :3, 3]
+    R_w, p_w = R0 @ R_s, p0 + (R0 @ p_s.unsqueeze(-1)).squeeze(-1)
+    soles = kin64.frame_poses(qpos, list(g1.SOLE_FRAMES))
+    for side, name in enumerate(g1.SOLE_FRAMES):
+        torch.testing.assert_close(p_w[:, side], soles[name][:, :3, 3], atol=1e-12, rtol=0)
+        torch.testing.assert_close(R_w[:, side], soles[name][:, :3, :3], atol=1e-12, rtol=0)
+    site_ids = [model.site(n).id for n in g1.SOLE_FRAMES]
+    for b in range(40):
+        data.qpos[:] = qpos[b].numpy()
+        mujoco.mj_kinematics(model, data)
+        for side, sid in enumerate(site_ids):
+            np.testing.assert_allclose(p_w[b, side].numpy(), data.site_xpos[sid], atol=1e-10)
+            np.testing.assert_allclose(
+                R_w[b, side].numpy(), data.site_xmat[sid].reshape(3, 3), atol=1e-10
+            )
+
+
 # --- bad input --------------------------------------------------------------------------
 
 

@@ -168,3 +168,27 @@ def test_velocity_ik_reproduces_sole_twists(kin):
     torch.testing.assert_close(torch.cat([v, w], dim=-1), twist, atol=1e-6, rtol=0)
     torch.testing.assert_close(qvel[:, :6], base)
     torch.testing.assert_close(qvel[:, 18:], upper)
+
+
+def test_problem_and_solver_compose_to_ik(kin):
+    """The problem has zero residual at the joints that generated its target; LM started
+    there stays there; ik is build_leg_problem + solve_lm + best start per leg."""
+    from torchref.ik import build_leg_problem, solve_lm
+
+    qpos = random_walking_qpos(kin, 16)
+    target = target_from_qpos(kin, qpos)
+    q_true = torch.stack([qpos[:, g1.HINGE_QPOS_START :][:, s] for s in g1.LEG_SLICES], dim=1)
+    cfg = IKConfig(iterations=5, seeds=2)
+    problem = build_leg_problem(kin, target, cfg, q_init=q_true.reshape(16, 12))
+    assert problem.starts == 3 and problem.q_start.shape == (16 * 3, 2, 6)
+    r, J = problem.residual(problem.q_start)
+    assert J.shape == (16 * 3, 2, 6, 6)
+    assert r[::3].abs().max() < 1e-12  # each env's first start is q_init
+    sol = solve_lm(problem, cfg)
+    assert torch.all(sol.cost >= 0) and torch.isfinite(sol.q).all()
+    torch.testing.assert_close(sol.q[::3], q_true, atol=1e-9, rtol=0)
+    res = ik(kin, target, cfg, q_init=q_true.reshape(16, 12))
+    assert res.converged.all()
+    torch.testing.assert_close(
+        res.qpos[:, g1.HINGE_QPOS_START :][:, :12], q_true.reshape(16, 12), atol=1e-9, rtol=0
+    )
