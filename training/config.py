@@ -18,10 +18,13 @@ from torchref.exceptions import ConfigError
 from torchref.feedforward import FeedforwardConfig
 from torchref.reference import ReferenceConfig
 from torchref.robots import g1
+from training import obs_terms, reward_terms
+from training.obs_terms import ObsTerm
+from training.reward_terms import RewardTerm
 
 ACTUATED_SETS: dict[str, tuple[str, ...]] = {
-    "legs": g1.JOINT_NAMES[:12],
-    "legs_waist": g1.JOINT_NAMES[:15],
+    "legs": (*g1.LEG_JOINTS[0], *g1.LEG_JOINTS[1]),
+    "legs_waist": (*g1.LEG_JOINTS[0], *g1.LEG_JOINTS[1], *g1.WAIST_JOINTS),
     "all": g1.JOINT_NAMES,
 }
 """Joint names the policy drives, per ``EnvConfig.actuated_joints`` (MuJoCo hinge order)."""
@@ -138,6 +141,11 @@ class ObservationConfig:
     """Ground-truth height scan grid (x, y) around the base for the critic."""
     height_scan_spacing: float = 0.1
     """Height scan spacing in metres."""
+    policy_terms: tuple[ObsTerm, ...] = field(default_factory=obs_terms.default_policy_terms)
+    """The actor's observation terms in order (:mod:`training.obs_terms`): the ``policy``
+    vector, its layout in the ONNX sidecar and its mirror all follow this list."""
+    critic_terms: tuple[ObsTerm, ...] = field(default_factory=obs_terms.default_critic_terms)
+    """The critic's privileged terms, after the noise-free actor terms."""
 
 
 @dataclass
@@ -193,6 +201,9 @@ class RewardConfig:
     half for the swing sole off it in the middle of the step (``swing_clear_window``)."""
     swing_clear_window: tuple[float, float] = (0.15, 0.85)
     """Phase fractions of the step between which the swing sole should be off the ground."""
+    terms: tuple[RewardTerm, ...] = field(default_factory=reward_terms.default_terms)
+    """The reward terms in summation order (:mod:`training.reward_terms`): names, weights (the
+    fields above, by name) and functions; logs and episode sums follow this list."""
 
 
 @dataclass
@@ -287,7 +298,8 @@ class EnvConfig:
     terrain: TerrainSetup = field(default_factory=TerrainSetup)
     """Terrain."""
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
-    """Gait / LIP reference parameters."""
+    """Gait / LIP reference parameters; the env replaces its ``cmd_min`` / ``cmd_max`` by the
+    command ranges of ``commands`` (:func:`env_reference`)."""
     commands: CommandConfig = field(default_factory=CommandConfig)
     """Commands."""
     observations: ObservationConfig = field(default_factory=ObservationConfig)
@@ -593,6 +605,15 @@ def rsl_rl_train_cfg(cfg: TrainConfig, depth: bool = True) -> dict:
         "logger": "tensorboard",
         "check_for_nan": True,
     }
+
+
+def env_reference(e: EnvConfig) -> ReferenceConfig:
+    """The reference configuration of an env: ``e.reference`` with the command limits set to the
+    sampled ranges of ``e.commands``, so one pair of ranges says both what the policy is trained
+    on and what its reference accepts (the env, its ONNX sidecar and the deployment loop)."""
+    c = e.commands
+    lo, hi = (c.vx[0], c.vy[0], c.wz[0]), (c.vx[1], c.vy[1], c.wz[1])
+    return dataclasses.replace(e.reference, cmd_min=lo, cmd_max=hi)
 
 
 def to_dict(cfg) -> dict:

@@ -43,16 +43,16 @@ from torchref.terrain import generator as tgen
 from torchref.terrain.footholds import build_footholds
 from torchref.terrain.index import build_index
 from training import commands as cmds
-from training import curriculum, observations
+from training import curriculum, obs_terms, observations, reward_terms
 from training import randomization as dr
 from training import step_graphs as sg
-from training.backends.model import FRAME_BODIES, build_model, model_info, sensor_slices
+from training.backends.model import build_model, model_info, sensor_slices
 from training.backends.mujoco_rollout import MujocoRolloutBackend, model_pool
-from training.config import ACTUATED_SETS, EnvConfig
-from training.step_graphs import SHOULDER_PITCH, SimOutputs, quat_yaw
+from training.config import ACTUATED_SETS, EnvConfig, env_reference
+from training.step_types import SimOutputs, StepConstants, StepState
 from training.symmetry import G1Symmetry
 
-__all__ = ["SHOULDER_PITCH", "G1Env", "SimOutputs", "quat_yaw"]
+__all__ = ["G1Env"]
 
 
 class G1Env(VecEnv):
@@ -66,6 +66,7 @@ class G1Env(VecEnv):
     # step graphs guard on it, and one kind throughout means they are traced once.
     @torch.inference_mode()
     def __init__(self, cfg: EnvConfig) -> None:
+        cfg = dataclasses.replace(cfg, reference=env_reference(cfg))
         self.cfg = cfg
         self.num_envs = cfg.num_envs
         self.device = torch.device(cfg.device)
@@ -99,8 +100,8 @@ class G1Env(VecEnv):
         self.default_qpos = torch.tensor(self.info.default_qpos, **f32)
         # The CLF joint objective references the waist and arms to zero (shoulder pitch swings
         # about zero): a zero action holds that nominal upper body, the legs keep the keyframe.
-        self.default_qpos[7 + 12 :] = 0.0
-        self.default_joint_pos = self.default_qpos[7:]
+        self.default_joint_pos = self.default_qpos[g1.HINGE_QPOS_START :]
+        self.default_joint_pos[g1.UPPER_SLICE] = 0.0
         self.kp = torch.tensor(self.info.kp, **f32)
         self.kd = torch.tensor(self.info.kd, **f32)
         self.joint_lower = torch.tensor(self.info.joint_range[:, 0], **f32)
@@ -143,7 +144,7 @@ class G1Env(VecEnv):
             self.depth_camera = DepthCamera(
                 B,
                 self.heightfield,
-                FRAME_BODIES[1:],
+                g1.SELF_OCCLUSION_BODIES,
                 dev,
                 cfg.randomization.intrinsics_scale if cfg.randomization.enabled else (1.0, 1.0),
                 gen=self.gen,
@@ -155,7 +156,7 @@ class G1Env(VecEnv):
         self._track_sum = torch.zeros(2, dtype=torch.float64, device=dev)
         self._track_n = 0
         self._obs: TensorDict | None = None
-        self.consts = sg.StepConstants(
+        self.consts = StepConstants(
             cfg=cfg,
             kin=self.kin,
             clf=self.clf,
@@ -240,12 +241,7 @@ class G1Env(VecEnv):
 
     # --- helpers ------------------------------------------------------------------------------
 
-    def read_outputs(self) -> SimOutputs:
-        """The measured outputs after the last physics step, on the env device (float32)."""
-        be = self.backend
-        return sg.read_outputs(self.consts, *self._raw(be.qpos, be.qvel, be.sensordata))
-
-    def reference(self, out: SimOutputs | None = None) -> Reference:
+    def reference(self) -> Reference:
         """The reference of every env at its current phase: the flat LIP reference, made
         terrain-consistent (footstep projection, swing over the terrain hull, CoM on the step
         line; :mod:`torchref.consistency`) unless ``consistent_reference`` is False."""
@@ -302,7 +298,7 @@ class G1Env(VecEnv):
 
     # --- internals ----------------------------------------------------------------------------
 
-    def clf_outputs(self, out: SimOutputs | None = None) -> dict:
+    def clf_outputs(self) -> dict:
         """Pelvis, swing-foot and joint outputs of the simulated state against the reference
         (FK of qpos by :class:`~torchref.kinematics.G1Kinematics`)."""
         with self._timed("fk"):
@@ -421,7 +417,7 @@ class G1Env(VecEnv):
             self.depth_camera.reset(ids)
 
     def _observations(self, out: SimOutputs, ref: Reference) -> TensorDict:
-        u = self._uniforms(sum(sg.obs_noise_sizes(self.num_actions)))
+        u = self._uniforms(sum(obs_terms.noise_sizes(self.cfg, self.num_actions)))
         # Every change of the reference passes here, so the next step's targets follow it.
         self.base_targets = self._base_targets(self.consts, ref)
         groups = self._observe(
@@ -441,15 +437,10 @@ class G1Env(VecEnv):
         return tuple(t.to(self.device) for t in tensors)
 
     def _reward_names(self) -> list[str]:
-        regularisers = ["action_rate", "torques", "joint_limits", "self_collision"]
-        rc = self.cfg.rewards
-        names = ("stance_pos", "stance_vel", "contact_schedule", "track_lin_vel", "track_yaw_rate",
-                 "track_heading")  # fmt: skip
-        dense = [n for n in names if getattr(rc, n) != 0.0]
-        return regularisers + [f"clf_{k}" for k in self.clf.objectives] + dense + ["termination"]
+        return reward_terms.reward_names(self.cfg.rewards, tuple(self.clf.objectives))
 
-    def _step_state(self) -> sg.StepState:
-        return sg.StepState(
+    def _step_state(self) -> StepState:
+        return StepState(
             gait=self.gait,
             command_state=self.command_state,
             command=self.command,
@@ -461,7 +452,7 @@ class G1Env(VecEnv):
             episode_sums=self.episode_sums,
         )
 
-    def _set_step_state(self, st: sg.StepState) -> None:
+    def _set_step_state(self, st: StepState) -> None:
         self.gait, self.command_state, self.command = st.gait, st.command_state, st.command
         self.commanded_m, self.episode_length_buf = st.commanded_m, st.episode_length
         self.heading_w = st.heading_w
@@ -476,64 +467,30 @@ class G1Env(VecEnv):
     def policy_layout(self) -> list[dict]:
         """The ``policy`` observation terms in order, for deployment and the mirror: name,
         size, scale, frame, formula (of the noise-free value) and mirror kind
-        (:mod:`training.symmetry`)."""
-        oc = self.cfg.observations
-        n, T = self.num_actions, float(self.cfg.reference.T)
-
-        def term(name, size, scale, frame, formula, mirror):
-            return {"name": name, "size": size, "scale": scale, "frame": frame,
-                    "formula": formula, "mirror": mirror}  # fmt: skip
-
-        return [
-            term("base_ang_vel_b", 3, oc.ang_vel_scale, "pelvis",
-                 "qvel[3:6] (MuJoCo free-joint angular velocity, pelvis frame) * scale", "axial"),
-            term("projected_gravity_b", 3, 1.0, "pelvis",
-                 "R(qpos[3:7])^T (0, 0, -1), qpos[3:7] wxyz", "polar"),
-            term("joint_pos_minus_default", n, 1.0, "joint",
-                 "q[joint_names] - default_joint_pos[joint_names]", "joints"),
-            term("joint_vel", n, oc.joint_vel_scale, "joint", "qd[joint_names] * scale",
-                 "joints"),
-            term("last_action", n, 1.0, "joint",
-                 "previous policy output clipped to +-action_clip (0 after a reset)", "joints"),
-            term("command_vx_vy_wz", 3, 1.0, "yaw",
-                 "SE(2) command: forward and lateral velocity (m/s), yaw rate (rad/s)",
-                 "command"),
-            term("gait_phase_sin_cos", 2, 1.0, "clock",
-                 f"a = 2 pi (phase_time + T stance_left) / (2 T), T = {T}: (sin a, cos a)",
-                 "phase"),
-        ] + ([term("feedforward_minus_default", n, 1.0, "joint",
-                   "q_ff[joint_names] - default_joint_pos[joint_names], q_ff = "
-                   "torchref.feedforward.reference_leg_joints of the flat reference "
-                   "(iterations in action_offset)", "joints")]
-             if self.cfg.action_offset == "reference" else [])  # fmt: skip
+        (:mod:`training.symmetry`); from ``cfg.observations.policy_terms``."""
+        return obs_terms.layout(self.cfg.observations.policy_terms, self.cfg, self.num_actions)
 
     def _held_shoulder_ids(self) -> torch.Tensor | None:
         """Hinge indices of the shoulder pitch joints when the policy does not drive them."""
         if set(self.actuated_joint_names) & set(g1.SHOULDER_PITCH_JOINTS):
             return None
-        return torch.tensor(SHOULDER_PITCH, device=self.device)
+        return torch.tensor(g1.SHOULDER_PITCH_IDX, device=self.device)
 
     def _symmetry(self) -> G1Symmetry:
         layouts = {"policy": self.policy_layout(), "critic": self.critic_layout()}
         if self.cfg.observations.depth:
-            image = [{"name": "depth", "size": 26 * 30, "mirror": "image:26,30"}]
+            h, w = g1.CAMERA_IMAGE_HW
+            image = [{"name": "depth", "size": h * w, "mirror": f"image:{h},{w}"}]
             layouts["depth"] = layouts["depth_clean"] = image
         return G1Symmetry(layouts, self.actuated_joint_names)
 
     def critic_layout(self) -> list[dict]:
         """The ``critic`` terms in order (name, size, mirror): the noise-free policy terms,
-        then the privileged ones of :func:`training.step_graphs.observe`."""
-        nx, ny = self.cfg.observations.height_scan_size
-        extra = [
-            ("base_lin_vel_b", 3, "polar"), ("base_height", 1, "none"),
-            ("ref_com_yaw_frame", 3, "polar"), ("ref_swing_yaw_frame", 3, "polar"),
-            ("swing_sole_yaw_frame", 3, "polar"), ("yaw_error", 1, "negate"),
-            ("ref_arm_pitch", 2, "swap"), ("shoulder_pitch_pos", 2, "swap"),
-            ("desired_contact", 2, "swap"), ("foot_contact", 2, "swap"),
-            ("stance_sole_yaw_frame", 3, "polar"), ("height_scan", nx * ny, f"scan:{nx},{ny}"),
-        ]  # fmt: skip
-        policy = [{k: t[k] for k in ("name", "size", "mirror")} for t in self.policy_layout()]
-        return policy + [{"name": a, "size": b, "mirror": m} for a, b, m in extra]
+        then ``cfg.observations.critic_terms``."""
+        oc = self.cfg.observations
+        terms = oc.policy_terms + oc.critic_terms
+        entries = obs_terms.layout(terms, self.cfg, self.num_actions)
+        return [{k: t[k] for k in ("name", "size", "mirror")} for t in entries]
 
     def close(self) -> None:
         """Release the backend."""

@@ -55,7 +55,7 @@ def interface_of(env, cfg) -> PolicyInterface:
         control_dt=e.control_dt,
         observation_layout=env.policy_layout(),
         depth={
-            "shape": [1, 26, 30],
+            "shape": [1, *g1.CAMERA_IMAGE_HW],
             "enabled": oc.depth,
             "update_every_control_steps": oc.depth_every,
         },
@@ -70,7 +70,7 @@ def interface_of(env, cfg) -> PolicyInterface:
             "arm_pitch_joints": list(g1.SHOULDER_PITCH_JOINTS),
         },
         gait={"T": float(e.reference.T), "first_stance_left": False, "clock": CLOCK_RULE},
-        reference={k: _plain(v) for k, v in dataclasses.asdict(e.reference).items()},
+        reference={k: _plain(v) for k, v in dataclasses.asdict(env.cfg.reference).items()},
         terminations={"fall_height_m": e.fall_height_m, "max_tilt_rad": e.max_tilt_rad},
         action_offset=_action_offset(e),
     )

@@ -6,6 +6,8 @@ import math
 
 import torch
 
+from torchref.angles import rotate_xy
+
 
 def quat_rotate_inverse(quat_wxyz: torch.Tensor, v_w: torch.Tensor) -> torch.Tensor:
     """Rotate world vectors into the frame of unit quaternions ``q`` (``R(q)^T v``).
@@ -122,3 +124,49 @@ def with_noise(x: torch.Tensor, half_range: float, u: torch.Tensor) -> torch.Ten
     if half_range == 0.0:
         return x
     return x + (2.0 * u - 1.0) * half_range
+
+
+def command_frame_velocity(
+    quat_wxyz: torch.Tensor, lin_vel_w: torch.Tensor, ang_vel_b: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The base velocity in the command's terms.
+
+    Args:
+        quat_wxyz: Base orientation. Shape: (B, 4).
+        lin_vel_w: Base linear velocity. Shape: (B, 3).
+        ang_vel_b: Base angular velocity, base frame. Shape: (B, 3).
+
+    Returns:
+        ``(v_xy, omega_z)``: the xy velocity in the yaw frame (B, 2), the world yaw rate (B,).
+    """
+    v_yaw = rotate_xy(-base_yaw(quat_wxyz), lin_vel_w[:, :2])
+    return v_yaw, yaw_rate_w(quat_wxyz, ang_vel_b)
+
+
+def to_yaw_frame(p_w: torch.Tensor, base_pos_w: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    """World points relative to the base, rotated into its yaw frame (z kept).
+
+    Args:
+        p_w: Shape: (B, 3). base_pos_w: Shape: (B, 3). yaw: Base yaw (rad). Shape: (B,).
+
+    Returns:
+        Shape: (B, 3).
+    """
+    d = p_w - base_pos_w
+    co, si = yaw.cos(), yaw.sin()
+    return torch.stack([co * d[:, 0] + si * d[:, 1], -si * d[:, 0] + co * d[:, 1], d[:, 2]], -1)
+
+
+def ground_height(heightfield, xy_w: torch.Tensor) -> torch.Tensor:
+    """Terrain height under points (z = 0 without a heightfield).
+
+    Args:
+        heightfield: A :class:`~torchref.terrain.heightfield.HeightField` or None.
+        xy_w: Shape: (N, 2).
+
+    Returns:
+        Shape: (N,).
+    """
+    if heightfield is None:
+        return torch.zeros_like(xy_w[:, 0])
+    return heightfield.height_at(xy_w)

@@ -27,10 +27,19 @@ def _update(obj, d: dict) -> None:
         cur, new = getattr(obj, f.name), d[f.name]
         if dataclasses.is_dataclass(cur) and isinstance(new, dict):
             _update(cur, new)
+        elif _is_term_list(cur) and isinstance(new, list | tuple):
+            # asdict turned the reward / observation terms into dicts (their functions pickled
+            # by reference): rebuild them as the typed terms of the defaults.
+            kind = type(cur[0])
+            setattr(obj, f.name, tuple(kind(**t) if isinstance(t, dict) else t for t in new))
         elif isinstance(cur, tuple) and isinstance(new, list):
             setattr(obj, f.name, tuple(new))
         elif not dataclasses.is_dataclass(cur):
             setattr(obj, f.name, new)
+
+
+def _is_term_list(value) -> bool:
+    return isinstance(value, tuple) and bool(value) and dataclasses.is_dataclass(value[0])
 
 
 def load_actor(

@@ -24,224 +24,36 @@ import contextlib
 import dataclasses
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import torch
 
-from torchref.angles import rotate_xy, wrap_to_pi
-from torchref.clf import G1CLFReward, g1_objective_outputs
-from torchref.consistency import ConsistencyConfig, make_consistent
-from torchref.feedforward import FeedforwardConfig, reference_leg_joints
+from torchref.angles import wrap_to_pi
+from torchref.clf import g1_objective_outputs
+from torchref.consistency import make_consistent
+from torchref.feedforward import reference_leg_joints
 from torchref.gait import GaitState
-from torchref.kinematics import G1Kinematics
 from torchref.reference import Reference, flat_reference
-from torchref.rotations import quat_mul
-from torchref.terrain.heightfield import HeightField
-from torchref.terrain.index import FootholdIndex
+from torchref.robots import g1
 from training import commands as cmds
-from training import observations, rewards, terminations
-from training.backends.model import FRAME_BODIES
-from training.config import EnvConfig
+from training import obs_terms, observations, reward_terms, step_logs, terminations
+from training.resets import start_pose
+from training.step_types import (
+    PostPhysics,
+    ResetResult,
+    SimOutputs,
+    StepConstants,
+    StepState,
+    read_outputs,
+    swing_of,
+)
 
-SHOULDER_PITCH = (15, 22)
-"""Indices of the left/right shoulder-pitch joints among the 29 hinges."""
-
-RESET_UNIFORMS = 6 + cmds.COMMAND_UNIFORMS + 29 + 1 + 1
+RESET_UNIFORMS = 6 + cmds.COMMAND_UNIFORMS + g1.NU + 1 + 1
 """Uniform draws per env of a reset: spawn x, y, yaw, phase, side, bank index, the
 command, joint offsets, push timer, standing-or-bank start."""
 
 
-def obs_noise_sizes(num_actuated: int) -> tuple[int, int, int, int]:
-    """Uniform draws per env for the noised actor terms: angular velocity, gravity, joint
-    positions and joint velocities of the actuated joints."""
-    return (3, 3, num_actuated, num_actuated)
-
-
-@dataclass
-class SimOutputs:
-    """Measured outputs of the simulation after a control step (world frame unless ``_b``)."""
-
-    base_pos_w: torch.Tensor
-    """Pelvis position. Shape: (B, 3)."""
-    base_quat_w: torch.Tensor
-    """Pelvis orientation, wxyz. Shape: (B, 4)."""
-    base_lin_vel_w: torch.Tensor
-    """Pelvis linear velocity. Shape: (B, 3)."""
-    base_ang_vel_b: torch.Tensor
-    """Pelvis angular velocity in the pelvis frame. Shape: (B, 3)."""
-    joint_pos: torch.Tensor
-    """Hinge angles. Shape: (B, 29)."""
-    joint_vel: torch.Tensor
-    """Hinge rates. Shape: (B, 29)."""
-    sole_pos_w: torch.Tensor
-    """Sole positions (left, right). Shape: (B, 2, 3)."""
-    sole_quat_w: torch.Tensor
-    """Sole orientations (left, right), wxyz. Shape: (B, 2, 4)."""
-    sole_vel_w: torch.Tensor
-    """Sole linear velocities (left, right). Shape: (B, 2, 3)."""
-    com_pos_w: torch.Tensor
-    """Whole-body CoM. Shape: (B, 3)."""
-    com_vel_w: torch.Tensor
-    """Whole-body CoM velocity. Shape: (B, 3)."""
-    body_pos_w: torch.Tensor
-    """Positions of ``FRAME_BODIES`` (torso first). Shape: (B, 9, 3)."""
-    body_quat_w: torch.Tensor
-    """Orientations of ``FRAME_BODIES``, wxyz. Shape: (B, 9, 4)."""
-    foot_contact: torch.Tensor
-    """Whether each foot touches the ground (left, right). Shape: (B, 2), bool."""
-    self_contacts: torch.Tensor
-    """Number of self contacts. Shape: (B,)."""
-
-
-@dataclass(frozen=True)
-class StepConstants:
-    """What the step program reads but never changes (one per env)."""
-
-    cfg: EnvConfig
-    """The env configuration."""
-    kin: G1Kinematics
-    """FK of the G1 on the env device (float32)."""
-    clf: G1CLFReward
-    """The CLF objectives."""
-    heightfield: HeightField | None
-    """The terrain (None: the plane z = 0)."""
-    index: FootholdIndex | None
-    """Foothold index for the terrain-consistent reference (None: flat reference)."""
-    consistency: ConsistencyConfig
-    """Consistency switches."""
-    sensor_slices: dict
-    """Column slices of the sensor block, by sensor name."""
-    default_joint_pos: torch.Tensor
-    """Nominal joint angles (action zero). Shape: (29,)."""
-    kp: torch.Tensor
-    """Actuator stiffness. Shape: (29,)."""
-    kd: torch.Tensor
-    """Actuator damping. Shape: (29,)."""
-    torque_limit: torch.Tensor
-    """Actuator torque limits. Shape: (29,)."""
-    joint_lower: torch.Tensor
-    """Lower joint limits. Shape: (29,)."""
-    joint_upper: torch.Tensor
-    """Upper joint limits. Shape: (29,)."""
-    scan_points_b: torch.Tensor
-    """Height-scan points in the yaw frame. Shape: (N, 2)."""
-    default_qpos: torch.Tensor
-    """Nominal MuJoCo qpos (free joint at the origin). Shape: (36,)."""
-    standing_height: float
-    """Pelvis height above the soles in the nominal pose (m)."""
-    origins_w: torch.Tensor | None
-    """Spawn origin of each terrain tile. Shape: (levels, columns, 3); None on the plane."""
-    cols: torch.Tensor
-    """Terrain column of each env. Shape: (B,), long."""
-    actuated_ids: torch.Tensor
-    """Indices of the policy-driven joints among the 29 hinges. Shape: (n_a,), long."""
-    action_scale: torch.Tensor
-    """Action scale of each driven joint (rad). Shape: (n_a,)."""
-    held_shoulder_ids: torch.Tensor | None
-    """Hinge indices of the shoulder pitch joints (left, right) when the policy does not drive
-    them (they then follow the arm sinusoids); None when it does. Shape: (2,), long."""
-    bank: dict | None
-    """Start states on the reference (``phase``, ``side``, ``cmd``, ``qpos``, ``qvel``; K
-    each), for a stance frame at the origin with zero yaw; None: the nominal standing pose."""
-    feedforward: FeedforwardConfig | None
-    """Leg IK of the reference as the zero-action targets (``action_offset="reference"``);
-    None: the default pose."""
-
-
-@dataclass
-class StepState:
-    """The env buffers one control step reads and replaces."""
-
-    gait: GaitState
-    """Gait phase and feet."""
-    command_state: cmds.CommandState
-    """Command modes, held velocities, targets, timers."""
-    command: torch.Tensor
-    """Current SE(2) command. Shape: (B, 3)."""
-    commanded_m: torch.Tensor
-    """Distance commanded since the reset (curriculum). Shape: (B,)."""
-    heading_w: torch.Tensor
-    """The commanded yaw rate integrated from the start heading, never more than
-    ``RewardConfig.heading_lag_rad`` from the pelvis yaw (rad). Shape: (B,)."""
-    episode_length: torch.Tensor
-    """Control steps since the reset. Shape: (B,), long."""
-    V_prev: dict
-    """CLF values of the previous step, by objective. Shape: (B,) each."""
-    has_prev: torch.Tensor
-    """Whether ``V_prev`` is valid. Shape: (B,), bool."""
-    episode_sums: dict
-    """Per-term reward sums of the running episodes. Shape: (B,) each."""
-
-
-@dataclass
-class PostPhysics:
-    """Results of :func:`post_physics`."""
-
-    state: StepState
-    """The buffers after this step."""
-    out: SimOutputs
-    """Measured outputs."""
-    ref: Reference
-    """Reference at the new phase."""
-    reward: torch.Tensor
-    """Total reward (0 where the physics diverged). Shape: (B,)."""
-    dones: torch.Tensor
-    """Episode ended (failure, divergence or timeout). Shape: (B,), bool."""
-    time_outs: torch.Tensor
-    """Ended by the time limit only. Shape: (B,), bool."""
-    bad: torch.Tensor
-    """Diverged or non-finite physics. Shape: (B,), bool."""
-    tracking_error: torch.Tensor
-    """Batch-mean swing-foot and pelvis position errors (m). Shape: (2,)."""
-    episode_log: dict
-    """Per-term episode sums averaged over the finished envs (scalars)."""
-    step_log: dict
-    """Per-step means: CLF values and rewards, tracking errors, divergence (scalars)."""
-
-
 def _section(timer, name: str):
     return contextlib.nullcontext() if timer is None else timer(name)
-
-
-def quat_yaw(quat_wxyz: torch.Tensor) -> torch.Tensor:
-    """Yaw of wxyz quaternions of any leading shape (rad)."""
-    w, x, y, z = quat_wxyz.unbind(-1)
-    return torch.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
-def read_outputs(
-    c: StepConstants, qpos: torch.Tensor, qvel: torch.Tensor, sensordata: torch.Tensor
-) -> SimOutputs:
-    """The measured outputs from the backend's state and sensors, as float32.
-
-    Args:
-        c: Step constants.
-        qpos: Shape: (B, 36). qvel: Shape: (B, 35). sensordata: Shape: (B, nsensordata).
-    """
-    qpos, qvel = qpos.to(torch.float32), qvel.to(torch.float32)
-    s, sl = sensordata.to(torch.float32), c.sensor_slices
-
-    def pair(fmt):
-        return torch.stack([s[:, sl[fmt.format(side)]] for side in ("left", "right")], dim=1)
-
-    contact = torch.cat([s[:, sl["left_foot_contact"]], s[:, sl["right_foot_contact"]]], dim=-1)
-    return SimOutputs(
-        base_pos_w=qpos[:, :3],
-        base_quat_w=qpos[:, 3:7],
-        base_lin_vel_w=qvel[:, :3],
-        base_ang_vel_b=qvel[:, 3:6],
-        joint_pos=qpos[:, 7:],
-        joint_vel=qvel[:, 6:],
-        sole_pos_w=pair("{}_foot_pos"),
-        sole_quat_w=pair("{}_foot_quat"),
-        sole_vel_w=pair("{}_foot_linvel"),
-        com_pos_w=s[:, sl["com_pos"]],
-        com_vel_w=s[:, sl["com_linvel"]],
-        body_pos_w=torch.stack([s[:, sl[f"{b}_pos"]] for b in FRAME_BODIES], dim=1),
-        body_quat_w=torch.stack([s[:, sl[f"{b}_quat"]] for b in FRAME_BODIES], dim=1),
-        foot_contact=contact > 0,
-        self_contacts=s[:, sl["self_contact"]][:, 0],
-    )
 
 
 def reference(c: StepConstants, command: torch.Tensor, gait: GaitState) -> Reference:
@@ -259,53 +71,19 @@ def outputs_and_reference(
     return read_outputs(c, qpos, qvel, sensordata), reference(c, command, gait)
 
 
-def ground_height(c: StepConstants, xy_w: torch.Tensor) -> torch.Tensor:
-    """Terrain height under points. Shape: (N, 2) -> (N,)."""
-    if c.heightfield is None:
-        return torch.zeros_like(xy_w[:, 0])
-    return c.heightfield.height_at(xy_w)
-
-
-def tracking_errors(out: SimOutputs, ref: Reference, gait: GaitState) -> torch.Tensor:
-    """Position errors (m) of the swing sole and the pelvis against the reference (the paper's
-    Table III metric). Shape: (B, 2)."""
-    ar = torch.arange(out.base_pos_w.shape[0], device=out.base_pos_w.device)
-    swing = out.sole_pos_w[ar, gait.stance_left.long()]
-    return torch.stack(
-        [(ref.swing_pos_w - swing).norm(dim=-1), (ref.com_pos_w - out.base_pos_w).norm(dim=-1)],
-        dim=-1,
-    )
-
-
-def command_frame_velocity(out: SimOutputs) -> tuple[torch.Tensor, torch.Tensor]:
-    """The base velocity in the command's terms: ``v_xy`` in the yaw frame (B, 2) and the
-    world yaw rate (B,)."""
-    v_yaw = rotate_xy(-quat_yaw(out.base_quat_w), out.base_lin_vel_w[:, :2])
-    return v_yaw, observations.yaw_rate_w(out.base_quat_w, out.base_ang_vel_b)
-
-
-def velocity_errors(out: SimOutputs, command: torch.Tensor):
-    """``||v_xy - cmd_xy||`` in the yaw frame (m/s) and ``|omega_z - cmd|`` (rad/s), (B,) each:
-    instantaneous, so the LIP's lateral sway is part of them."""
-    v_yaw, wz = command_frame_velocity(out)
-    return (v_yaw - command[:, :2]).norm(dim=-1), (wz - command[:, 2]).abs()
-
-
 def _advance(c: StepConstants, s: StepState, out: SimOutputs, u_cmd: torch.Tensor):
     """Gait (a stance switch lands the swing foot where it actually is) and commands."""
     cfg = c.cfg
-    ar = torch.arange(out.base_pos_w.shape[0], device=out.base_pos_w.device)
-    swing_idx = s.gait.stance_left.long()  # left stance -> the right foot (1) swings
-    swing_pos = out.sole_pos_w[ar, swing_idx]
-    swing_yaw = quat_yaw(out.sole_quat_w[ar, swing_idx])
+    swing_pos = swing_of(out.sole_pos_w, s.gait)
+    swing_yaw = observations.base_yaw(swing_of(out.sole_quat_w, s.gait))
+    yaw = observations.base_yaw(out.base_quat_w)
     switched = s.gait.phase_time + cfg.control_dt >= cfg.reference.T
     gait = s.gait.advance(cfg.control_dt, cfg.reference, swing_pos, swing_yaw)
     cstate, command = cmds.updated(
-        s.command_state, cfg.control_dt, out.base_pos_w[:, :2], quat_yaw(out.base_quat_w),
-        cfg.commands, u_cmd,
+        s.command_state, cfg.control_dt, out.base_pos_w[:, :2], yaw, cfg.commands, u_cmd,
     )  # fmt: skip
     commanded = s.commanded_m + command[:, :2].norm(dim=-1) * cfg.control_dt
-    heading = _heading_target(c, s.heading_w, command, quat_yaw(out.base_quat_w))
+    heading = _heading_target(c, s.heading_w, command, yaw)
     return gait, cstate, command, commanded, heading, switched
 
 
@@ -320,7 +98,7 @@ def _heading_target(c: StepConstants, heading_w, command, yaw) -> torch.Tensor:
 
 def _terminations(c: StepConstants, out: SimOutputs, diverged, episode_length):
     cfg = c.cfg
-    ground = ground_height(c, out.base_pos_w[:, :2])
+    ground = observations.ground_height(c.heightfield, out.base_pos_w[:, :2])
     grav_b = observations.projected_gravity_b(out.base_quat_w)
     bad = diverged | terminations.non_finite(out.base_pos_w, out.joint_vel)
     failed = (
@@ -348,7 +126,7 @@ def base_targets(c: StepConstants, ref: Reference) -> torch.Tensor:
         base = base.index_copy(1, c.held_shoulder_ids, ref.arm_pitch)
     if c.feedforward is not None:
         legs = reference_leg_joints(c.kin, ref, c.feedforward)
-        base = torch.cat([legs, base[:, 12:]], dim=1)
+        base = torch.cat([legs, base[:, g1.LEG_SLICES[1].stop :]], dim=1)
     return base
 
 
@@ -368,79 +146,22 @@ def joint_targets(c: StepConstants, base: torch.Tensor, actions: torch.Tensor) -
     return base.index_copy(1, c.actuated_ids, driven)
 
 
-def _stance_and_tracking(
-    c: StepConstants, out: SimOutputs, gait: GaitState, command, heading_w: torch.Tensor
-):
-    """Stance-foot hold and no-slip kernels, velocity and heading kernels (unweighted, (B,))."""
-    rc = c.cfg.rewards
-    ar = torch.arange(out.base_pos_w.shape[0], device=out.base_pos_w.device)
-    stance_idx = (~gait.stance_left).long()  # left stance -> the left sole (0)
-    terms = {}
-    if rc.stance_pos != 0.0:
-        p = out.sole_pos_w[ar, stance_idx]
-        terms["stance_pos"] = rewards.stance_position(p, gait.stance_pos_w, rc.stance_pos_sigma_m)
-    if rc.stance_vel != 0.0:
-        v = out.sole_vel_w[ar, stance_idx]
-        terms["stance_vel"] = rewards.stance_velocity(v, rc.stance_vel_sigma)
-    if rc.contact_schedule != 0.0:
-        frac = gait.phase_time / float(c.cfg.reference.T)
-        terms["contact_schedule"] = rewards.contact_schedule(
-            out.foot_contact, gait.stance_left, frac, rc.swing_clear_window
-        )
-    if rc.track_lin_vel != 0.0 or rc.track_yaw_rate != 0.0:
-        v_yaw, wz = command_frame_velocity(out)
-        if rc.track_lin_vel != 0.0:
-            terms["track_lin_vel"] = rewards.kernel(v_yaw - command[:, :2], rc.track_sigma)
-        if rc.track_yaw_rate != 0.0:
-            wz_err = (wz - command[:, 2])[:, None]
-            terms["track_yaw_rate"] = rewards.kernel(wz_err, rc.track_yaw_sigma)
-    if rc.track_heading != 0.0:
-        # The integrated yaw-rate command: drift shows here even where the stepping wobble
-        # hides it in the instantaneous yaw rate.
-        err = wrap_to_pi(quat_yaw(out.base_quat_w) - heading_w)[:, None]
-        terms["track_heading"] = rewards.kernel(err, rc.track_heading_sigma)
-    return terms
+def rewards_and_clf(c: StepConstants, s: StepState, x: dict, qpos, qvel, has_prev: torch.Tensor):
+    """The CLF terms of the step's outputs, then every weighted reward term of the config's list.
 
-
-def reward_terms(
-    c: StepConstants,
-    out: SimOutputs,
-    ref: Reference,
-    qpos: torch.Tensor,
-    qvel: torch.Tensor,
-    targets: torch.Tensor,
-    actions: torch.Tensor,
-    last_actions: torch.Tensor,
-    failed: torch.Tensor,
-    V_prev: dict,
-    has_prev: torch.Tensor,
-    gait: GaitState,
-    command: torch.Tensor,
-    heading_w: torch.Tensor,
-):
-    """Weighted reward terms (each (B,), times dt) and the CLF diagnostics.
+    Args:
+        c: Step constants. s: Buffers before the step (its ``V_prev``).
+        x: The :class:`~training.reward_terms.RewardInputs` fields but ``c`` and ``clf``.
+        qpos, qvel: Backend state, float32. has_prev: Whether ``V_prev`` is valid. Shape: (B,).
 
     Returns:
-        ``(terms, clf)``: dict of weighted terms, dict of :class:`~torchref.clf.CLFTerms`.
+        ``(terms, clf)``: weighted terms by name ((B,) each), :class:`~torchref.clf.CLFTerms`
+        by objective.
     """
-    rc = c.cfg.rewards
-    tau = rewards.pd_torques(targets, out.joint_pos, out.joint_vel, c.kp, c.kd, c.torque_limit)
-    terms = {
-        "action_rate": rc.action_rate * rewards.action_rate(actions, last_actions),
-        "torques": rc.torques * rewards.torques_sq(tau),
-        "joint_limits": rc.joint_limits
-        * rewards.joint_limit_violation(out.joint_pos, c.joint_lower, c.joint_upper),
-        "self_collision": rc.self_collision * rewards.self_collision(out.self_contacts),
-    }
-    outputs = g1_objective_outputs(ref, c.kin, qpos, qvel)
-    clf = c.clf.terms(outputs, V_prev, has_prev)
-    for name, t in clf.items():
-        terms[f"clf_{name}"] = rc.clf_scale * t.r
-    for name, t in _stance_and_tracking(c, out, gait, command, heading_w).items():
-        terms[name] = getattr(rc, name) * t
-    terms = {k: v * c.cfg.control_dt for k, v in terms.items()}
-    terms["termination"] = rc.termination * rewards.termination(failed)
-    return terms, clf
+    outputs = g1_objective_outputs(x["ref"], c.kin, qpos, qvel)
+    clf = c.clf.terms(outputs, s.V_prev, has_prev)
+    inputs = reward_terms.RewardInputs(c=c, clf=clf, **x)
+    return reward_terms.weighted_terms(inputs), clf
 
 
 def post_physics(
@@ -482,26 +203,15 @@ def post_physics(
     # The reference jumps at a stance switch: no backward difference across it.
     has_prev = s.has_prev & ~switched
     with _section(timer, "rewards"):
-        terms, clf = reward_terms(
-            c, out, ref, qpos, qvel, targets, actions, last_actions, failed, s.V_prev, has_prev,
-            gait, command, heading,
-        )  # fmt: skip
+        x = {"out": out, "ref": ref, "gait": gait, "command": command, "heading_w": heading,
+             "targets": targets, "actions": actions, "last_actions": last_actions,
+             "failed": failed}  # fmt: skip
+        terms, clf = rewards_and_clf(c, s, x, qpos, qvel, has_prev)
     total = torch.stack(list(terms.values())).sum(0)
     reward = torch.where(bad, torch.zeros_like(total), torch.nan_to_num(total))
     sums = {k: (s.episode_sums[k] + v).contiguous() for k, v in terms.items()}
     n_done = dones.to(torch.float32).sum().clamp(min=1.0)
-    err = tracking_errors(out, ref, gait).mean(0)
-    step_log = {"/diverged": bad.to(torch.float32).mean()}
-    for name, t in clf.items():
-        step_log[f"/clf/{name}_V"] = t.V.mean()
-        step_log[f"/clf/{name}_r_v"] = t.r_v.mean()
-        step_log[f"/clf/{name}_r_vdot"] = t.r_vdot.mean()
-    step_log["/clf/r_per_step"] = torch.stack([t.r for t in clf.values()]).sum(0).mean()
-    step_log["/tracking/swing_foot_m"] = err[0]
-    step_log["/tracking/pelvis_m"] = err[1]
-    v_err, wz_err = velocity_errors(out, command)
-    step_log["/tracking/vel_xy_mps"] = v_err.mean()
-    step_log["/tracking/yaw_rate_radps"] = wz_err.mean()
+    err = step_logs.tracking_errors(out, ref, gait).mean(0)
     state = StepState(
         gait=gait,
         command_state=cstate,
@@ -524,41 +234,8 @@ def post_physics(
         bad=bad,
         tracking_error=err,
         episode_log={f"/reward/{k}": (v * dones).sum() / n_done for k, v in sums.items()},
-        step_log=step_log,
+        step_log=step_logs.step_log(out, command, bad, clf, err),
     )
-
-
-def _to_yaw_frame(p_w: torch.Tensor, base_pos_w: torch.Tensor, yaw: torch.Tensor):
-    d = p_w - base_pos_w
-    co, si = yaw.cos(), yaw.sin()
-    return torch.stack([co * d[:, 0] + si * d[:, 1], -si * d[:, 0] + co * d[:, 1], d[:, 2]], -1)
-
-
-def _actor_terms(c: StepConstants, out: SimOutputs, actions, command, phase, offset, u_noise, base):
-    """Clean and noised actor terms (the ``policy`` layout of :meth:`G1Env.policy_layout`)."""
-    oc = c.cfg.observations
-    grav = observations.projected_gravity_b(out.base_quat_w)
-    ids = c.actuated_ids
-    jpos = (out.joint_pos - c.default_joint_pos)[:, ids]
-    jvel = out.joint_vel[:, ids]
-    clean = [out.base_ang_vel_b * oc.ang_vel_scale, grav, jpos,
-             jvel * oc.joint_vel_scale, actions, command, phase]  # fmt: skip
-    # The feedforward is computed, not measured: no noise on it.
-    feedforward = [(base - c.default_joint_pos)[:, ids]] if c.feedforward is not None else []
-    clean = clean + feedforward
-    if not oc.noise:
-        return clean, clean
-    u_w, u_g, u_q, u_qd = u_noise.split(obs_noise_sizes(ids.shape[0]), dim=-1)
-    noisy = [
-        observations.with_noise(out.base_ang_vel_b, oc.ang_vel_noise, u_w) * oc.ang_vel_scale,
-        observations.with_noise(grav, oc.gravity_noise, u_g),
-        observations.with_noise(jpos + offset[:, ids], oc.joint_pos_noise, u_q),
-        observations.with_noise(jvel, oc.joint_vel_noise, u_qd) * oc.joint_vel_scale,
-        actions,
-        command,
-        phase,
-    ] + feedforward
-    return clean, noisy
 
 
 def observe(
@@ -579,102 +256,16 @@ def observe(
         out: Measured outputs. ref: The reference. gait: Gait state.
         actions: Last action. Shape: (B, n_a). command: Shape: (B, 3).
         joint_offset: Per-env joint-encoder offsets (randomisation). Shape: (B, 29).
-        u_noise: Uniform draws for the noise. Shape: (B, sum(obs_noise_sizes(n_a))).
+        u_noise: Uniform draws for the noise. Shape: (B, sum(obs_terms.noise_sizes)).
         base: Zero-action joint targets (:func:`base_targets`). Shape: (B, 29).
 
     Returns:
-        ``{"policy": (B, 98), "critic": (B, 244)}`` (sizes for the default config; the layouts
-        are :meth:`G1Env.policy_layout` and :meth:`G1Env.critic_layout`).
+        ``{"policy": (B, 98), "critic": (B, 244)}`` (sizes for the default config; the term
+        lists of :class:`~training.config.ObservationConfig` give the layouts).
     """
-    phase = observations.gait_phase(gait.phase_time, gait.stance_left, float(c.cfg.reference.T))
-    clean, noisy = _actor_terms(c, out, actions, command, phase, joint_offset, u_noise, base)
-    base_yaw = quat_yaw(out.base_quat_w)
-    ar = torch.arange(out.base_pos_w.shape[0], device=out.base_pos_w.device)
-    swing_idx = gait.stance_left.long()  # left stance -> right (1) swings
-    desired_contact = torch.stack([gait.stance_left, ~gait.stance_left], -1)
-    ground = ground_height(c, out.base_pos_w[:, :2])
-    scan = observations.height_scan(c.heightfield, out.base_pos_w, base_yaw, c.scan_points_b)
-    critic = clean + [
-        observations.base_lin_vel_b(out.base_quat_w, out.base_lin_vel_w),
-        (out.base_pos_w[:, 2] - ground)[:, None],
-        _to_yaw_frame(ref.com_pos_w, out.base_pos_w, base_yaw),
-        _to_yaw_frame(ref.swing_pos_w, out.base_pos_w, base_yaw),
-        _to_yaw_frame(out.sole_pos_w[ar, swing_idx], out.base_pos_w, base_yaw),
-        wrap_to_pi(ref.pelvis_yaw_w - base_yaw)[:, None],
-        ref.arm_pitch,
-        out.joint_pos[:, list(SHOULDER_PITCH)],
-        desired_contact.to(torch.float32),
-        out.foot_contact.to(torch.float32),
-        _to_yaw_frame(out.sole_pos_w[ar, 1 - swing_idx], out.base_pos_w, base_yaw),
-        scan,
-    ]
-    return {"policy": torch.cat(noisy, -1), "critic": torch.cat(critic, -1)}
-
-
-@dataclass
-class ResetResult:
-    """Results of :func:`reset_state` (every env; only the masked ones changed)."""
-
-    state: StepState
-    """Buffers with the reset envs restarted."""
-    qpos: torch.Tensor
-    """Start positions (the backend takes those of the reset envs). Shape: (B, 36)."""
-    qvel: torch.Tensor
-    """Start velocities. Shape: (B, 35)."""
-    spawn_xy: torch.Tensor
-    """Spawn positions (curriculum). Shape: (B, 2)."""
-    actions: torch.Tensor
-    """Actions (zero for the reset envs). Shape: (B, 29)."""
-    last_actions: torch.Tensor
-    """Previous actions (zero for the reset envs). Shape: (B, 29)."""
-    joint_offset: torch.Tensor
-    """Joint-encoder offsets. Shape: (B, 29)."""
-    push_timer: torch.Tensor
-    """Seconds to the next push. Shape: (B,)."""
-
-
-def place_bank_state(bank: dict, k, xy, yaw, ground):
-    """Bank states ``k`` moved rigidly: stance frame at (xy, ground) with heading ``yaw``."""
-    qpos, qvel = bank["qpos"][k].clone(), bank["qvel"][k].clone()
-    qpos[:, :2] = xy + rotate_xy(yaw, qpos[:, :2])
-    qpos[:, 2] += ground
-    half = 0.5 * yaw
-    zero = torch.zeros_like(half)
-    qpos[:, 3:7] = quat_mul(torch.stack([half.cos(), zero, zero, half.sin()], -1), qpos[:, 3:7])
-    qvel[:, :2] = rotate_xy(yaw, qvel[:, :2])  # world linear velocity; angular is body frame
-    return qpos, qvel
-
-
-def _start_pose(c: StepConstants, xy, yaw, ground, u_bank, phase, side, u_stand):
-    """Start qpos/qvel, gait phase/side and the bank's command with where it applies: a bank
-    state, or the nominal standing pose at phase 0 for ``standing_start_fraction`` of the
-    resets (and always without a bank, then at the sampled phase; the command is None)."""
-    stand_q, stand_v = _standing_pose(c, xy, yaw, ground)
-    if c.bank is None:
-        return stand_q, stand_v, phase, side, None, None
-    n = c.bank["phase"].shape[0]
-    k = (u_bank * n).long().clamp(max=n - 1)
-    qpos, qvel = place_bank_state(c.bank, k, xy, yaw, ground)
-    on_bank = u_stand >= c.cfg.standing_start_fraction  # standing starts keep their command
-    return (
-        torch.where(on_bank[:, None], qpos, stand_q),
-        torch.where(on_bank[:, None], qvel, stand_v),
-        torch.where(on_bank, c.bank["phase"][k], torch.zeros_like(phase)),
-        torch.where(on_bank, c.bank["side"][k], side),
-        c.bank["cmd"][k],
-        on_bank,
-    )
-
-
-def _standing_pose(c: StepConstants, xy, yaw, ground):
-    """The nominal standing pose on the ground at heading ``yaw``: ``(qpos, qvel)``."""
-    qpos = c.default_qpos.expand(xy.shape[0], -1).clone()
-    qpos[:, :2] = xy
-    qpos[:, 2] = ground + c.standing_height
-    qpos[:, 3] = torch.cos(0.5 * yaw)
-    qpos[:, 6] = torch.sin(0.5 * yaw)
-    qvel = torch.zeros(xy.shape[0], qpos.shape[1] - 1, dtype=qpos.dtype, device=qpos.device)
-    return qpos, qvel
+    x = obs_terms.ObsInputs(c=c, out=out, ref=ref, gait=gait, actions=actions, command=command,
+                            base=base)  # fmt: skip
+    return obs_terms.policy_and_critic(x, joint_offset, u_noise)
 
 
 def reset_state(
@@ -703,7 +294,7 @@ def reset_state(
     """
     cfg, B = c.cfg, mask.shape[0]
     u_xy, u_yaw, u_phase, u_side, u_bank, u_cmd, u_off, u_push, u_stand = u.split(
-        (2, 1, 1, 1, 1, cmds.COMMAND_UNIFORMS, 29, 1, 1), dim=-1
+        (2, 1, 1, 1, 1, cmds.COMMAND_UNIFORMS, g1.NU, 1, 1), dim=-1
     )
     if c.origins_w is not None:
         origin_xy = c.origins_w[levels, c.cols][:, :2]
@@ -711,8 +302,8 @@ def reset_state(
         origin_xy = torch.zeros(B, 2, dtype=u.dtype, device=u.device)
     xy = origin_xy + (2.0 * u_xy - 1.0) * 0.5
     yaw = (2.0 * u_yaw[:, 0] - 1.0) * math.pi
-    ground = ground_height(c, xy)
-    qpos, qvel, phase, side, bank_cmd, on_bank = _start_pose(
+    ground = observations.ground_height(c.heightfield, xy)
+    qpos, qvel, phase, side, bank_cmd, on_bank = start_pose(
         c, xy, yaw, ground, u_bank[:, 0], u_phase[:, 0] * (0.999 * cfg.reference.T),
         u_side[:, 0] < 0.5, u_stand[:, 0],
     )  # fmt: skip
@@ -739,7 +330,7 @@ def reset_state(
         command_state=cstate,
         command=command,
         commanded_m=torch.where(mask, 0.0, s.commanded_m),
-        heading_w=torch.where(mask, quat_yaw(qpos[:, 3:7]), s.heading_w),
+        heading_w=torch.where(mask, observations.base_yaw(qpos[:, 3:7]), s.heading_w),
         episode_length=torch.where(mask, 0, s.episode_length),
         V_prev=s.V_prev,
         has_prev=s.has_prev & ~mask,

@@ -1,0 +1,118 @@
+"""The reward and observation term lists of the config drive the env: names, logs, episode sums,
+the observation vectors and their layouts all follow them."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from torchref.gait import GaitState
+from training import obs_terms, reward_terms
+from training.config import EnvConfig, TerrainSetup, env_reference
+from training.env import G1Env
+from training.obs_terms import ObsTerm
+from training.reward_terms import RewardTerm
+from training.step_types import stance_of, swing_of
+
+
+def _cfg() -> EnvConfig:
+    cfg = EnvConfig(num_envs=2, compile=False)
+    cfg.terrain = TerrainSetup(kind="flat")
+    cfg.observations.depth = False
+    cfg.observations.noise = False
+    cfg.randomization.enabled = False
+    cfg.reference_bank_size = 2
+    return cfg
+
+
+def pelvis_height(x: reward_terms.RewardInputs) -> torch.Tensor:
+    """A custom term: the pelvis height (m)."""
+    return x.out.base_pos_w[:, 2]
+
+
+def base_height_twice(x: obs_terms.ObsInputs) -> torch.Tensor:
+    """A custom observation: the pelvis height, twice."""
+    return x.out.base_pos_w[:, 2:3].expand(-1, 2)
+
+
+@pytest.fixture(scope="module")
+def custom_env():
+    cfg = _cfg()
+    cfg.rewards.terms += (RewardTerm("pelvis_height", pelvis_height, weight=2.0),)
+    cfg.rewards.terms += (RewardTerm("never", pelvis_height, weight=0.0),)
+    cfg.observations.policy_terms += (ObsTerm("z_twice", base_height_twice, 2, "none", 0.5),)
+    env = G1Env(cfg)
+    yield env
+    env.close()
+
+
+def test_an_added_reward_term_is_summed_logged_and_weighted(custom_env):
+    env = custom_env
+    names = list(env.episode_sums)
+    assert names[-1] == "pelvis_height" and "never" not in names  # optional and weighted 0
+    assert names[:4] == ["action_rate", "torques", "joint_limits", "self_collision"]
+    before = env.episode_sums["pelvis_height"].clone()
+    _, _, dones, extras = env.step(torch.zeros(2, env.num_actions))
+    assert not dones.any()
+    z = env._out.base_pos_w[:, 2]
+    # weight 2 per second times the 0.02 s control period
+    got = env.episode_sums["pelvis_height"] - before
+    assert torch.allclose(got, 2.0 * z * env.cfg.control_dt, atol=1e-6)
+
+
+def test_an_added_observation_term_extends_the_vector_and_both_layouts(custom_env):
+    env = custom_env
+    obs = env.get_observations()
+    policy, critic = env.policy_layout(), env.critic_layout()
+    assert policy[-1] == {"name": "z_twice", "size": 2, "scale": 0.5, "frame": "", "formula": "",
+                          "mirror": "none"}  # fmt: skip
+    assert obs["policy"].shape[1] == sum(t["size"] for t in policy) == 98 + 2
+    assert obs["critic"].shape[1] == sum(t["size"] for t in critic)
+    z = env._out.base_pos_w[:, 2]
+    assert torch.allclose(obs["policy"][:, -2:], 0.5 * z[:, None].expand(-1, 2))
+    # the critic sees the noise-free actor terms first, the new one included
+    assert torch.allclose(obs["critic"][:, 98:100], obs["policy"][:, -2:])
+
+
+def test_default_lists_give_the_documented_layouts():
+    cfg = _cfg()
+    names = [t["name"] for t in obs_terms.layout(cfg.observations.policy_terms, cfg, 29)]
+    assert names == ["base_ang_vel_b", "projected_gravity_b", "joint_pos_minus_default",
+                     "joint_vel", "last_action", "command_vx_vy_wz", "gait_phase_sin_cos"]  # fmt: skip
+    cfg.action_offset = "reference"  # residual actions: the feedforward term appears
+    names = [t["name"] for t in obs_terms.layout(cfg.observations.policy_terms, cfg, 12)]
+    assert names[-1] == "feedforward_minus_default"
+    # noise draws: angular velocity 3, gravity 3, joint positions and velocities 12 each
+    assert obs_terms.noise_sizes(cfg, 12) == (3, 3, 12, 12)
+    scan = obs_terms.layout(cfg.observations.critic_terms, cfg, 12)[-1]
+    assert scan["mirror"] == "scan:11,11" and scan["size"] == 121
+
+
+def test_default_reward_names_expand_the_clf_objectives():
+    rc = _cfg().rewards
+    names = reward_terms.reward_names(rc, ("pelvis", "swing_foot", "joints"))
+    assert names == ["action_rate", "torques", "joint_limits", "self_collision", "clf_pelvis",
+                     "clf_swing_foot", "clf_joints", "termination"]  # fmt: skip
+    rc.termination, rc.stance_pos = 0.0, 1.0  # a zeroed built-in stays; a weighted dense one joins
+    names = reward_terms.reward_names(rc, ("pelvis",))
+    assert names[-2:] == ["stance_pos", "termination"]
+
+
+def test_swing_and_stance_pick_opposite_feet():
+    pair = torch.tensor([[[1.0], [2.0]], [[3.0], [4.0]]])  # (B=2, left/right, 1)
+    gait = dataclasses.replace(
+        GaitState.standing(2, env_reference(_cfg())), stance_left=torch.tensor([True, False])
+    )
+    # left stance -> the right foot swings
+    assert swing_of(pair, gait).flatten().tolist() == [2.0, 3.0]
+    assert stance_of(pair, gait).flatten().tolist() == [1.0, 4.0]
+
+
+def test_env_reference_clips_commands_to_the_sampled_ranges():
+    cfg = _cfg()
+    cfg.commands.vx, cfg.commands.vy, cfg.commands.wz = (-0.4, 0.8), (-0.3, 0.3), (-0.6, 0.6)
+    ref = env_reference(cfg)
+    assert ref.cmd_min == (-0.4, -0.3, -0.6) and ref.cmd_max == (0.8, 0.3, 0.6)
+    assert ref.T == cfg.reference.T and ref.z0 == cfg.reference.z0

@@ -1,0 +1,306 @@
+"""The observations as data: tuples of :class:`ObsTerm` (name, function, size, scale, noise,
+mirror), the mjlab way.
+
+:attr:`training.config.ObservationConfig.policy_terms` lists the actor's terms and
+``critic_terms`` the privileged ones the critic sees after the noise-free actor terms. The
+step graph evaluates them (:func:`policy_and_critic`), and the same lists give the layouts
+that the left/right mirror (:mod:`training.symmetry`), the ONNX sidecar
+(:mod:`training.export`) and the deployment loop (:mod:`training.sim2sim`) read, so the order
+of the observation vector is written once.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import torch
+
+from torchref.angles import wrap_to_pi
+from torchref.robots import g1
+from training import observations
+
+if TYPE_CHECKING:  # annotations only: config.py imports this module
+    from torchref.gait import GaitState
+    from torchref.reference import Reference
+    from training.config import EnvConfig, ObservationConfig
+    from training.step_types import SimOutputs, StepConstants
+
+
+@dataclass(frozen=True)
+class ObsInputs:
+    """Everything an observation term may read."""
+
+    c: StepConstants
+    """Step constants."""
+    out: SimOutputs
+    """Measured outputs."""
+    ref: Reference
+    """The reference."""
+    gait: GaitState
+    """Gait state."""
+    actions: torch.Tensor
+    """Last action. Shape: (B, n_a)."""
+    command: torch.Tensor
+    """SE(2) command. Shape: (B, 3)."""
+    base: torch.Tensor
+    """Zero-action joint targets. Shape: (B, 29)."""
+
+
+@dataclass(frozen=True)
+class ObsTerm:
+    """One observation term: ``scale * noised(func(inputs))`` (the noise on the actor only)."""
+
+    name: str
+    """Name in the layouts and the sidecar (the deployment loop computes it by this name)."""
+    func: Callable[[ObsInputs], torch.Tensor]
+    """The noise-free, unscaled value. Shape: (B, size)."""
+    size: int | str
+    """Width: a number, ``"actions"`` (the number of driven joints) or ``"height_scan"``."""
+    mirror: str
+    """How the left/right mirror maps it (:mod:`training.symmetry`; ``{nx},{ny}``: the height
+    scan's grid)."""
+    scale: float | str = 1.0
+    """Scale, or the :class:`~training.config.ObservationConfig` field that holds it."""
+    noise: str | None = None
+    """The :class:`~training.config.ObservationConfig` field with the uniform noise half range
+    of the actor's copy (before scaling); None: no noise (e.g. computed values)."""
+    encoder_offset: bool = False
+    """The actor's copy carries the per-env joint-encoder offsets (randomisation)."""
+    when: Callable[[EnvConfig], bool] | None = None
+    """Present only where this holds (None: always)."""
+    frame: str = ""
+    """Frame of the value, for the sidecar."""
+    formula: str = ""
+    """How a deployment computes the noise-free value (``{T}``: the step period)."""
+
+
+def active(terms: tuple[ObsTerm, ...], cfg: EnvConfig) -> tuple[ObsTerm, ...]:
+    """The terms present under ``cfg``."""
+    return tuple(t for t in terms if t.when is None or t.when(cfg))
+
+
+def term_size(term: ObsTerm, cfg: EnvConfig, num_actions: int) -> int:
+    """Width of ``term``."""
+    if term.size == "actions":
+        return num_actions
+    if term.size == "height_scan":
+        nx, ny = cfg.observations.height_scan_size
+        return nx * ny
+    return int(term.size)
+
+
+def term_scale(term: ObsTerm, oc: ObservationConfig) -> float:
+    """Scale of ``term``."""
+    return float(getattr(oc, term.scale) if isinstance(term.scale, str) else term.scale)
+
+
+def noise_sizes(cfg: EnvConfig, num_actions: int) -> tuple[int, ...]:
+    """Uniform draws per env for each noised actor term, in order."""
+    terms = active(cfg.observations.policy_terms, cfg)
+    return tuple(term_size(t, cfg, num_actions) for t in terms if t.noise is not None)
+
+
+def layout(terms: tuple[ObsTerm, ...], cfg: EnvConfig, num_actions: int) -> list[dict]:
+    """Layout entries (name, size, scale, frame, formula, mirror) of the present terms."""
+    T = float(cfg.reference.T)
+    nx, ny = cfg.observations.height_scan_size
+    return [
+        {"name": t.name, "size": term_size(t, cfg, num_actions),
+         "scale": term_scale(t, cfg.observations), "frame": t.frame,
+         "formula": t.formula.format(T=T), "mirror": t.mirror.format(nx=nx, ny=ny)}
+        for t in active(terms, cfg)
+    ]  # fmt: skip
+
+
+def policy_and_critic(
+    x: ObsInputs, joint_offset: torch.Tensor, u_noise: torch.Tensor
+) -> dict[str, torch.Tensor]:
+    """The ``policy`` (noised) and ``critic`` (noise-free actor terms + privileged) vectors.
+
+    Args:
+        x: Inputs of the terms.
+        joint_offset: Per-env joint-encoder offsets. Shape: (B, 29).
+        u_noise: Uniform draws for the noise. Shape: (B, sum(noise_sizes)).
+    """
+    cfg = x.c.cfg
+    oc = cfg.observations
+    actor = active(oc.policy_terms, cfg)
+    values = [t.func(x) for t in actor]
+    clean = [v * term_scale(t, oc) for t, v in zip(actor, values, strict=True)]
+    noisy = clean
+    if oc.noise:
+        draws = iter(u_noise.split(noise_sizes(cfg, x.actions.shape[1]), dim=-1))
+        noisy = []
+        for t, v in zip(actor, values, strict=True):
+            if t.noise is not None:
+                if t.encoder_offset:
+                    v = v + joint_offset[:, x.c.actuated_ids]
+                v = observations.with_noise(v, getattr(oc, t.noise), next(draws))
+            noisy.append(v * term_scale(t, oc))
+    privileged = [t.func(x) * term_scale(t, oc) for t in active(oc.critic_terms, cfg)]
+    return {"policy": torch.cat(noisy, -1), "critic": torch.cat(clean + privileged, -1)}
+
+
+# --- the built-in terms -----------------------------------------------------------------------
+
+
+def _yaw(x: ObsInputs) -> torch.Tensor:
+    return observations.base_yaw(x.out.base_quat_w)
+
+
+def _yaw_frame(x: ObsInputs, p_w: torch.Tensor) -> torch.Tensor:
+    return observations.to_yaw_frame(p_w, x.out.base_pos_w, _yaw(x))
+
+
+def _swing(pair: torch.Tensor, x: ObsInputs) -> torch.Tensor:
+    from training.step_types import swing_of  # step_types imports config, which imports us
+
+    return swing_of(pair, x.gait)
+
+
+def _stance(pair: torch.Tensor, x: ObsInputs) -> torch.Tensor:
+    from training.step_types import stance_of
+
+    return stance_of(pair, x.gait)
+
+
+def _uses_feedforward(cfg: EnvConfig) -> bool:
+    return cfg.action_offset == "reference"
+
+
+# Named functions, not lambdas: the config (and so these lists) is pickled into checkpoints.
+
+
+def base_ang_vel_b(x: ObsInputs) -> torch.Tensor:
+    return x.out.base_ang_vel_b
+
+
+def projected_gravity_b(x: ObsInputs) -> torch.Tensor:
+    return observations.projected_gravity_b(x.out.base_quat_w)
+
+
+def joint_pos_minus_default(x: ObsInputs) -> torch.Tensor:
+    return (x.out.joint_pos - x.c.default_joint_pos)[:, x.c.actuated_ids]
+
+
+def joint_vel(x: ObsInputs) -> torch.Tensor:
+    return x.out.joint_vel[:, x.c.actuated_ids]
+
+
+def last_action(x: ObsInputs) -> torch.Tensor:
+    return x.actions
+
+
+def command(x: ObsInputs) -> torch.Tensor:
+    return x.command
+
+
+def gait_phase_sin_cos(x: ObsInputs) -> torch.Tensor:
+    return observations.gait_phase(
+        x.gait.phase_time, x.gait.stance_left, float(x.c.cfg.reference.T)
+    )
+
+
+def feedforward_minus_default(x: ObsInputs) -> torch.Tensor:
+    return (x.base - x.c.default_joint_pos)[:, x.c.actuated_ids]
+
+
+def base_lin_vel_b(x: ObsInputs) -> torch.Tensor:
+    return observations.base_lin_vel_b(x.out.base_quat_w, x.out.base_lin_vel_w)
+
+
+def base_height(x: ObsInputs) -> torch.Tensor:
+    return (
+        x.out.base_pos_w[:, 2]
+        - observations.ground_height(x.c.heightfield, x.out.base_pos_w[:, :2])
+    )[:, None]
+
+
+def ref_com_yaw_frame(x: ObsInputs) -> torch.Tensor:
+    return _yaw_frame(x, x.ref.com_pos_w)
+
+
+def ref_swing_yaw_frame(x: ObsInputs) -> torch.Tensor:
+    return _yaw_frame(x, x.ref.swing_pos_w)
+
+
+def swing_sole_yaw_frame(x: ObsInputs) -> torch.Tensor:
+    return _yaw_frame(x, _swing(x.out.sole_pos_w, x))
+
+
+def yaw_error(x: ObsInputs) -> torch.Tensor:
+    return wrap_to_pi(x.ref.pelvis_yaw_w - _yaw(x))[:, None]
+
+
+def ref_arm_pitch(x: ObsInputs) -> torch.Tensor:
+    return x.ref.arm_pitch
+
+
+def shoulder_pitch_pos(x: ObsInputs) -> torch.Tensor:
+    return x.out.joint_pos[:, list(g1.SHOULDER_PITCH_IDX)]
+
+
+def desired_contact(x: ObsInputs) -> torch.Tensor:
+    return torch.stack([x.gait.stance_left, ~x.gait.stance_left], -1).to(torch.float32)
+
+
+def foot_contact(x: ObsInputs) -> torch.Tensor:
+    return x.out.foot_contact.to(torch.float32)
+
+
+def stance_sole_yaw_frame(x: ObsInputs) -> torch.Tensor:
+    return _yaw_frame(x, _stance(x.out.sole_pos_w, x))
+
+
+def height_scan(x: ObsInputs) -> torch.Tensor:
+    return observations.height_scan(x.c.heightfield, x.out.base_pos_w, _yaw(x), x.c.scan_points_b)
+
+
+def default_policy_terms() -> tuple[ObsTerm, ...]:
+    """The actor's proprioception, command and clock (+ the feedforward targets when the
+    actions are residuals on the reference's leg IK)."""
+    ids = "joint_names"
+    return (
+        ObsTerm("base_ang_vel_b", base_ang_vel_b, 3, "axial", scale="ang_vel_scale",
+                noise="ang_vel_noise", frame="pelvis",
+                formula="qvel[3:6] (MuJoCo free-joint angular velocity, pelvis frame) * scale"),
+        ObsTerm("projected_gravity_b", projected_gravity_b, 3, "polar", noise="gravity_noise",
+                frame="pelvis", formula="R(qpos[3:7])^T (0, 0, -1), qpos[3:7] wxyz"),
+        ObsTerm("joint_pos_minus_default", joint_pos_minus_default, "actions", "joints",
+                noise="joint_pos_noise", encoder_offset=True, frame="joint",
+                formula=f"q[{ids}] - default_joint_pos[{ids}]"),
+        ObsTerm("joint_vel", joint_vel, "actions", "joints", scale="joint_vel_scale",
+                noise="joint_vel_noise", frame="joint", formula=f"qd[{ids}] * scale"),
+        ObsTerm("last_action", last_action, "actions", "joints", frame="joint",
+                formula="previous policy output clipped to +-action_clip (0 after a reset)"),
+        ObsTerm("command_vx_vy_wz", command, 3, "command", frame="yaw",
+                formula="SE(2) command: forward and lateral velocity (m/s), yaw rate (rad/s)"),
+        ObsTerm("gait_phase_sin_cos", gait_phase_sin_cos, 2, "phase", frame="clock",
+                formula="a = 2 pi (phase_time + T stance_left) / (2 T), T = {T}: (sin a, cos a)"),
+        # The feedforward is computed, not measured: no noise on it.
+        ObsTerm("feedforward_minus_default", feedforward_minus_default, "actions", "joints",
+                when=_uses_feedforward, frame="joint",
+                formula=f"q_ff[{ids}] - default_joint_pos[{ids}], q_ff = "
+                "torchref.feedforward.reference_leg_joints of the flat reference "
+                "(iterations in action_offset)"),
+    )  # fmt: skip
+
+
+def default_critic_terms() -> tuple[ObsTerm, ...]:
+    """The critic's privileged terms (after the noise-free actor terms)."""
+    return (
+        ObsTerm("base_lin_vel_b", base_lin_vel_b, 3, "polar"),
+        ObsTerm("base_height", base_height, 1, "none"),
+        ObsTerm("ref_com_yaw_frame", ref_com_yaw_frame, 3, "polar"),
+        ObsTerm("ref_swing_yaw_frame", ref_swing_yaw_frame, 3, "polar"),
+        ObsTerm("swing_sole_yaw_frame", swing_sole_yaw_frame, 3, "polar"),
+        ObsTerm("yaw_error", yaw_error, 1, "negate"),
+        ObsTerm("ref_arm_pitch", ref_arm_pitch, 2, "swap"),
+        ObsTerm("shoulder_pitch_pos", shoulder_pitch_pos, 2, "swap"),
+        ObsTerm("desired_contact", desired_contact, 2, "swap"),
+        ObsTerm("foot_contact", foot_contact, 2, "swap"),
+        ObsTerm("stance_sole_yaw_frame", stance_sole_yaw_frame, 3, "polar"),
+        ObsTerm("height_scan", height_scan, "height_scan", "scan:{nx},{ny}"),
+    )

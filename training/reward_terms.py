@@ -1,0 +1,219 @@
+"""The reward as data: a tuple of :class:`RewardTerm` (name, function, weight), the mjlab way.
+
+:attr:`training.config.RewardConfig.terms` holds the list; the env derives the reward names, the
+episode sums and the logs from it, and :func:`weighted_terms` evaluates it inside the step
+graph. Each term function takes one :class:`RewardInputs` and returns its unweighted value,
+``(num_envs,)`` (or, for the CLF term, one such tensor per objective). The built-in terms read
+their weights from the float fields of :class:`~training.config.RewardConfig` (``weight`` names
+the field), so the variants' factory functions set plain numbers; an added term may give its
+weight as a number.
+
+Add a term::
+
+    cfg.rewards.terms += (RewardTerm("feet_far", lambda x: my_term(x.out), weight=-0.5),)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import torch
+
+from torchref.angles import wrap_to_pi
+from training import observations, rewards
+
+if TYPE_CHECKING:  # annotations only: config.py imports this module
+    from torchref.clf import CLFTerms
+    from torchref.gait import GaitState
+    from torchref.reference import Reference
+    from training.config import RewardConfig
+    from training.step_types import SimOutputs, StepConstants
+
+
+@dataclass(frozen=True)
+class RewardInputs:
+    """Everything a reward term may read at one control step (after the physics)."""
+
+    c: StepConstants
+    """Step constants (``c.cfg.rewards`` holds the kernels' scales)."""
+    out: SimOutputs
+    """Measured outputs."""
+    ref: Reference
+    """Reference at the new phase."""
+    gait: GaitState
+    """Gait state after the step."""
+    command: torch.Tensor
+    """SE(2) command. Shape: (B, 3)."""
+    heading_w: torch.Tensor
+    """Integrated yaw-rate command (rad). Shape: (B,)."""
+    targets: torch.Tensor
+    """Joint position targets of the step. Shape: (B, 29)."""
+    actions: torch.Tensor
+    """This action. Shape: (B, n_a)."""
+    last_actions: torch.Tensor
+    """The previous action. Shape: (B, n_a)."""
+    failed: torch.Tensor
+    """Episode ended by a fall or tilt. Shape: (B,), bool."""
+    clf: dict[str, CLFTerms]
+    """The CLF terms of each objective (:meth:`torchref.clf.G1CLFReward.terms`)."""
+
+
+TermValue = torch.Tensor | dict[str, torch.Tensor]
+
+
+@dataclass(frozen=True)
+class RewardTerm:
+    """One reward term: ``weight * func(inputs)``, times the control period unless one-off."""
+
+    name: str
+    """Name in the logs (``/reward/<name>``) and the episode sums; a term returning a dict is
+    logged as ``<name>_<key>`` per entry."""
+    func: Callable[[RewardInputs], TermValue]
+    """The unweighted term: (B,), or a dict of (B,) (the CLF term: one per objective)."""
+    weight: float | str
+    """Weight per second, or the name of the :class:`~training.config.RewardConfig` field that
+    holds it."""
+    optional: bool = True
+    """Not computed (nor logged) while its weight is 0; the built-in regularisers, CLF and fall
+    terms are not optional, so a zeroed one still shows in the logs as a zero sum."""
+    per_second: bool = True
+    """Multiply by the control period (False: a one-off value such as the fall penalty)."""
+    per_clf_objective: bool = False
+    """``func`` returns one value per CLF objective (names ``<name>_<objective>``)."""
+
+
+def term_weight(term: RewardTerm, rc: RewardConfig) -> float:
+    """The weight of ``term`` under ``rc``."""
+    return float(getattr(rc, term.weight) if isinstance(term.weight, str) else term.weight)
+
+
+def active_terms(rc: RewardConfig) -> tuple[RewardTerm, ...]:
+    """The terms of ``rc.terms`` that are computed (all but optional ones weighted 0), in order."""
+    return tuple(t for t in rc.terms if not t.optional or term_weight(t, rc) != 0.0)
+
+
+def reward_names(rc: RewardConfig, clf_objectives: Sequence[str]) -> list[str]:
+    """Names of the logged reward terms, in summation order."""
+    names = []
+    for t in active_terms(rc):
+        names += [f"{t.name}_{k}" for k in clf_objectives] if t.per_clf_objective else [t.name]
+    return names
+
+
+def weighted_terms(x: RewardInputs) -> dict[str, torch.Tensor]:
+    """Every active term times its weight (and the control period where ``per_second``).
+
+    Returns:
+        Name -> (B,), in :func:`reward_names` order.
+    """
+    rc, dt = x.c.cfg.rewards, x.c.cfg.control_dt
+    terms = {}
+    for t in active_terms(rc):
+        w, value = term_weight(t, rc), t.func(x)
+        items = value.items() if isinstance(value, dict) else [(None, value)]
+        for key, v in items:
+            v = w * v
+            terms[t.name if key is None else f"{t.name}_{key}"] = v * dt if t.per_second else v
+    return terms
+
+
+# --- the built-in terms -----------------------------------------------------------------------
+
+
+def action_rate(x: RewardInputs) -> torch.Tensor:
+    """``||a_t - a_{t-1}||^2``."""
+    return rewards.action_rate(x.actions, x.last_actions)
+
+
+def torques(x: RewardInputs) -> torch.Tensor:
+    """``||tau||^2`` of the PD torques the step's targets produce at the measured state."""
+    c, out = x.c, x.out
+    tau = rewards.pd_torques(x.targets, out.joint_pos, out.joint_vel, c.kp, c.kd, c.torque_limit)
+    return rewards.torques_sq(tau)
+
+
+def joint_limits(x: RewardInputs) -> torch.Tensor:
+    """Summed distance beyond 95 % of the joint ranges (rad)."""
+    return rewards.joint_limit_violation(x.out.joint_pos, x.c.joint_lower, x.c.joint_upper)
+
+
+def self_collision(x: RewardInputs) -> torch.Tensor:
+    """Number of contacts inside the robot."""
+    return rewards.self_collision(x.out.self_contacts)
+
+
+def clf(x: RewardInputs) -> dict[str, torch.Tensor]:
+    """``r = w_1 r_V + w_2 r_Vdot`` of each CLF objective (paper Sec. IV-A)."""
+    return {name: t.r for name, t in x.clf.items()}
+
+
+def _stance(pair: torch.Tensor, gait: GaitState) -> torch.Tensor:
+    from training.step_types import stance_of  # step_types imports config, which imports us
+
+    return stance_of(pair, gait)
+
+
+def stance_pos(x: RewardInputs) -> torch.Tensor:
+    """The stance sole stays where it landed."""
+    p = _stance(x.out.sole_pos_w, x.gait)
+    return rewards.stance_position(p, x.gait.stance_pos_w, x.c.cfg.rewards.stance_pos_sigma_m)
+
+
+def stance_vel(x: RewardInputs) -> torch.Tensor:
+    """The stance sole does not slip."""
+    return rewards.stance_velocity(
+        _stance(x.out.sole_vel_w, x.gait), x.c.cfg.rewards.stance_vel_sigma
+    )
+
+
+def contact_schedule(x: RewardInputs) -> torch.Tensor:
+    """Contacts that follow the gait clock."""
+    frac = x.gait.phase_time / float(x.c.cfg.reference.T)
+    window = x.c.cfg.rewards.swing_clear_window
+    return rewards.contact_schedule(x.out.foot_contact, x.gait.stance_left, frac, window)
+
+
+def track_lin_vel(x: RewardInputs) -> torch.Tensor:
+    """Kernel of the yaw-frame xy velocity error against the command."""
+    v_yaw, _ = _velocity(x.out)
+    return rewards.kernel(v_yaw - x.command[:, :2], x.c.cfg.rewards.track_sigma)
+
+
+def track_yaw_rate(x: RewardInputs) -> torch.Tensor:
+    """Kernel of the world yaw-rate error against the command."""
+    _, wz = _velocity(x.out)
+    return rewards.kernel((wz - x.command[:, 2])[:, None], x.c.cfg.rewards.track_yaw_sigma)
+
+
+def track_heading(x: RewardInputs) -> torch.Tensor:
+    """Kernel of the yaw error against the integrated yaw-rate command: drift shows here even
+    where the stepping wobble hides it in the instantaneous yaw rate."""
+    err = wrap_to_pi(observations.base_yaw(x.out.base_quat_w) - x.heading_w)[:, None]
+    return rewards.kernel(err, x.c.cfg.rewards.track_heading_sigma)
+
+
+def termination(x: RewardInputs) -> torch.Tensor:
+    """1 at a fall (not at a timeout)."""
+    return rewards.termination(x.failed)
+
+
+def default_terms() -> tuple[RewardTerm, ...]:
+    """The built-in terms, weights from the :class:`~training.config.RewardConfig` fields of the
+    same name (the CLF's from ``clf_scale``): regularisers, the paper's CLF rewards, the dense
+    stance and tracking kernels (off by default), the fall penalty."""
+    per_second = (action_rate, torques, joint_limits, self_collision)
+    dense = (stance_pos, stance_vel, contact_schedule, track_lin_vel, track_yaw_rate, track_heading)
+    return (
+        *(RewardTerm(f.__name__, f, f.__name__, optional=False) for f in per_second),
+        RewardTerm("clf", clf, "clf_scale", optional=False, per_clf_objective=True),
+        *(RewardTerm(f.__name__, f, f.__name__) for f in dense),
+        RewardTerm("termination", termination, "termination", optional=False, per_second=False),
+    )
+
+
+def _velocity(out: SimOutputs) -> tuple[torch.Tensor, torch.Tensor]:
+    return observations.command_frame_velocity(
+        out.base_quat_w, out.base_lin_vel_w, out.base_ang_vel_b
+    )
