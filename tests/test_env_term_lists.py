@@ -79,8 +79,10 @@ def test_an_added_observation_term_extends_the_vector_and_both_layouts(custom_en
 def test_default_lists_give_the_documented_layouts():
     cfg = _cfg()
     names = [t["name"] for t in obs_terms.layout(cfg.observations.policy_terms, cfg, 29)]
-    assert names == ["base_ang_vel_b", "projected_gravity_b", "joint_pos_minus_default",
-                     "joint_vel", "last_action", "command_vx_vy_wz", "gait_phase_sin_cos"]  # fmt: skip
+    assert names == [
+        "base_ang_vel_b", "projected_gravity_b", "joint_pos_minus_default", "joint_vel",
+        "last_action", "command_vx_vy_wz", "gait_phase_sin_cos",
+    ]  # fmt: skip
     cfg.action_offset = "reference"  # residual actions: the feedforward term appears
     names = [t["name"] for t in obs_terms.layout(cfg.observations.policy_terms, cfg, 12)]
     assert names[-1] == "feedforward_minus_default"

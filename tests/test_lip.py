@@ -14,7 +14,7 @@ F64 = torch.float64
 
 
 def test_golden_sagittal_and_lateral(device):
-    # FACTS.md: z0 = 0.7, T = 0.4, g = 9.81, v_x = 0.5 -> u = v_x T = 0.2 m.
+    # Paper Sec. III-A H-LIP with z0 = 0.7, T = 0.4, g = 9.81, v_x = 0.5 -> u = v_x T = 0.2 m.
     # lam = sqrt(9.81 / 0.7) = 3.74357; lam T = 1.49743.
     # p = -u/2 = -0.1; v = (lam u / 2) coth(lam T / 2) = 0.374357 / tanh(0.748714)
     #   = 0.374357 / 0.634377 = 0.59011 m/s.

@@ -9,7 +9,8 @@ import pytest
 
 import viz.dashboard_robot
 from torchref.exceptions import CheckpointError, ConfigError
-from training.backends.model import SOLE_OFFSET_B, model_info
+from torchref.robots.g1 import SOLE_OFFSET_B
+from training.backends.model import model_info
 from training.sim2sim import EvalReport, Recording
 from viz import policy_replay
 from viz.dashboard_robot import BodyMesh

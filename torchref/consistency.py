@@ -14,9 +14,11 @@ Paper Sec. III-B ("Adjustment for Terrain Consistency"), on top of
     step, as a function of phase: ``z_st + (t / T) (z*_target - z_st)``.
 
 ``ConsistencyConfig(modify=False)`` is the paper's ``unMod-Ref`` ablation: the same entry point
-returns the flat reference unchanged. The training env feeds ``ref.step_target_pos_w`` /
-``ref.step_target_yaw_w`` (projected) to :meth:`~torchref.gait.GaitState.advance` as the landing
-pose, so the next stance starts on the foothold.
+returns the flat reference unchanged. The projected ``ref.step_target_pos_w`` /
+``ref.step_target_yaw_w`` are where the swing foot is led; at the stance switch the training env
+anchors the next stance to the *measured* swing sole (it passes the sole where it actually is to
+:meth:`~torchref.gait.GaitState.advance`), so the next reference starts from where the foot
+landed, not from where it was meant to.
 
 Roll and pitch frame: the projection reports terrain roll and pitch in the frame yawed by the
 touchdown yaw ``step_target_yaw_w`` (= stance yaw + omega T), so ``Rz(yaw) Ry(pitch) Rx(roll)``

@@ -22,7 +22,8 @@ VELOCITY, POSITION, STAND = 0, 1, 2
 
 @dataclass
 class CommandState:
-    """Per-env command state (mutable buffers, updated in place)."""
+    """Per-env command state. The step functions return new states (:func:`updated`,
+    :func:`resampled`); only the set-up helper :func:`resample` writes one in place."""
 
     mode: torch.Tensor
     """VELOCITY, POSITION or STAND. Shape: (B,), long."""

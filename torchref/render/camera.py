@@ -24,9 +24,9 @@ from torchref.exceptions import ConfigError, ShapeError
 from torchref.robots import g1
 
 # Default mount: the canonical G1 camera of ``torchref.robots.g1`` (torso_link, 65 deg down).
-# FACTS.md's (0.153, 0, 0.107) m from a 21-DoF waist_yaw_link lands at (0.157, 0, 0.063) in this
-# model's torso_link, 8.6 cm in front of the chest; g1.py keeps the height and pulls the camera
-# back to just outside the torso mesh, so rays never start inside the robot.
+# The public anchor's (0.153, 0, 0.107) m from a 21-DoF waist_yaw_link lands at (0.157, 0, 0.063)
+# in this model's torso_link, 8.6 cm in front of the chest; g1.py keeps the height and pulls the
+# camera back to just outside the torso mesh, so rays never start inside the robot.
 DEFAULT_MOUNT_BODY = g1.CAMERA_PARENT_BODY
 DEFAULT_MOUNT_POS_B = tuple(float(v) for v in g1.CAMERA_POS_TORSO)
 DEFAULT_MOUNT_PITCH_DEG = math.degrees(g1.CAMERA_PITCH_DOWN_RAD)
@@ -64,12 +64,12 @@ class PinholeCameraConfig:
         mount: Where the camera sits on the robot.
     """
 
-    height: int = 26
-    width: int = 30
-    fx: float = 25.99
-    fy: float = 27.87
-    cx: float = 14.99
-    cy: float = 13.00
+    height: int = g1.CAMERA_IMAGE_HW[0]
+    width: int = g1.CAMERA_IMAGE_HW[1]
+    fx: float = g1.CAMERA_INTRINSICS[0]
+    fy: float = g1.CAMERA_INTRINSICS[1]
+    cx: float = g1.CAMERA_INTRINSICS[2]
+    cy: float = g1.CAMERA_INTRINSICS[3]
     near: float = 0.0
     far: float = 10.0
     no_hit_value: float | None = None

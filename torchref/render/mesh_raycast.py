@@ -25,19 +25,10 @@ import numpy as np
 import torch
 
 from torchref.exceptions import ConfigError, RobotModelError, ShapeError, UnknownLinkError
+from torchref.robots import g1
 
-# Self-occlusion links tracked by the public G1 depth env (FACTS.md): hip roll, hip yaw, knee and
-# ankle roll links of both legs.
-G1_SELF_SCAN_LINKS = (
-    "left_hip_roll_link",
-    "left_hip_yaw_link",
-    "left_knee_link",
-    "left_ankle_roll_link",
-    "right_hip_roll_link",
-    "right_hip_yaw_link",
-    "right_knee_link",
-    "right_ankle_roll_link",
-)
+G1_SELF_SCAN_LINKS = g1.SELF_OCCLUSION_BODIES
+"""The links a G1 self-scan covers by default (:data:`torchref.robots.g1.SELF_OCCLUSION_BODIES`)."""
 
 _BIG = 1e30
 # Barycentric slack so that rays through a shared edge hit one of its triangles. The affine form

@@ -9,7 +9,7 @@ return them with the state after each step (MuJoCo computes them in the same phy
 contacts; a separate torch FK of the same qpos would repeat that work on the hot path):
 
 * ``{left,right}_foot_{pos,quat,linvel}``: sole frames, world frame: added sites
-  ``{left,right}_sole`` at ``SOLE_OFFSET_B`` in the ankle-roll links (the sole convention of
+  ``{left,right}_sole`` at ``g1.SOLE_OFFSET_B`` in the ankle-roll links (the sole convention of
   :mod:`torchref.robots.g1`; the scene's own ``*_foot`` sites sit 4 cm further forward);
 * ``com_pos`` / ``com_linvel``: whole-body CoM (subtree of the pelvis), world frame;
 * ``{body}_pos`` / ``{body}_quat`` for the torso (camera mount) and the self-occlusion links;
@@ -32,17 +32,8 @@ from torchref.robots import g1
 from torchref.terrain.heightfield import HeightField
 from torchref.terrain.mujoco_terrain import add_heightfield
 
-FOOT_BODIES = ("left_ankle_roll_link", "right_ankle_roll_link")
-"""Foot bodies (left, right)."""
-FRAME_BODIES = (
-    "torso_link",
-    "left_hip_roll_link", "left_hip_yaw_link", "left_knee_link", "left_ankle_roll_link",
-    "right_hip_roll_link", "right_hip_yaw_link", "right_knee_link", "right_ankle_roll_link",
-)  # fmt: skip
-"""Bodies whose world pose is a sensor: the camera mount, then the self-occlusion links."""
-SOLE_OFFSET_B = (0.0, 0.0, -0.035)
-"""Sole point in the ankle-roll link frame (m): the foot capsules' lowest points (z -0.025,
-radius 0.01), the same convention as ``torchref.robots.g1.SOLE_OFFSET_B``."""
+# The sole offset of torchref.robots.g1 (spheres of g1.xml) also holds here: scene_mjx.xml's foot
+# capsules have their lowest points at z = -0.025 - 0.01 = -0.035 in the ankle-roll frame.
 DEFAULT_KEY = "knees_bent"
 """Keyframe used as the default pose (action offsets are relative to its joint angles)."""
 
@@ -121,11 +112,11 @@ def build_model(
         ground = "terrain"
     for sensor in list(spec.sensors):
         spec.delete(sensor)
-    for side, body in zip(("left", "right"), FOOT_BODIES):
+    for side, body in zip(("left", "right"), g1.FOOT_BODIES):
         site = spec.body(body).add_site()
-        site.name, site.pos = f"{side}_sole", list(SOLE_OFFSET_B)
+        site.name, site.pos = f"{side}_sole", list(g1.SOLE_OFFSET_B)
     _add_frame_sensors(spec)
-    for side, body in zip(("left", "right"), FOOT_BODIES):
+    for side, body in zip(("left", "right"), g1.FOOT_BODIES):
         s = spec.add_sensor()
         s.name = f"{side}_foot_contact"
         s.type = mujoco.mjtSensor.mjSENS_CONTACT
@@ -175,7 +166,7 @@ def _add_frame_sensors(spec: mujoco.MjSpec) -> None:
         add(f"{side}_foot_linvel", S.mjSENS_FRAMELINVEL, O.mjOBJ_SITE, f"{side}_sole")
     add("com_pos", S.mjSENS_SUBTREECOM, O.mjOBJ_BODY, "pelvis")
     add("com_linvel", S.mjSENS_SUBTREELINVEL, O.mjOBJ_BODY, "pelvis")
-    for body in FRAME_BODIES:
+    for body in g1.FRAME_BODIES:
         add(f"{body}_pos", S.mjSENS_FRAMEPOS, O.mjOBJ_XBODY, body)
         add(f"{body}_quat", S.mjSENS_FRAMEQUAT, O.mjOBJ_XBODY, body)
 

@@ -6,8 +6,9 @@ held for the call. Per-env model parameters (domain randomisation) come from a p
 copies: ``rollout`` takes a list of B models of equal sizes.
 
 Divergence: when MuJoCo's acceleration check fails inside a rollout, that env silently repeats
-its last state for the rest of the call (measured, see FACTS.md). So an env whose time did not
-advance by ``nstep * dt``, or whose state is non-finite, is flagged; the env resets it alone.
+its last state for the rest of the call (measured; tests/test_env_backend.py). So an env whose
+time did not advance by ``nstep * dt``, or whose state is non-finite, is flagged; the env resets
+it alone.
 """
 
 from __future__ import annotations
