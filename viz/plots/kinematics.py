@@ -17,8 +17,8 @@ from torchref.kinematics import G1Kinematics  # noqa: E402
 from torchref.reference import ReferenceConfig, flat_reference  # noqa: E402
 from torchref.robots import g1  # noqa: E402
 
-# Depth camera intrinsics of the 26 x 30 image (FACTS.md): fx, fy, cx, cy in pixels.
-FX, FY, CX, CY, W, H = 25.99, 27.87, 14.99, 13.00, 30, 26
+FX, FY, CX, CY = g1.CAMERA_INTRINSICS  # pixels of the policy's depth image
+H, W = g1.CAMERA_IMAGE_HW
 
 
 def _frustum_ground_hits(R_opt: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
