@@ -26,16 +26,24 @@ from .problem import NavProblem, rollout
 
 __all__ = ["OsqpSqpSettings", "OsqpSqpSolver", "SolveResult"]
 
+ELASTIC_SLACK_TOL = 1e-3
+"""A plan whose slack exceeds this (barrier units) makes the next solve start with the
+elastic QP (ADMM's slack noise in an elastic QP is ~1e-5, measured)."""
+
 
 @dataclass(frozen=True)
 class OsqpSqpSettings:
     """Settings of the OSQP-based SQP."""
 
-    max_iter: int = 1
+    max_iter: int = 10
     """SQP iteration cap for a warm-started solve with an unchanged goal (>= 1). The default
-    1 is a real-time iteration: each re-plan refines the shifted previous plan by one QP, and
-    the iterates converge along the receding horizon (measured on the benchmark loops: 1.9x
-    faster than 4 iterations for +0.2 % median plan cost)."""
+    policy is *converge or cap*: iterate until the step or merit test passes. Measured on
+    12 random scenes (2-core CPU, against a fresh IPOPT solve from the same state): one
+    iteration per re-plan (the former real-time iteration) is 3.1 ms at the median but its
+    plans are 9 % costlier at p95 and 87 % of re-plans end at the cap; converging (polished
+    QPs) is 5.5 ms, cost ratio 1.000 median / 1.023 p95, 1 % at the cap. The cap bounds the
+    rare slow solve; ``deadline_s`` bounds wall time where that matters more than
+    determinism."""
     max_iter_cold: int = 15
     """SQP iteration cap when there is no previous plan to start from (>= 1)."""
     step_tol: float = 1e-3
@@ -64,8 +72,16 @@ class OsqpSqpSettings:
     """OSQP absolute tolerance."""
     eps_rel: float = 1e-4
     """OSQP relative tolerance."""
+    polishing: bool = True
+    """OSQP solution polishing (an active-set KKT solve after ADMM). With the slack-free
+    QPs it succeeds on 96 % of them and makes the step exact (input error 1e-8 instead of
+    ~1e-3 at eps 1e-4), which the SQP's convergence test needs."""
     osqp_max_iter: int = 4000
-    """OSQP ADMM iteration cap per QP."""
+    """OSQP ADMM iteration cap per elastic QP."""
+    slack_free_admm_max_iter: int = 1000
+    """ADMM iteration cap of a slack-free QP (>= 1): past it the QP is taken as infeasible
+    and re-solved elastic (measured: warm slack-free QPs need <= 800, an infeasible one can
+    run to ``osqp_max_iter`` before OSQP detects it)."""
     check_termination: int = 25
     """OSQP checks its termination criteria every this many ADMM iterations."""
     elastic_weight: float = 1e4
@@ -123,6 +139,7 @@ class OsqpSqpSolver:
         self.problem = problem
         self.settings = settings or OsqpSqpSettings()
         self._solver: osqp.OSQP | None = None
+        self._elastic = False
         st = self.settings
         # Proximal term 1/2 mu |x - x_bar|^2 on headings and inputs: a constant addition to P
         # (so the pattern and values of P never change) that damps the SQP's heading steps.
@@ -140,6 +157,13 @@ class OsqpSqpSolver:
             (h0, problem.H_pattern.indices, problem.H_pattern.indptr), shape=problem.H_pattern.shape
         )
 
+    def _set_admm_limit(self, limit: int | None) -> None:
+        """OSQP's ADMM iteration cap (None: ``osqp_max_iter``), changed only when it differs."""
+        limit = self.settings.osqp_max_iter if limit is None else limit
+        if limit != self._admm_limit:
+            self._solver.update_settings(max_iter=limit)
+            self._admm_limit = limit
+
     def _setup(self, data, q) -> None:
         pb, st = self.problem, self.settings
         self._solver = osqp.OSQP()
@@ -153,11 +177,12 @@ class OsqpSqpSolver:
             eps_abs=st.eps_abs,
             eps_rel=st.eps_rel,
             max_iter=st.osqp_max_iter,
-            polishing=False,
+            polishing=st.polishing,
             warm_starting=True,
             check_dualgap=False,  # measured: doubles the p95 here and adds nothing for SQP
             check_termination=st.check_termination,
         )
+        self._admm_limit = st.osqp_max_iter
 
     def solve(
         self,
@@ -191,10 +216,10 @@ class OsqpSqpSolver:
         pb, st = self.problem, self.settings
         cfg = pb.config
         t0 = time.perf_counter()
-        cap = st.max_iter if warm else st.max_iter_cold
+        iteration_limit = st.max_iter if warm else st.max_iter_cold
         # Hard DCBFs still get the slack in each QP, at the elastic weight (see the settings).
         hard = cfg.slack_weight is None
-        rho_cap = np.inf if hard else cfg.slack_weight
+        merit_weight_limit = np.inf if hard else cfg.slack_weight
         v_bar = np.clip(v_guess, cfg.v_min, cfg.v_max)
         z_bar = rollout(z0, v_bar, cfg.dt)
         # Exact-penalty weight of the merit: just above the DCBF multipliers (Han's rule), not
@@ -210,7 +235,7 @@ class OsqpSqpSolver:
         self.admm_iterations: list[int] = []  # per QP of the last solve (diagnostics)
         converged = inaccurate = failed = False
         it = 0
-        for it in range(1, cap + 1):  # noqa: B007 (it is reported)
+        for it in range(1, iteration_limit + 1):  # noqa: B007 (it is reported)
             data = pb.linearise(z_bar, v_bar, z0, goal, *quad, v_ref=v_ref)
             # Trust region: the linearised heading coupling is only good for small turns, so
             # steps are boxed (rows that exist in the pattern anyway; only bounds change).
@@ -236,16 +261,40 @@ class OsqpSqpSolver:
                 q = data.q - self._prox * x_bar
             if hard:
                 q[pb.n_z + pb.n_v :] = st.elastic_weight
+            # Slack-free first: the slack's large linear cost sets OSQP's cost scaling, and
+            # with it in the QP ADMM stops (eps 1e-4) with input errors ~0.1 (measured on
+            # 94 captured QPs: 0.002 with the slack fixed to 0, same iteration count). The
+            # slack rows stay in the pattern; only their upper bound changes.
+            slack_rows = rb["slack"]
+            elastic_hi = data.u[slack_rows].copy()
+            if not self._elastic:
+                data.u[slack_rows] = 0.0
             if self._solver is None:
                 self._setup(data, q)
             else:
                 self._solver.update(q=q, l=data.l, u=data.u, Ax=data.A_data, Px=h_data)
             if y is None or y.shape != (pb.m,):
                 y = np.zeros(pb.m)  # else OSQP would reuse the last solve's duals silently
+            self._set_admm_limit(st.slack_free_admm_max_iter if not self._elastic else None)
             self._solver.warm_start(x=x_bar, y=y)
             res = self._solver.solve(raise_error=False)
             self.admm_iterations.append(int(res.info.iter))
             status = res.info.status
+            if not self._elastic and status != "solved":
+                # No slack-free solution (a linearisation through an obstacle, or a start
+                # inside one) or ADMM stalled on it: the elastic QP instead.
+                self._elastic = True
+                data.u[slack_rows] = elastic_hi
+                self._solver.update(l=data.l, u=data.u)
+                self._set_admm_limit(None)
+                self._solver.warm_start(x=x_bar, y=y)
+                res = self._solver.solve(raise_error=False)
+                self.admm_iterations.append(int(res.info.iter))
+                status = res.info.status
+            if self._elastic and status == "solved":
+                # Back to slack-free QPs once the elastic step needs no slack (usually one
+                # step after a guess through an obstacle).
+                self._elastic = bool(np.max(res.x[pb.n_z + pb.n_v :]) > ELASTIC_SLACK_TOL)
             # An ADMM iterate stopped at its cap is still a usable direction: the merit line
             # search below rejects it if it does not descend.
             usable = status in ("solved", "solved inaccurate", "maximum iterations reached")
@@ -259,7 +308,11 @@ class OsqpSqpSolver:
                 lam = np.abs(y[pb.rows["dcbf"]]).reshape(data.dcbf_scale.shape) * data.dcbf_scale
                 need = 1.5 * float(np.max(np.sum(lam, axis=1)))
                 if need > rho_m:
-                    rho_m = min(max(need, 2.0 * rho_m), rho_cap) if np.isfinite(rho_cap) else need
+                    rho_m = (
+                        min(max(need, 2.0 * rho_m), merit_weight_limit)
+                        if np.isfinite(merit_weight_limit)
+                        else need
+                    )
                     phi = J + rho_m * float(np.sum(V))
             dv = np.clip(v_qp, cfg.v_min, cfg.v_max) - v_bar
             if float(np.max(np.abs(dv))) < st.step_tol:
@@ -269,16 +322,26 @@ class OsqpSqpSolver:
             # Backtracking on the exact-penalty merit of the re-rolled trajectory: full SQP
             # steps oscillate (the linearised heading coupling is poor for large turns).
             tau, accepted = 1.0, False
+            phi_full = np.inf
             for _ in range(st.line_search_steps):
                 v_try = v_bar + tau * dv
                 z_try = rollout(z0, v_try, cfg.dt)
                 J_try, V_try = self.cost_and_violation(z_try, v_try, goal, quad, v_ref)
                 phi_try = J_try + rho_m * float(np.sum(V_try))
+                if tau == 1.0:
+                    phi_full = phi_try
                 if phi_try < phi:
                     accepted = True
                     break
                 tau *= 0.5
             step = tau * float(np.max(np.abs(dv)))
+            # A full step that changes the merit by less than the tolerance means the iterate
+            # is optimal to the QP's accuracy (ADMM's inexact step): shrinking the trust region
+            # or taking the cut step would only spend iterations confirming it.
+            negligible = abs(phi_full - phi) < st.merit_rtol * max(1.0, abs(phi))
+            if not accepted and negligible:
+                converged = True
+                break
             if not accepted:
                 # No descent inside the trust region: shrink it, or stop once it is tiny.
                 tr_th, tr_v = 0.25 * tr_th, 0.25 * tr_v
@@ -295,12 +358,15 @@ class OsqpSqpSolver:
             J, V = J_try, V_try
             # A small decrease only means convergence on a full, unrestricted step: a step cut
             # by the line search or the trust region can decrease little far from the optimum.
-            small = tau == 1.0 and decrease < st.merit_rtol * max(1.0, abs(phi))
+            small = negligible or (tau == 1.0 and decrease < st.merit_rtol * max(1.0, abs(phi)))
             if step < st.step_tol or small:
                 converged = True
                 break
             if st.deadline_s is not None and time.perf_counter() - t0 > st.deadline_s:
                 break
+        # The next solve starts elastic only while plans need slack (a start in an obstacle):
+        # otherwise every re-plan would first pay a failed slack-free QP.
+        self._elastic = bool(np.max(s_bar, initial=0.0) > ELASTIC_SLACK_TOL)
         return SolveResult(
             z=z_bar,
             v=v_bar,
