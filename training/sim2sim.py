@@ -422,7 +422,7 @@ def _index(spec: PolicySpec, model: mujoco.MjModel) -> _Index:
         legs=ints(
             [i for i, j in enumerate(spec.all_joint_names) if any(w in j for w in _LEG_WORDS)]
         ),
-        ik_legs=ints([pos[j] for j in g1.JOINT_NAMES[:12]]),
+        ik_legs=ints([pos[j] for j in (*g1.LEG_JOINTS[0], *g1.LEG_JOINTS[1])]),
         soles=(model.site("left_sole").id, model.site("right_sole").id),
     )
 

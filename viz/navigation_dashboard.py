@@ -47,6 +47,7 @@ from viz.dashboard_server import (
     stop_server,
     wait_until_interrupted,
 )
+from viz.playback import Playback
 
 ROOT = "/navigation"
 """Scene path of everything this view draws."""
@@ -205,7 +206,7 @@ def _yaw_wxyz(theta: float) -> np.ndarray:
     return np.array([math.cos(0.5 * theta), 0.0, 0.0, math.sin(0.5 * theta)])
 
 
-class NavigationDashboard:
+class NavigationDashboard(Playback):
     """The navigation view on a running viser server.
 
     Args:
@@ -290,16 +291,6 @@ class NavigationDashboard:
             self.time_s = min(end, max(0.0, _finite(t, 0.0)))
             self._show_time()
             return self.time_s
-
-    def play(self) -> None:
-        self._playing = True
-
-    def pause(self) -> None:
-        self._playing = False
-
-    @property
-    def playing(self) -> bool:
-        return self._playing
 
     def current_plan(self) -> tuple[float, np.ndarray]:
         """(solve time, plan states (N + 1, 3)) of the plan being tracked at the shown time."""
@@ -465,13 +456,6 @@ class NavigationDashboard:
     def _guard(self, fn):
         return guarded(self, fn)
 
-    def _set_quiet(self, handle, value) -> None:
-        self._syncing = True
-        try:
-            handle.value = value
-        finally:
-            self._syncing = False
-
     def _status(self, text: str) -> None:
         r = self.result
         if r is None:
@@ -539,19 +523,15 @@ class NavigationDashboard:
     # --- animation ----------------------------------------------------------------------
 
     def _animate(self) -> None:
-        period = 1.0 / self.config.playback_fps
-        while not self._stop.wait(period):
-            if not self._playing or self.result is None:
-                continue
-            try:
-                with self._lock:
-                    speed = _finite(self.gui_speed.value, 1.0)
-                    t = self.time_s + period * min(100.0, max(0.1, speed))
-                    self.time_s = 0.0 if t > float(self.result.t[-1]) else t
-                    self._show_time()
-            except Exception as err:  # noqa: BLE001 - keep animating; report in the panel
-                self.errors.append(f"{type(err).__name__}: {err}")
-                self._status(f"**error** {type(err).__name__}: {err}")
+        self._animate_every(1.0 / self.config.playback_fps)
+
+    def _advance(self, period_s: float) -> None:
+        if self.result is None:
+            return
+        speed = _finite(self.gui_speed.value, 1.0)
+        t = self.time_s + period_s * min(100.0, max(0.1, speed))
+        self.time_s = 0.0 if t > float(self.result.t[-1]) else t
+        self._show_time()
 
 
 def _finite(value: object, default: float) -> float:

@@ -45,6 +45,7 @@ from training.sim2sim import Recording
 from viz.dashboard_robot import RobotView
 from viz.dashboard_rollout import polyline_segments
 from viz.dashboard_server import guarded, serve_dashboard, server_url, start_server, stop_server
+from viz.playback import Playback
 from viz.reference_dashboard import footprint_segments
 
 __all__ = [
@@ -322,7 +323,7 @@ def _finite(value: object, default: float) -> float:
     return v if math.isfinite(v) else default
 
 
-class PolicyReplayView:
+class PolicyReplayView(Playback):
     """The replay of recorded walks on a running viser server.
 
     Args:
@@ -395,10 +396,6 @@ class PolicyReplayView:
         return self.replay.num_frames
 
     @property
-    def playing(self) -> bool:
-        return self._playing
-
-    @property
     def speed(self) -> float:
         return self._speed
 
@@ -442,11 +439,11 @@ class PolicyReplayView:
         return self._speed
 
     def play(self) -> None:
-        self._playing = True
+        super().play()
         self._set_quiet(self.gui_play, True)
 
     def pause(self) -> None:
-        self._playing = False
+        super().pause()
         self._set_quiet(self.gui_play, False)
 
     def close(self) -> None:
@@ -526,15 +523,6 @@ class PolicyReplayView:
     def _guard(self, fn):
         return guarded(self, fn)
 
-    def _set_quiet(self, handle, value) -> None:
-        """Set a GUI value without re-entering its callback."""
-        with self._lock:  # the animation thread sets values quietly too
-            self._syncing = True
-            try:
-                handle.value = value
-            finally:
-                self._syncing = False
-
     def _status(self, text: str) -> None:
         r = self.replay
         diverged = "" if r.diverged_at is None else f"  \nphysics diverged at frame {r.diverged_at}"
@@ -581,20 +569,15 @@ class PolicyReplayView:
     # --- animation ----------------------------------------------------------------------
 
     def _animate(self) -> None:
-        while not self._stop.wait(self._period):
-            if not self._playing:
-                continue
-            try:
-                with self._lock:
-                    time = self.replay.recording.time
-                    t = self._playhead + self._period * self._speed
-                    t = float(time[0]) if t > float(time[-1]) else t  # loop
-                    self.frame = _nearest_frame(time, t)
-                    self._playhead = t
-                    self._show_frame()
-            except Exception as err:  # noqa: BLE001 - keep animating; report in the panel
-                self.errors.append(f"{type(err).__name__}: {err}")
-                self._status(f"**error** {type(err).__name__}: {err}")
+        self._animate_every(self._period)
+
+    def _advance(self, period_s: float) -> None:
+        time = self.replay.recording.time
+        t = self._playhead + period_s * self._speed
+        t = float(time[0]) if t > float(time[-1]) else t  # loop
+        self.frame = _nearest_frame(time, t)
+        self._playhead = t
+        self._show_frame()
 
 
 # --- entry point ----------------------------------------------------------------------------

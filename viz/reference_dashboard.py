@@ -58,6 +58,7 @@ from viz.dashboard_server import (
 )
 from viz.dashboard_terrain import TERRAIN_NAMES, DashboardTerrain, build_terrain
 from viz.dashboard_threads import acquire_single_thread, release_single_thread
+from viz.playback import Playback
 
 ROOT = "/reference"
 """Scene path of everything this dashboard draws."""
@@ -192,7 +193,7 @@ def step_overlays(rollout: ReferenceRollout, env: int, T: float) -> StepOverlays
     )
 
 
-class ReferenceDashboard:
+class ReferenceDashboard(Playback):
     """The reference inspector on a running viser server.
 
     Args:
@@ -296,16 +297,6 @@ class ReferenceDashboard:
             self.frame = int(_clamp(frame, 0, n - 1, 0))
             self._show_frame()
             return self.frame
-
-    def play(self) -> None:
-        self._playing = True
-
-    def pause(self) -> None:
-        self._playing = False
-
-    @property
-    def playing(self) -> bool:
-        return self._playing
 
     def footsteps(self, kind: str = "nominal") -> np.ndarray:
         """Footstep centres the scene shows, all envs stacked: ``kind`` is ``"nominal"``,
@@ -524,14 +515,6 @@ class ReferenceDashboard:
             f"robot: {self.robot_status}  \ndepth: {self.depth_status}"
         )
 
-    def _set_quiet(self, handle, value) -> None:
-        """Set a GUI value without re-entering its callback."""
-        self._syncing = True
-        try:
-            handle.value = value
-        finally:
-            self._syncing = False
-
     def _build_gui(self) -> None:
         gui = self.server.gui
         lo, hi = self.ref_cfg.cmd_min, self.ref_cfg.cmd_max
@@ -590,18 +573,11 @@ class ReferenceDashboard:
     # --- animation ----------------------------------------------------------------------
 
     def _animate(self) -> None:
-        period = 1.0 / self.config.playback_fps
-        while not self._stop.wait(period):
-            if not self._playing:
-                continue
-            try:
-                with self._lock:
-                    n = self.rollout.num_frames
-                    self.frame = (self.frame + 1) % n
-                    self._show_frame()
-            except Exception as err:  # noqa: BLE001 - keep animating; report in the panel
-                self.errors.append(f"{type(err).__name__}: {err}")
-                self._status(f"**error** {type(err).__name__}: {err}")
+        self._animate_every(1.0 / self.config.playback_fps)
+
+    def _advance(self, period_s: float) -> None:
+        self.frame = (self.frame + 1) % self.rollout.num_frames
+        self._show_frame()
 
 
 def run(

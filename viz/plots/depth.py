@@ -23,6 +23,7 @@ from torchref.render import (  # noqa: E402
     mount_transform,
     pixel_directions_c,
 )
+from torchref.robots import g1  # noqa: E402
 from torchref.robots.g1 import mjcf_path  # noqa: E402
 from torchref.terrain.generator import TerrainConfig, TerrainType, generate  # noqa: E402
 
@@ -39,9 +40,11 @@ def _poses(hf, spots, seed=0):
         q = m.qpos0.copy()
         q[0:3] = (x, y, z + 0.79)
         q[3:7] = (np.cos(yaw / 2), 0, 0, np.sin(yaw / 2))
-        q[7:] += rng.uniform(-0.25, 0.25, m.nq - 7)
-        q[7 + 3] = 0.9  # left knee bent: the shin swings into view
-        q[7 + 0] = -0.6
+        hinges = q[g1.HINGE_QPOS_START :]
+        hinges += rng.uniform(-0.25, 0.25, hinges.shape[0])
+        knee, hip_pitch = g1.joint_indices(("left_knee_joint", "left_hip_pitch_joint"))
+        hinges[knee] = 0.9  # left knee bent: the shin swings into view
+        hinges[hip_pitch] = -0.6
         d.qpos[:] = q
         mujoco.mj_kinematics(m, d)
 
