@@ -82,6 +82,9 @@ class OsqpSqpSettings:
     """ADMM iteration cap of a slack-free QP (>= 1): past it the QP is taken as infeasible
     and re-solved elastic (measured: warm slack-free QPs need <= 800, an infeasible one can
     run to ``osqp_max_iter`` before OSQP detects it)."""
+    admm_rho: float = 0.1
+    """OSQP's initial ADMM step size rho (OSQP adapts it; the adapted value carries over
+    between the QPs of one solver)."""
     check_termination: int = 25
     """OSQP checks its termination criteria every this many ADMM iterations."""
     elastic_weight: float = 1e4
@@ -181,6 +184,7 @@ class OsqpSqpSolver:
             warm_starting=True,
             check_dualgap=False,  # measured: doubles the p95 here and adds nothing for SQP
             check_termination=st.check_termination,
+            rho=st.admm_rho,
         )
         self._admm_limit = st.osqp_max_iter
 
@@ -267,8 +271,10 @@ class OsqpSqpSolver:
             # slack rows stay in the pattern; only their upper bound changes.
             slack_rows = rb["slack"]
             elastic_hi = data.u[slack_rows].copy()
+            slack_cost = q[pb.n_z + pb.n_v :].copy()
             if not self._elastic:
                 data.u[slack_rows] = 0.0
+                q[pb.n_z + pb.n_v :] = 0.0  # its cost too, or it still sets the scaling
             if self._solver is None:
                 self._setup(data, q)
             else:
@@ -285,7 +291,8 @@ class OsqpSqpSolver:
                 # inside one) or ADMM stalled on it: the elastic QP instead.
                 self._elastic = True
                 data.u[slack_rows] = elastic_hi
-                self._solver.update(l=data.l, u=data.u)
+                q[pb.n_z + pb.n_v :] = slack_cost
+                self._solver.update(q=q, l=data.l, u=data.u)
                 self._set_admm_limit(None)
                 self._solver.warm_start(x=x_bar, y=y)
                 res = self._solver.solve(raise_error=False)
