@@ -620,16 +620,3 @@ def _check_lyapunov_finite(names, V, V_dot, V_prev, dt: float) -> None:
                 f"V_dot of objective {n!r} overflows {V.dtype}: V_prev[{n!r}] "
                 f"{float(V_prev[b, k]):.3g} is too far from V {float(V[b, k]):.3g} for dt {dt}"
             )
-
-
-# TEMPORARY re-exports for training/env.py and training/step_graphs.py; the lead removes them.
-# Resolved on first access (PEP 562) because torchref.g1_outputs imports this module.
-_MOVED = {"g1_objective_outputs": "torchref.g1_outputs", "reference_state": "torchref.ik"}
-
-
-def __getattr__(name: str):
-    if name in _MOVED:
-        import importlib
-
-        return getattr(importlib.import_module(_MOVED[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

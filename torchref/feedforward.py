@@ -20,6 +20,7 @@ from .exceptions import ConfigError
 from .ik import IKConfig, IKTarget, ik_unchecked
 from .kinematics import G1Kinematics
 from .reference import Reference
+from .robots import g1
 from .rotations import rpy_to_matrix, yaw_to_matrix
 
 
@@ -74,4 +75,6 @@ def reference_leg_joints(
     if cfg.iterations < 1:
         raise ConfigError(f"FeedforwardConfig.iterations must be >= 1, got {cfg.iterations}")
     ik_cfg = IKConfig(iterations=cfg.iterations, seeds=1)
-    return ik_unchecked(kin, reference_ik_target(ref), ik_cfg).qpos[:, 7:19]
+    return ik_unchecked(kin, reference_ik_target(ref), ik_cfg).qpos[:, g1.HINGE_QPOS_START :][
+        :, g1.LEGS_SLICE
+    ]

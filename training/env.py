@@ -32,10 +32,12 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from torchref.clf import G1CLFReward, g1_objective_outputs, reference_state
+from torchref.clf import G1CLFReward
 from torchref.compiling import compiled
 from torchref.consistency import ConsistencyConfig
+from torchref.g1_outputs import g1_objective_outputs
 from torchref.gait import GaitState
+from torchref.ik import reference_state
 from torchref.kinematics import G1Kinematics
 from torchref.reference import Reference, flat_reference
 from torchref.robots import g1

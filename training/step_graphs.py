@@ -28,9 +28,9 @@ from collections.abc import Callable
 import torch
 
 from torchref.angles import wrap_to_pi
-from torchref.clf import g1_objective_outputs
 from torchref.consistency import make_consistent
 from torchref.feedforward import reference_leg_joints
+from torchref.g1_outputs import g1_objective_outputs
 from torchref.gait import GaitState
 from torchref.reference import Reference, flat_reference
 from torchref.robots import g1
@@ -126,7 +126,7 @@ def base_targets(c: StepConstants, ref: Reference) -> torch.Tensor:
         base = base.index_copy(1, c.held_shoulder_ids, ref.arm_pitch)
     if c.feedforward is not None:
         legs = reference_leg_joints(c.kin, ref, c.feedforward)
-        base = torch.cat([legs, base[:, g1.LEG_SLICES[1].stop :]], dim=1)
+        base = torch.cat([legs, base[:, g1.LEGS_SLICE.stop :]], dim=1)
     return base
 
 

@@ -155,10 +155,13 @@ SHOULDER_PITCH_IDX: tuple[int, int] = joint_indices(SHOULDER_PITCH_JOINTS)
 """Indices of the shoulder-pitch hinges ``(left, right)`` among the 29."""
 
 UPPER_SLICE: slice = joint_slice(UPPER_JOINTS)
-"""Slice of the waist and arm hinges among the 29 (``qpos[:, HINGE_QPOS_START:][:, UPPER_SLICE]``)."""
+"""Slice of the waist and arm hinges among the 29 hinges (of ``qpos[:, HINGE_QPOS_START:]``)."""
 
 LEG_SLICES: tuple[slice, slice] = (joint_slice(LEG_JOINTS[0]), joint_slice(LEG_JOINTS[1]))
 """Slices of the leg hinges ``(left, right)`` among the 29."""
+
+LEGS_SLICE: slice = joint_slice(LEG_JOINTS[0] + LEG_JOINTS[1])
+"""Slice of both legs' hinges among the 29 (left then right)."""
 
 SELF_OCCLUSION_BODIES: tuple[str, ...] = (
     "left_hip_roll_link", "left_hip_yaw_link", "left_knee_link", "left_ankle_roll_link",
