@@ -2,9 +2,9 @@
 
 Scene (docs/depth_camera.md, "Benchmark"): 16 m x 16 m at 5 cm (321 x 321 samples, 204,800
 triangles): stairs (0.15 m rise, 0.3 m tread), a 0.3 slope and a rough patch; cameras at random
-spots and yaws, 1.1 m above the ground, pitched 65 deg down, 26 x 30 = 780 rays each. Baselines cast the *same*
-triangles: ``mujoco.mj_multiRay`` on the terrain as a mesh geom and as an hfield geom, and
-trimesh's ``ray_triangle`` intersector. Prints one JSON object per line.
+spots and yaws, 1.1 m above the ground, pitched 65 deg down, 26 x 30 = 780 rays each. Baselines cast
+the *same* triangles: ``mujoco.mj_multiRay`` on the terrain as a mesh geom and as an hfield geom,
+and trimesh's ``ray_triangle`` intersector. Prints one JSON object per line.
 """
 
 from __future__ import annotations
