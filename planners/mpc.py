@@ -473,7 +473,7 @@ class NavMPC:
             cost = res.cost
             if cfg.slack_weight is not None:
                 cost += cfg.slack_weight * float(np.sum(slack))
-        h0 = np.min(pb.barrier(z0[None, :2], *self._quad())[0], initial=np.inf)
+        h0 = np.min(pb.barrier_values(z0[None, :2], *self._quad())[0], initial=np.inf)
         if h0 < 0.0 or float(np.max(res.s, initial=0.0)) > SLACK_TOL:
             status = "infeasible_recovered"
         elif res.inaccurate:

@@ -48,6 +48,12 @@ class OsqpSqpSettings:
     """SQP iteration cap when there is no previous plan to start from (>= 1)."""
     step_tol: float = 1e-3
     """Stop when the largest accepted input change is below this."""
+    newton_step_tol: float = 0.1
+    """Stop after a full, polished step whose largest input change is below this (0: off).
+    Near the optimum the exact-Hessian SQP converges quadratically, so after such a step the
+    remaining error is of the order of its square; without this test every re-plan spends a
+    second QP confirming it (measured, 12 random scenes: 2.3x -> 3.0x warm IPOPT, cost ratio
+    p95 1.007 -> 1.013 against a fresh IPOPT solve)."""
     merit_rtol: float = 1e-4
     """Stop when a full step decreases the merit by less than this (relative)."""
     line_search_steps: int = 4
@@ -85,8 +91,12 @@ class OsqpSqpSettings:
     admm_rho: float = 0.1
     """OSQP's initial ADMM step size rho (OSQP adapts it; the adapted value carries over
     between the QPs of one solver)."""
-    check_termination: int = 25
-    """OSQP checks its termination criteria every this many ADMM iterations."""
+    adaptive_rho_interval: int = 0
+    """ADMM iterations between OSQP's rho adaptations (0: OSQP's automatic choice)."""
+    check_termination: int = 10
+    """OSQP checks its termination criteria every this many ADMM iterations (10: a QP warm
+    started at its solution stops after 10 iterations instead of 25; measured -18 % median
+    solve time against 25)."""
     elastic_weight: float = 1e4
     """With hard DCBFs (``slack_weight=None``) each QP still gets the per-step slack, at this
     L1 weight (elastic mode, > 0): the linearisation around a guess through an obstacle is
@@ -185,6 +195,7 @@ class OsqpSqpSolver:
             check_dualgap=False,  # measured: doubles the p95 here and adds nothing for SQP
             check_termination=st.check_termination,
             rho=st.admm_rho,
+            adaptive_rho_interval=st.adaptive_rho_interval,
         )
         self._admm_limit = st.osqp_max_iter
 
@@ -309,6 +320,7 @@ class OsqpSqpSolver:
                 failed = it == 1
                 break
             inaccurate = status != "solved"
+            polished = res.info.status_polish == 1
             _, v_qp, s_qp = pb.split(res.x)
             y = res.y.copy()
             if pb.num_slots:
@@ -366,7 +378,10 @@ class OsqpSqpSolver:
             # A small decrease only means convergence on a full, unrestricted step: a step cut
             # by the line search or the trust region can decrease little far from the optimum.
             small = negligible or (tau == 1.0 and decrease < st.merit_rtol * max(1.0, abs(phi)))
-            if step < st.step_tol or small:
+            # An exact (polished) full step that is already small: the SQP converges
+            # quadratically here, so what is left after it is of the order of its square.
+            newton = tau == 1.0 and polished and step < st.newton_step_tol
+            if step < st.step_tol or small or newton:
                 converged = True
                 break
             if st.deadline_s is not None and time.perf_counter() - t0 > st.deadline_s:

@@ -364,6 +364,9 @@ class NavProblem:
         hi[rb["slack"]] = np.inf if cfg.slack_weight is not None else 0.0
         lo[rb["heading"]], hi[rb["heading"]] = -np.inf, np.inf  # the SQP's trust region goes here
         self._l_static, self._u_static = lo, hi
+        self._r_flat = np.tile(np.asarray(cfg.r), N)
+        self._rc_flat = np.tile(np.asarray(cfg.r_consistency), N)
+        self._has_consistency = bool(np.any(self._rc_flat > 0.0))
         self._q_static = np.zeros(self.n)
         self._q_static[self.n_z + self.n_v :] = (
             cfg.slack_weight if cfg.slack_weight is not None else 0.0
@@ -376,20 +379,25 @@ class NavProblem:
         cfg = self.config
         e = z[..., 2] - goal[2]
         dp = z[..., :2] - goal[:2]
-        return cfg.q_xy * np.sum(dp**2, axis=-1) + cfg.q_theta * (
-            np.sin(e) ** 2 + (1.0 - np.cos(e)) ** 2
-        )
+        # sin^2 e + (1 - cos e)^2 == 2 - 2 cos e: one transcendental instead of two.
+        return cfg.q_xy * np.sum(dp**2, axis=-1) + cfg.q_theta * (2.0 - 2.0 * np.cos(e))
 
     def cost(self, z: np.ndarray, v: np.ndarray, goal: np.ndarray, s=None, v_ref=None) -> float:
         """Objective ``J`` (plus the slack penalty when ``s`` is given; ``v_ref`` (``(N, 3)``)
         is the consistency term's reference, None: zero)."""
-        J = float(np.sum(self.stage_cost(z, goal)) + np.sum(v**2 * np.asarray(self.config.r)))
-        r_c = np.asarray(self.config.r_consistency)
-        if np.any(r_c > 0.0):
-            dv = v if v_ref is None else v - v_ref
-            J += float(np.sum(dv**2 * r_c))
-        if s is not None and self.config.slack_weight is not None:
-            J += self.config.slack_weight * float(np.sum(s))
+        cfg = self.config
+        # Flat dot products: this runs once per line-search trial, and numpy's per-call
+        # overhead (not the arithmetic) dominates at N = 25.
+        dp = (z[:, :2] - goal[:2]).ravel()
+        J = cfg.q_xy * float(dp @ dp)
+        J += cfg.q_theta * float(np.sum(2.0 - 2.0 * np.cos(z[:, 2] - goal[2])))
+        vf = v.ravel()
+        J += float((vf * vf) @ self._r_flat)
+        if self._has_consistency:
+            dv = vf if v_ref is None else vf - v_ref.ravel()
+            J += float((dv * dv) @ self._rc_flat)
+        if s is not None and cfg.slack_weight is not None:
+            J += cfg.slack_weight * float(np.sum(s))
         return J
 
     @staticmethod
@@ -407,13 +415,25 @@ class NavProblem:
         m00, m01, m11 = M[:, 0, 0], M[:, 0, 1], M[:, 1, 1]
         gx = m00 * x + m01 * y
         gy = m01 * x + m11 * y
-        h = gx * x + gy * y + w[:, 0] * x + w[:, 1] * y + c0
-        grad = np.stack([2.0 * gx + w[:, 0], 2.0 * gy + w[:, 1]], axis=-1)
+        h = (gx + w[:, 0]) * x + (gy + w[:, 1]) * y + c0
+        grad = np.empty(h.shape + (2,))
+        grad[..., 0] = 2.0 * gx + w[:, 0]
+        grad[..., 1] = 2.0 * gy + w[:, 1]
         return h, grad
+
+    @staticmethod
+    def barrier_values(p: np.ndarray, M, w, c0) -> np.ndarray:
+        """``h`` alone (no gradient) for every slot at every point. Shape: ``(T, 2) -> (T, K)``."""
+        x, y = p[:, 0:1], p[:, 1:2]
+        return (
+            (M[:, 0, 0] * x + 2.0 * M[:, 0, 1] * y + w[:, 0]) * x
+            + (M[:, 1, 1] * y + w[:, 1]) * y
+            + c0
+        )
 
     def dcbf(self, z: np.ndarray, M, w, c0) -> np.ndarray:
         """``g_ik - delta = h(p_{k+1}) - (1 - alpha) h(p_k) - delta``. Shape: ``(N, K)``."""
-        h, _ = self.barrier(z[:, :2], M, w, c0)
+        h = self.barrier_values(z[:, :2], M, w, c0)
         return h[1:] - (1.0 - self.config.alpha) * h[:-1] - self.config.delta
 
     # --- linearisation ----------------------------------------------------------------------
