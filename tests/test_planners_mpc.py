@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from planners import Ellipse, HalfPlane, NavMPC, OsqpSqpSettings, rollout, wrap_angle
-from planners.course import Course, random_scene
+from planners.course import Course, default_course, random_scene
 from planners.simulation import SimConfig, run_closed_loop
 from torchref.exceptions import ConfigError, NonFiniteError, ShapeError
 
@@ -70,14 +70,13 @@ def test_warm_start_reset_and_set_obstacles():
 
 def test_osqp_cost_matches_ipopt_on_random_scenes():
     """20 scenes, short receding-horizon runs; at each re-plan both solvers start from the
-    same state and the same warm start (the previous OSQP plan). The SQP runs to its own
-    convergence test here (the real-time defaults stop earlier; the benchmark reports those)."""
+    same state and the same warm start (the previous OSQP plan). The SQP runs in its default
+    (real-time) mode, which iterates to its convergence test."""
     ratios, h_mins = [], []
     for seed in range(20):
         sc = random_scene(np.random.default_rng(seed))
         goal = sc.waypoints[0]
-        converged = OsqpSqpSettings(max_iter=15, merit_rtol=1e-6)
-        osqp_mpc = NavMPC(list(sc.obstacles), sqp=converged, **PAPER)
+        osqp_mpc = NavMPC(list(sc.obstacles), **PAPER)
         ipopt_mpc = NavMPC(list(sc.obstacles), solver="ipopt", **PAPER)
         z = sc.start.copy()
         prev = osqp_mpc.solve(z, goal)
@@ -86,7 +85,7 @@ def test_osqp_cost_matches_ipopt_on_random_scenes():
             z = prev.z[2]  # execute two steps (the 0.8 s re-plan period) exactly
             plan = osqp_mpc.solve(z, goal)
             ref = ipopt_mpc.solve(z, goal, guess=prev)
-            assert ref.status == "solved" and plan.status in ("solved", "max_iter")
+            assert ref.status == "solved" and plan.status == "solved"
             ratios.append(plan.cost / ref.cost)
             executed.append(plan.z[:3])
             prev = plan
@@ -97,6 +96,19 @@ def test_osqp_cost_matches_ipopt_on_random_scenes():
     assert np.all(ratios <= 1.01), ratios.max()
     assert np.all(ratios >= 0.95)  # IPOPT is not much worse either (same local problem)
     assert min(h_mins) >= 0.0
+
+
+def test_default_mode_converges_on_the_default_course():
+    """The default policy (iterate to the convergence test, capped) ends fewer than 10 % of
+    the default course's re-plans at the cap (the issue's bound; the former one-iteration
+    real-time mode ended 102 of 124 there) and stays outside every obstacle."""
+    course = default_course()
+    mpc = NavMPC(list(course.obstacles), max_obstacles=8)
+    sim = SimConfig(max_time_s=200.0, seed=0, keep_plans_every=0)
+    res = run_closed_loop(mpc, course, sim=sim)
+    assert res.reached_goal and res.min_h >= 0.0
+    assert res.statuses.count("max_iter") < 0.1 * len(res.statuses)
+    assert set(res.statuses) <= {"solved", "max_iter", "solved_inaccurate"}
 
 
 def test_closed_loop_with_plant_noise_is_safe():
