@@ -222,10 +222,13 @@ class NavProblem:
     P: sp.csc_matrix = field(init=False, repr=False)
     A_pattern: sp.csc_matrix = field(init=False, repr=False)
     _perm: np.ndarray = field(init=False, repr=False)
+    _rows: dict[str, slice] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.num_slots < 0:
             raise ConfigError(f"num_slots must be >= 0, got {self.num_slots}")
+        # Built once: the SQP looks the blocks up several times per iteration.
+        self._rows = self._row_blocks()
         self._build_structure()
         self._build_hessian_pattern()
 
@@ -253,6 +256,9 @@ class NavProblem:
     @property
     def rows(self) -> dict[str, slice]:
         """Row blocks: init, dynamics, dcbf, input, slack, heading (trust region on theta_1..N)."""
+        return self._rows
+
+    def _row_blocks(self) -> dict[str, slice]:
         N, K = self.config.horizon, self.num_slots
         r0 = 3
         r1 = r0 + 3 * N
