@@ -19,7 +19,7 @@ Go statuses (:data:`GO_STATUSES`; the plan passed the check):
 
 * ``"solved"``: converged, all DCBFs met without slack;
 * ``"solved_inaccurate"``: the solver stopped at reduced accuracy;
-* ``"max_iter"``: the SQP iteration cap (or deadline) was hit before the step tolerance;
+* ``"max_iter"``: the SQP iteration cap (or deadline) was hit before its convergence test;
 * ``"infeasible_recovered"``: the start violates an obstacle (``h(z0) < 0``) or the DCBFs
   needed slack; the plan is the L1-slack recovery plan. It never goes deeper into an
   obstacle the start is inside, nor into any other.

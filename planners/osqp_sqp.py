@@ -1,10 +1,12 @@
 """SQP for the navigation OCP on OSQP: one sparse QP per iteration, values updated in place.
 
 Each iteration linearises the dynamics and DCBFs around the current iterate
-(:meth:`NavProblem.linearise`), writes the new values into the QP OSQP already factorised the
-pattern of (``P`` never changes thanks to the Gauss-Newton heading Hessian), warm starts OSQP
-with the previous primal and dual values and takes the full step. It stops when the step is
-below ``step_tol``, after ``max_iter`` iterations, or at an optional deadline.
+(:meth:`NavProblem.linearise`), writes the new values into the QP whose pattern OSQP already
+factorised (``OSQP.update``: no re-setup), warm starts OSQP with the previous primal and dual
+values, solves it slack-free and polished (elastic only when the linearisation is
+infeasible, see :meth:`OsqpSqpSolver.solve`) and line-searches an exact L1 merit, accepting
+full steps near convergence. Default policy: iterate until the convergence test passes,
+capped at ``max_iter`` (see :class:`OsqpSqpSettings` for why not one iteration per re-plan).
 
 Why our own SQP and not a general NLP solver: the problem has one fixed structure, so a QP
 factorisation plus a few value updates is far cheaper than IPOPT's barrier iterations with
@@ -37,13 +39,13 @@ class OsqpSqpSettings:
 
     max_iter: int = 10
     """SQP iteration cap for a warm-started solve with an unchanged goal (>= 1). The default
-    policy is *converge or cap*: iterate until the step or merit test passes. Measured on
-    12 random scenes (2-core CPU, against a fresh IPOPT solve from the same state): one
-    iteration per re-plan (the former real-time iteration) is 3.1 ms at the median but its
-    plans are 9 % costlier at p95 and 87 % of re-plans end at the cap; converging (polished
-    QPs) is 5.5 ms, cost ratio 1.000 median / 1.023 p95, 1 % at the cap. The cap bounds the
-    rare slow solve; ``deadline_s`` bounds wall time where that matters more than
-    determinism."""
+    policy is *converge or cap*: iterate until the convergence test passes. Measured on 20
+    random scenes (2-core CPU, cost against a fresh IPOPT solve from the same state; table in
+    docs/planners.md, "Iteration policy"): one iteration per re-plan (the former real-time
+    iteration) is 2.85 ms at the median but its p95 plan costs 21 % more and 63 % of its
+    re-plans end at the cap; converging is 3.87 ms, cost ratio 1.000 median / 1.014 p95, 1 %
+    at the cap, since a converged warm start needs one or two QPs. The cap bounds the rare
+    slow solve; ``deadline_s`` bounds wall time where that matters more than determinism."""
     max_iter_cold: int = 15
     """SQP iteration cap when there is no previous plan to start from (>= 1)."""
     step_tol: float = 1e-3
