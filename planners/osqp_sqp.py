@@ -52,10 +52,11 @@ class OsqpSqpSettings:
     """Stop when the largest accepted input change is below this."""
     newton_step_tol: float = 0.1
     """Stop after a full, polished step whose largest input change is below this (0: off).
-    Near the optimum the exact-Hessian SQP converges quadratically, so after such a step the
-    remaining error is of the order of its square; without this test every re-plan spends a
-    second QP confirming it (measured, 12 random scenes: 2.3x -> 3.0x warm IPOPT, cost ratio
-    p95 1.007 -> 1.013 against a fresh IPOPT solve)."""
+    Near the optimum the SQP with exact QP steps contracts fast (traces: full steps of
+    0.07-0.16 were followed by steps of 0.009-0.015), so little is left after such a step;
+    without this test every re-plan spends a second QP confirming it (measured, 20 random
+    scenes: 2.3x -> 2.9x warm IPOPT, cost ratio p95 1.008 -> 1.014 against a fresh IPOPT
+    solve; 0.2 gave 3.4x at p95 1.036)."""
     merit_rtol: float = 1e-4
     """Stop when a full step decreases the merit by less than this (relative)."""
     line_search_steps: int = 4
@@ -380,8 +381,8 @@ class OsqpSqpSolver:
             # A small decrease only means convergence on a full, unrestricted step: a step cut
             # by the line search or the trust region can decrease little far from the optimum.
             small = negligible or (tau == 1.0 and decrease < st.merit_rtol * max(1.0, abs(phi)))
-            # An exact (polished) full step that is already small: the SQP converges
-            # quadratically here, so what is left after it is of the order of its square.
+            # An exact (polished) full step that is already small: the SQP contracts fast
+            # here (see newton_step_tol), so a confirming QP would change little.
             newton = tau == 1.0 and polished and step < st.newton_step_tol
             if step < st.step_tol or small or newton:
                 converged = True
