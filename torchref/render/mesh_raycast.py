@@ -19,6 +19,7 @@ Degenerate (zero-area) and padding triangles get ``b_u = -1`` so they can never 
 from __future__ import annotations
 
 import contextlib
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -340,10 +341,22 @@ def load_g1_link_meshes(
         dtype: Floating dtype of the tables.
         device: Device of the tables.
     """
-    geo = g1_link_geometry(tuple(link_names))
+    cached = _g1_link_geometry_cached(tuple(link_names), max_faces, method)
+    geo = [(V.copy(), Fc.copy()) for V, Fc in cached]  # callers never share the cached arrays
+    return build_link_meshes(tuple(link_names), geo, dtype=dtype, device=device)
+
+
+@functools.lru_cache(maxsize=8)
+def _g1_link_geometry_cached(
+    link_names: tuple[str, ...], max_faces: int | None, method: str
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:func:`g1_link_geometry`, simplified, once per process and arguments: parsing the MJCF
+    with its meshes and decimating them takes ~2 s, and every env with a depth camera (tests,
+    notebooks, evaluations) asks for the same links."""
+    geo = g1_link_geometry(link_names)
     if max_faces is not None:
         geo = [simplify_mesh(V, Fc, max_faces, method) for V, Fc in geo]
-    return build_link_meshes(tuple(link_names), geo, dtype=dtype, device=device)
+    return geo
 
 
 def raycast_links(
