@@ -7,7 +7,9 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 OUT ?= out
-PYTEST_ARGS ?= -q
+# One pytest worker per core, a file's tests on one worker (they share its module fixtures);
+# tests/conftest.py starts the longest files first. `make test PYTEST_ARGS=-q` runs serially.
+PYTEST_ARGS ?= -q -n auto --dist loadfile
 
 .PHONY: demo test bench lint format clean venv browser
 
