@@ -6,7 +6,7 @@ Hessian of the Lagrangian). CasADi is imported lazily: it is the optional ``[ipo
 
 Warm starts pass the shifted primal *and* dual values (constraint and bound multipliers) with
 ``warm_start_init_point``; warm-starting the primal alone makes IPOPT falsely report
-``Infeasible_Problem_Detected`` near ``h = delta / alpha`` (measured, ``shared/FACTS.md``).
+``Infeasible_Problem_Detected`` near ``h = delta / alpha`` (measured here; docs/planners.md).
 Any failed warm solve is retried cold.
 """
 
