@@ -3,18 +3,14 @@ the observation vectors and their layouts all follow them."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import pytest
 import torch
 
-from torchref.gait import GaitState
 from training import obs_terms, reward_terms
 from training.config import EnvConfig, TerrainSetup, env_reference
 from training.env import G1Env
 from training.obs_terms import ObsTerm
 from training.reward_terms import RewardTerm
-from training.step_types import stance_of, swing_of
 
 
 def _cfg() -> EnvConfig:
@@ -100,16 +96,6 @@ def test_default_reward_names_expand_the_clf_objectives():
     rc.termination, rc.stance_pos = 0.0, 1.0  # a zeroed built-in stays; a weighted dense one joins
     names = reward_terms.reward_names(rc, ("pelvis",))
     assert names[-2:] == ["stance_pos", "termination"]
-
-
-def test_swing_and_stance_pick_opposite_feet():
-    pair = torch.tensor([[[1.0], [2.0]], [[3.0], [4.0]]])  # (B=2, left/right, 1)
-    gait = dataclasses.replace(
-        GaitState.standing(2, env_reference(_cfg())), stance_left=torch.tensor([True, False])
-    )
-    # left stance -> the right foot swings
-    assert swing_of(pair, gait).flatten().tolist() == [2.0, 3.0]
-    assert stance_of(pair, gait).flatten().tolist() == [1.0, 4.0]
 
 
 def test_env_reference_clips_commands_to_the_sampled_ranges():

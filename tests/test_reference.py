@@ -328,3 +328,13 @@ def test_config_refuses_sizes_and_limits_whose_rates_overflow():
     gait = GaitState.standing(1, cfg, phase_time=torch.tensor([0.5 * cfg.T]))
     ref = flat_reference(torch.full((1, 3), MAX_GAIT_SIZE), gait, cfg, check=True)
     assert all(torch.isfinite(v).all() for v in vars(ref).values() if v.is_floating_point())
+
+
+def test_swing_and_stance_pick_opposite_feet():
+    pair = torch.tensor([[[1.0], [2.0]], [[3.0], [4.0]]])  # (B=2, left/right, 1)
+    gait = replace(
+        GaitState.standing(2, ReferenceConfig()), stance_left=torch.tensor([True, False])
+    )
+    # left stance -> the right foot swings
+    assert gait.swing_of(pair).flatten().tolist() == [2.0, 3.0]
+    assert gait.stance_of(pair).flatten().tolist() == [1.0, 4.0]

@@ -52,6 +52,24 @@ class GaitState:
     def dtype(self) -> torch.dtype:
         return self.phase_time.dtype
 
+    def swing_of(self, pair: torch.Tensor) -> torch.Tensor:
+        """The swing foot's entry of per-foot ``(left, right)`` values: in left stance the right
+        foot swings.
+
+        Args:
+            pair: Shape: (B, 2, ...).
+
+        Returns:
+            Shape: (B, ...).
+        """
+        ar = torch.arange(pair.shape[0], device=pair.device)
+        return pair[ar, self.stance_left.long()]
+
+    def stance_of(self, pair: torch.Tensor) -> torch.Tensor:
+        """The stance foot's entry of per-foot ``(left, right)`` values. (B, 2, ...) -> (B, ...)."""
+        ar = torch.arange(pair.shape[0], device=pair.device)
+        return pair[ar, (~self.stance_left).long()]
+
     @staticmethod
     def standing(
         num_envs: int,

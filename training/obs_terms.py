@@ -154,18 +154,6 @@ def _yaw_frame(x: ObsInputs, p_w: torch.Tensor) -> torch.Tensor:
     return observations.to_yaw_frame(p_w, x.out.base_pos_w, _yaw(x))
 
 
-def _swing(pair: torch.Tensor, x: ObsInputs) -> torch.Tensor:
-    from training.step_types import swing_of  # step_types imports config, which imports us
-
-    return swing_of(pair, x.gait)
-
-
-def _stance(pair: torch.Tensor, x: ObsInputs) -> torch.Tensor:
-    from training.step_types import stance_of
-
-    return stance_of(pair, x.gait)
-
-
 def _uses_feedforward(cfg: EnvConfig) -> bool:
     return cfg.action_offset == "reference"
 
@@ -227,7 +215,7 @@ def ref_swing_yaw_frame(x: ObsInputs) -> torch.Tensor:
 
 
 def swing_sole_yaw_frame(x: ObsInputs) -> torch.Tensor:
-    return _yaw_frame(x, _swing(x.out.sole_pos_w, x))
+    return _yaw_frame(x, x.gait.swing_of(x.out.sole_pos_w))
 
 
 def yaw_error(x: ObsInputs) -> torch.Tensor:
@@ -251,7 +239,7 @@ def foot_contact(x: ObsInputs) -> torch.Tensor:
 
 
 def stance_sole_yaw_frame(x: ObsInputs) -> torch.Tensor:
-    return _yaw_frame(x, _stance(x.out.sole_pos_w, x))
+    return _yaw_frame(x, x.gait.stance_of(x.out.sole_pos_w))
 
 
 def height_scan(x: ObsInputs) -> torch.Tensor:

@@ -122,6 +122,12 @@ def weighted_terms(x: RewardInputs) -> dict[str, torch.Tensor]:
 # --- the built-in terms -----------------------------------------------------------------------
 
 
+def _velocity(out: SimOutputs) -> tuple[torch.Tensor, torch.Tensor]:
+    return observations.command_frame_velocity(
+        out.base_quat_w, out.base_lin_vel_w, out.base_ang_vel_b
+    )
+
+
 def action_rate(x: RewardInputs) -> torch.Tensor:
     """``||a_t - a_{t-1}||^2``."""
     return rewards.action_rate(x.actions, x.last_actions)
@@ -149,22 +155,16 @@ def clf(x: RewardInputs) -> dict[str, torch.Tensor]:
     return {name: t.r for name, t in x.clf.items()}
 
 
-def _stance(pair: torch.Tensor, gait: GaitState) -> torch.Tensor:
-    from training.step_types import stance_of  # step_types imports config, which imports us
-
-    return stance_of(pair, gait)
-
-
 def stance_pos(x: RewardInputs) -> torch.Tensor:
     """The stance sole stays where it landed."""
-    p = _stance(x.out.sole_pos_w, x.gait)
+    p = x.gait.stance_of(x.out.sole_pos_w)
     return rewards.stance_position(p, x.gait.stance_pos_w, x.c.cfg.rewards.stance_pos_sigma_m)
 
 
 def stance_vel(x: RewardInputs) -> torch.Tensor:
     """The stance sole does not slip."""
     return rewards.stance_velocity(
-        _stance(x.out.sole_vel_w, x.gait), x.c.cfg.rewards.stance_vel_sigma
+        x.gait.stance_of(x.out.sole_vel_w), x.c.cfg.rewards.stance_vel_sigma
     )
 
 
@@ -210,10 +210,4 @@ def default_terms() -> tuple[RewardTerm, ...]:
         RewardTerm("clf", clf, "clf_scale", optional=False, per_clf_objective=True),
         *(RewardTerm(f.__name__, f, f.__name__) for f in dense),
         RewardTerm("termination", termination, "termination", optional=False, per_second=False),
-    )
-
-
-def _velocity(out: SimOutputs) -> tuple[torch.Tensor, torch.Tensor]:
-    return observations.command_frame_velocity(
-        out.base_quat_w, out.base_lin_vel_w, out.base_ang_vel_b
     )

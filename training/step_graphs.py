@@ -44,7 +44,6 @@ from training.step_types import (
     StepConstants,
     StepState,
     read_outputs,
-    swing_of,
 )
 
 RESET_UNIFORMS = 6 + cmds.COMMAND_UNIFORMS + g1.NU + 1 + 1
@@ -74,8 +73,8 @@ def outputs_and_reference(
 def _advance(c: StepConstants, s: StepState, out: SimOutputs, u_cmd: torch.Tensor):
     """Gait (a stance switch lands the swing foot where it actually is) and commands."""
     cfg = c.cfg
-    swing_pos = swing_of(out.sole_pos_w, s.gait)
-    swing_yaw = observations.base_yaw(swing_of(out.sole_quat_w, s.gait))
+    swing_pos = s.gait.swing_of(out.sole_pos_w)
+    swing_yaw = observations.base_yaw(s.gait.swing_of(out.sole_quat_w))
     yaw = observations.base_yaw(out.base_quat_w)
     switched = s.gait.phase_time + cfg.control_dt >= cfg.reference.T
     gait = s.gait.advance(cfg.control_dt, cfg.reference, swing_pos, swing_yaw)

@@ -8,13 +8,13 @@ import torch
 from torchref.gait import GaitState
 from torchref.reference import Reference
 from training import observations
-from training.step_types import SimOutputs, swing_of
+from training.step_types import SimOutputs
 
 
 def tracking_errors(out: SimOutputs, ref: Reference, gait: GaitState) -> torch.Tensor:
     """Position errors (m) of the swing sole and the pelvis against the reference (the paper's
     Table III metric). Shape: (B, 2)."""
-    swing = swing_of(out.sole_pos_w, gait)
+    swing = gait.swing_of(out.sole_pos_w)
     return torch.stack(
         [(ref.swing_pos_w - swing).norm(dim=-1), (ref.com_pos_w - out.base_pos_w).norm(dim=-1)],
         dim=-1,

@@ -224,23 +224,3 @@ def read_outputs(
         foot_contact=contact > 0,
         self_contacts=s[:, sl["self_contact"]][:, 0],
     )
-
-
-def swing_of(pair: torch.Tensor, gait: GaitState) -> torch.Tensor:
-    """The swing foot's entry of a ``(left, right)`` pair: in left stance the right foot swings.
-
-    Args:
-        pair: Per-foot values. Shape: (B, 2, ...).
-        gait: Gait state (its ``stance_left``, (B,)).
-
-    Returns:
-        Shape: (B, ...).
-    """
-    ar = torch.arange(pair.shape[0], device=pair.device)
-    return pair[ar, gait.stance_left.long()]
-
-
-def stance_of(pair: torch.Tensor, gait: GaitState) -> torch.Tensor:
-    """The stance foot's entry of a ``(left, right)`` pair. Shape: (B, 2, ...) -> (B, ...)."""
-    ar = torch.arange(pair.shape[0], device=pair.device)
-    return pair[ar, (~gait.stance_left).long()]
