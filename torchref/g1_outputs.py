@@ -20,6 +20,7 @@ import torch
 
 from torchref.clf import EuclideanOutput, Output, RotationOutput
 from torchref.exceptions import ConfigError, RangeError
+from torchref.gait import swing_of
 from torchref.robots import g1
 from torchref.rotations import rpy_rate_to_omega_w, rpy_to_matrix, yaw_to_matrix
 from torchref.validation import check_finite, check_tensor
@@ -112,10 +113,7 @@ def g1_objective_outputs(
             torch.stack([zero, zero, ref.pelvis_yaw_rate], dim=-1),
         ),
     ]
-    swing_right = ref.stance_left[:, None]
-    p_sw = torch.where(swing_right, p_s[:, 1], p_s[:, 0])
-    tw_sw = torch.where(swing_right, twist_s[:, 1], twist_s[:, 0])
-    R_sw = torch.where(swing_right[..., None], R_s[:, 1], R_s[:, 0])
+    p_sw, tw_sw, R_sw = (swing_of(x, ref.stance_left) for x in (p_s, twist_s, R_s))
     swing = [
         EuclideanOutput(p_sw, ref.swing_pos_w, tw_sw[:, :3], ref.swing_vel_w),
         RotationOutput(

@@ -53,22 +53,12 @@ class GaitState:
         return self.phase_time.dtype
 
     def swing_of(self, pair: torch.Tensor) -> torch.Tensor:
-        """The swing foot's entry of per-foot ``(left, right)`` values: in left stance the right
-        foot swings.
-
-        Args:
-            pair: Shape: (B, 2, ...).
-
-        Returns:
-            Shape: (B, ...).
-        """
-        ar = torch.arange(pair.shape[0], device=pair.device)
-        return pair[ar, self.stance_left.long()]
+        """The swing foot's entry of per-foot values (:func:`swing_of`): (B, 2, ...) -> (B, ...)."""
+        return swing_of(pair, self.stance_left)
 
     def stance_of(self, pair: torch.Tensor) -> torch.Tensor:
-        """The stance foot's entry of per-foot ``(left, right)`` values. (B, 2, ...) -> (B, ...)."""
-        ar = torch.arange(pair.shape[0], device=pair.device)
-        return pair[ar, (~self.stance_left).long()]
+        """The stance foot's entry of per-foot values (:func:`stance_of`)."""
+        return stance_of(pair, self.stance_left)
 
     @staticmethod
     def standing(
@@ -170,3 +160,23 @@ class GaitState:
             m = mask.view(-1, *([1] * (old.dim() - 1)))
             out[f.name] = torch.where(m, new, old)
         return GaitState(**out)
+
+
+def swing_of(pair: torch.Tensor, stance_left: torch.Tensor) -> torch.Tensor:
+    """The swing foot's entry of per-foot ``(left, right)`` values: in left stance the right
+    foot swings.
+
+    Args:
+        pair: Shape: (B, 2, ...).
+        stance_left: Shape: (B,), bool.
+
+    Returns:
+        Shape: (B, ...).
+    """
+    right = stance_left.reshape(-1, *([1] * (pair.dim() - 2)))
+    return torch.where(right, pair[:, 1], pair[:, 0])
+
+
+def stance_of(pair: torch.Tensor, stance_left: torch.Tensor) -> torch.Tensor:
+    """The stance foot's entry of per-foot ``(left, right)`` values. (B, 2, ...) -> (B, ...)."""
+    return swing_of(pair, ~stance_left)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import torch
 
+from torchref.gait import stance_of, swing_of
+
 
 def action_rate(action: torch.Tensor, last_action: torch.Tensor) -> torch.Tensor:
     """``||a_t - a_{t-1}||^2``. Shapes: (B, n_a) -> (B,)."""
@@ -113,9 +115,8 @@ def contact_schedule(
     Returns:
         Shape: (B,).
     """
-    left, right = foot_contact.unbind(-1)
-    stance_down = torch.where(stance_left, left, right)
-    swing_down = torch.where(stance_left, right, left)
+    stance_down = stance_of(foot_contact, stance_left)
+    swing_down = swing_of(foot_contact, stance_left)
     airborne = (phase_fraction > window[0]) & (phase_fraction < window[1])
     swing_ok = ~(airborne & swing_down)
     return 0.5 * stance_down.to(phase_fraction.dtype) + 0.5 * swing_ok.to(phase_fraction.dtype)

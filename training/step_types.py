@@ -182,9 +182,9 @@ class ResetResult:
     spawn_xy: torch.Tensor
     """Spawn positions (curriculum). Shape: (B, 2)."""
     actions: torch.Tensor
-    """Actions (zero for the reset envs). Shape: (B, 29)."""
+    """Actions (zero for the reset envs). Shape: (B, n_a)."""
     last_actions: torch.Tensor
-    """Previous actions (zero for the reset envs). Shape: (B, 29)."""
+    """Previous actions (zero for the reset envs). Shape: (B, n_a)."""
     joint_offset: torch.Tensor
     """Joint-encoder offsets. Shape: (B, 29)."""
     push_timer: torch.Tensor
