@@ -11,8 +11,9 @@ import pytest
 import torch
 
 from torchref.exceptions import ConfigError
-from torchref.feedforward import FeedforwardConfig, reference_ik_target, reference_leg_joints
+from torchref.feedforward import FeedforwardConfig, reference_leg_joints
 from torchref.gait import GaitState
+from torchref.ik import reference_ik_target
 from torchref.kinematics import G1Kinematics
 from torchref.reference import ReferenceConfig, flat_reference
 from torchref.robots import g1

@@ -17,11 +17,10 @@ from dataclasses import dataclass
 import torch
 
 from .exceptions import ConfigError
-from .ik import IKConfig, IKTarget, ik_unchecked
+from .ik import IKConfig, ik_unchecked, reference_ik_target
 from .kinematics import G1Kinematics
 from .reference import Reference
 from .robots import g1
-from .rotations import rpy_to_matrix, yaw_to_matrix
 
 
 @dataclass
@@ -31,29 +30,6 @@ class FeedforwardConfig:
     iterations: int = 8
     """Levenberg-Marquardt iterations from the crouch seed (the reference stays near it:
     8 reach < 1 mm on the flat reference at every phase and command, tests/test_feedforward.py)."""
-
-
-def reference_ik_target(ref: Reference) -> IKTarget:
-    """The task-space target of a reference: pelvis at ``com_pos_w`` with the reference yaw and
-    zero roll and pitch, the stance sole flat at ``stance_pos_w`` with ``stance_yaw_w``, the
-    swing sole at ``swing_pos_w`` with ``swing_rpy_w``; waist and arms at zero (they do not move
-    the soles).
-    """
-    B = ref.com_pos_w.shape[0]
-    R_stance = yaw_to_matrix(ref.stance_yaw_w)
-    R_swing = rpy_to_matrix(ref.swing_rpy_w)
-    left_stands = ref.stance_left[:, None]
-    left_p = torch.where(left_stands, ref.stance_pos_w, ref.swing_pos_w)
-    right_p = torch.where(left_stands, ref.swing_pos_w, ref.stance_pos_w)
-    left_R = torch.where(left_stands[..., None], R_stance, R_swing)
-    right_R = torch.where(left_stands[..., None], R_swing, R_stance)
-    return IKTarget(
-        pelvis_pos_w=ref.com_pos_w,
-        pelvis_rot_w=yaw_to_matrix(ref.pelvis_yaw_w),
-        sole_pos_w=torch.stack([left_p, right_p], dim=1),
-        sole_rot_w=torch.stack([left_R, right_R], dim=1),
-        upper_joints=ref.com_pos_w.new_zeros(B, 17),
-    )
 
 
 def reference_leg_joints(

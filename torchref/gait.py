@@ -180,3 +180,19 @@ def swing_of(pair: torch.Tensor, stance_left: torch.Tensor) -> torch.Tensor:
 def stance_of(pair: torch.Tensor, stance_left: torch.Tensor) -> torch.Tensor:
     """The stance foot's entry of per-foot ``(left, right)`` values. (B, 2, ...) -> (B, ...)."""
     return swing_of(pair, ~stance_left)
+
+
+def per_foot(stance: torch.Tensor, swing: torch.Tensor, stance_left: torch.Tensor) -> torch.Tensor:
+    """``(left, right)`` values from stance-foot and swing-foot ones (the inverse of
+    :func:`swing_of` / :func:`stance_of`).
+
+    Args:
+        stance: The stance foot's values. Shape: (B, ...).
+        swing: The swing foot's values. Shape: (B, ...).
+        stance_left: Shape: (B,), bool.
+
+    Returns:
+        Shape: (B, 2, ...).
+    """
+    left = stance_left.reshape(-1, *([1] * (stance.dim() - 1)))
+    return torch.stack([torch.where(left, stance, swing), torch.where(left, swing, stance)], 1)

@@ -27,6 +27,7 @@ import torch
 
 from torchref.exceptions import ConfigError
 from torchref.g1_outputs import upper_joint_reference
+from torchref.gait import per_foot
 from torchref.robots import g1
 from torchref.rotations import (
     matrix_to_quat,
@@ -378,6 +379,29 @@ def velocity_ik(
 # --- a state on a reference -------------------------------------------------------------
 
 
+def reference_ik_target(ref: Reference, upper_joints: torch.Tensor | None = None) -> IKTarget:
+    """The task-space target of a reference: pelvis at ``com_pos_w`` with the reference yaw and
+    zero roll and pitch, the stance sole flat at ``stance_pos_w`` with ``stance_yaw_w``, the
+    swing sole at ``swing_pos_w`` with ``swing_rpy_w``.
+
+    Args:
+        ref: The reference.
+        upper_joints: Waist and arm angles (they do not move the soles); None: zero.
+            Shape: (B, 17).
+    """
+    if upper_joints is None:
+        upper_joints = ref.com_pos_w.new_zeros(ref.com_pos_w.shape[0], len(g1.UPPER_JOINTS))
+    R_stance = yaw_to_matrix(ref.stance_yaw_w)
+    R_swing = rpy_to_matrix(ref.swing_rpy_w)
+    return IKTarget(
+        pelvis_pos_w=ref.com_pos_w,
+        pelvis_rot_w=yaw_to_matrix(ref.pelvis_yaw_w),
+        sole_pos_w=per_foot(ref.stance_pos_w, ref.swing_pos_w, ref.stance_left),
+        sole_rot_w=per_foot(R_stance, R_swing, ref.stance_left),
+        upper_joints=upper_joints,
+    )
+
+
 def reference_state(
     kin: G1Kinematics, ref: Reference, ik_cfg: IKConfig | None = None
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -398,21 +422,9 @@ def reference_state(
     Returns:
         ``(qpos, qvel, converged)``. Shapes: (B, 36), (B, 35), (B,) bool.
     """
-    R_pel = yaw_to_matrix(ref.pelvis_yaw_w)
-    R_st, R_sw = yaw_to_matrix(ref.stance_yaw_w), rpy_to_matrix(ref.swing_rpy_w)
-    left_st = ref.stance_left[:, None]
-    p_left = torch.where(left_st, ref.stance_pos_w, ref.swing_pos_w)
-    p_right = torch.where(left_st, ref.swing_pos_w, ref.stance_pos_w)
-    R_left = torch.where(left_st[..., None], R_st, R_sw)
-    R_right = torch.where(left_st[..., None], R_sw, R_st)
     upper, upper_rate = upper_joint_reference(ref)
-    target = IKTarget(
-        pelvis_pos_w=ref.com_pos_w,
-        pelvis_rot_w=R_pel,
-        sole_pos_w=torch.stack([p_left, p_right], dim=1),
-        sole_rot_w=torch.stack([R_left, R_right], dim=1),
-        upper_joints=upper,
-    )
+    target = reference_ik_target(ref, upper)
+    R_pel = target.pelvis_rot_w
     res = ik(kin, target, ik_cfg or IKConfig())
     zero3 = torch.zeros_like(ref.com_pos_w)
     yaw_rate_w = torch.stack([zero3[:, 0], zero3[:, 0], ref.pelvis_yaw_rate], dim=-1)
@@ -421,10 +433,8 @@ def reference_state(
     tw_sw = torch.cat(
         [ref.swing_vel_w, rpy_rate_to_omega_w(ref.swing_rpy_w, ref.swing_rpy_rate)], -1
     )
-    tw_st = torch.zeros_like(tw_sw)
-    tw_left = torch.where(left_st, tw_st, tw_sw)
-    tw_right = torch.where(left_st, tw_sw, tw_st)
-    qvel = velocity_ik(kin, res.qpos, base, torch.stack([tw_left, tw_right], dim=1), upper_rate)
+    twists = per_foot(torch.zeros_like(tw_sw), tw_sw, ref.stance_left)  # stance sole at rest
+    qvel = velocity_ik(kin, res.qpos, base, twists, upper_rate)
     return res.qpos, qvel, res.converged
 
 
@@ -439,6 +449,10 @@ def _check(kin: G1Kinematics, name: str, x, shape) -> torch.Tensor:
 
 def _leg_box(kin: G1Kinematics) -> tuple[torch.Tensor, torch.Tensor]:
     """Joint limits of the legs ``(lower, upper)``, ``[left, right]``. Shapes: (2, 6), (2, 6)."""
+    return _cached(kin, "leg_box", lambda: _stack_leg_box(kin))
+
+
+def _stack_leg_box(kin: G1Kinematics) -> tuple[torch.Tensor, torch.Tensor]:
     lo = torch.stack([kin.joint_lower[s] for s in g1.LEG_SLICES])
     hi = torch.stack([kin.joint_upper[s] for s in g1.LEG_SLICES])
     return lo, hi
@@ -450,8 +464,24 @@ def _ik_seeds(kin: G1Kinematics, n: int) -> torch.Tensor:
     The others are spread over the joint box (a fixed-seed uniform draw, so results are
     reproducible); several starts are what gets LM past joint-limit local minima.
     """
+    return _cached(kin, ("seeds", n), lambda: _draw_seeds(kin, n))
+
+
+def _draw_seeds(kin: G1Kinematics, n: int) -> torch.Tensor:
     lo, hi = (b.cpu() for b in _leg_box(kin))
     crouch = torch.tensor([-0.2, 0.0, 0.0, 0.4, -0.2, 0.0], dtype=lo.dtype).expand(1, 2, 6)
     gen = torch.Generator().manual_seed(0)
     rand = lo + (hi - lo) * torch.rand(max(n - 1, 0), 2, 6, generator=gen, dtype=lo.dtype)
     return torch.cat([crouch, rand], 0)[:n].to(kin.device)
+
+
+def _cached(kin: G1Kinematics, key, make: Callable):
+    """``make()`` once per kinematics model and ``key``: the feedforward solves the leg IK at
+    every control step, and drawing the starts on the host and copying them to the device each
+    time was work (and a host-to-device copy) per step. Made outside inference mode, so a later
+    differentiated call may use them."""
+    cache = kin.__dict__.setdefault("_ik_cache", {})
+    if key not in cache:
+        with torch.inference_mode(False):
+            cache[key] = make()
+    return cache[key]
