@@ -60,6 +60,7 @@ _PROFILED = (
     ("osqp_update", "osqp", "OSQP.update"),
     ("osqp_solve", "osqp", "OSQP.solve"),
     ("osqp_warm_start", "osqp", "OSQP.warm_start"),
+    ("active_set", "planners.active_set", "ActiveSetSolver.solve"),
     ("linearise", "planners.problem", "NavProblem.linearise"),
     ("hessian", "planners.problem", "NavProblem.hessian"),
     ("hessian", "planners.problem", "NavProblem.hessian_matvec"),
@@ -117,7 +118,8 @@ def profile(scenes: int, scene_time: float) -> None:
     typical = [r for r in rows if abs(r["total"] - med) < 0.25 * med and "osqp_setup" not in r]
     keys = {k for r in rows for k in r}
     mean = {k: 1e3 * float(np.mean([r.get(k, 0.0) for r in typical])) for k in keys}
-    inner = ("osqp_update", "osqp_solve", "osqp_warm_start", "linearise", "hessian", "line_search")
+    inner = ("osqp_update", "osqp_solve", "osqp_warm_start", "active_set", "linearise", "hessian",
+             "line_search")  # fmt: skip
     mean["sqp_other"] = mean["sqp"] - sum(mean.get(k, 0.0) for k in inner)
     mean["navmpc_other"] = mean["total"] - mean["sqp"] - mean.get("safety", 0.0)
     its = float(np.median(iters))

@@ -226,6 +226,7 @@ class NavMPC:
             if not isinstance(ob, (Ellipse, HalfPlane)):
                 raise ShapeError(f"obstacles[{i}] must be an Ellipse or HalfPlane, got {ob!r}")
         self._obstacles = obs
+        self._quad_cache: dict = {}
         self._obs = ObstacleSet(obs)
         self._M, self._w, self._c0 = obstacle_quadratic(obs)
         # Repairs solve with ellipses scaled so that knot constraints also bound the segments
@@ -319,7 +320,15 @@ class NavMPC:
         return [obs[i] if i >= 0 else None for i in new], slot_map
 
     def _quad(self, tight: bool = False):
-        """Quadratic forms of the current slots (of the scaled ellipses when ``tight``)."""
+        """Quadratic forms of the current slots (of the scaled ellipses when ``tight``);
+        cached per slot assignment (they change only when the slots do). Not to be modified."""
+        key = (tuple(self._slot_ids), tight)
+        quad = self._quad_cache.get(key)
+        if quad is None:
+            quad = self._quad_cache[key] = self._slot_quadratics(tight)
+        return quad
+
+    def _slot_quadratics(self, tight: bool):
         Ms, ws, cs = self._tight if tight else (self._M, self._w, self._c0)
         ids = np.asarray(self._slot_ids, dtype=int)
         used = ids >= 0

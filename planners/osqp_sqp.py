@@ -24,6 +24,7 @@ import scipy.sparse as sp
 
 from torchref.exceptions import ConfigError
 
+from .active_set import ActiveSetSettings, ActiveSetSolver
 from .problem import NavProblem, rollout
 
 __all__ = ["OsqpSqpSettings", "OsqpSqpSolver", "SolveResult"]
@@ -100,6 +101,11 @@ class OsqpSqpSettings:
     """OSQP checks its termination criteria every this many ADMM iterations (10: a QP warm
     started at its solution stops after 10 iterations instead of 25; measured -18 % median
     solve time against 25)."""
+    active_set_max_steps: int = 3
+    """Warm active-set KKT solves tried per slack-free QP before OSQP (0: OSQP only; see
+    :mod:`planners.active_set`). Their solution is the exact QP solution, verified by the
+    QP's optimality conditions; a guess that does not converge in this many steps costs
+    ~0.1 ms per step and falls back to OSQP, warm started as before."""
     elastic_weight: float = 1e4
     """With hard DCBFs (``slack_weight=None``) each QP still gets the per-step slack, at this
     L1 weight (elastic mode, > 0): the linearisation around a guess through an obstacle is
@@ -116,6 +122,8 @@ class OsqpSqpSettings:
             raise ConfigError(f"step_tol must be > 0, got {self.step_tol}")
         if self.deadline_s is not None and self.deadline_s <= 0.0:
             raise ConfigError(f"deadline_s must be > 0 or None, got {self.deadline_s}")
+        if self.active_set_max_steps < 0:
+            raise ConfigError(f"active_set_max_steps must be >= 0, got {self.active_set_max_steps}")
         if not 0.0 < self.elastic_weight < float("inf"):
             raise ConfigError(f"elastic_weight must be finite and > 0, got {self.elastic_weight}")
 
@@ -172,6 +180,15 @@ class OsqpSqpSolver:
         self._P = sp.csc_matrix(
             (h0, problem.H_pattern.indices, problem.H_pattern.indptr), shape=problem.H_pattern.shape
         )
+        self._active = (
+            ActiveSetSolver(
+                problem.H_pattern,
+                problem.A_pattern,
+                ActiveSetSettings(max_steps=self.settings.active_set_max_steps),
+            )
+            if self.settings.active_set_max_steps > 0
+            else None
+        )
 
     def _set_admm_limit(self, limit: int | None) -> None:
         """OSQP's ADMM iteration cap (None: ``osqp_max_iter``), changed only when it differs."""
@@ -180,11 +197,12 @@ class OsqpSqpSolver:
             self._solver.update_settings(max_iter=limit)
             self._admm_limit = limit
 
-    def _setup(self, data, q) -> None:
+    def _setup(self, data, q, h_data) -> None:
         pb, st = self.problem, self.settings
         self._solver = osqp.OSQP()
+        P = sp.csc_matrix((h_data, self._P.indices, self._P.indptr), shape=self._P.shape)
         self._solver.setup(
-            self._P,
+            P,
             q,
             pb.A_matrix(data),
             data.l,
@@ -250,7 +268,10 @@ class OsqpSqpSolver:
         s_bar = np.zeros(cfg.horizon)
         tr_th, tr_v = st.trust_theta, st.trust_v
         y = y_guess
+        # Only duals from a previous solve guess an active set (a cold start has none).
+        warm_duals = y_guess is not None and y_guess.shape == (pb.m,)
         self.admm_iterations: list[int] = []  # per QP of the last solve (diagnostics)
+        self.active_set_steps: list[int] = []  # per QP: KKT solves, 0 when not tried
         converged = inaccurate = failed = False
         it = 0
         for it in range(1, iteration_limit + 1):  # noqa: B007 (it is reported)
@@ -289,17 +310,9 @@ class OsqpSqpSolver:
             if not self._elastic:
                 data.u[slack_rows] = 0.0
                 q[pb.n_z + pb.n_v :] = 0.0  # its cost too, or it still sets the scaling
-            if self._solver is None:
-                self._setup(data, q)
-            else:
-                self._solver.update(q=q, l=data.l, u=data.u, Ax=data.A_data, Px=h_data)
             if y is None or y.shape != (pb.m,):
                 y = np.zeros(pb.m)  # else OSQP would reuse the last solve's duals silently
-            self._set_admm_limit(st.slack_free_admm_max_iter if not self._elastic else None)
-            self._solver.warm_start(x=x_bar, y=y)
-            res = self._solver.solve(raise_error=False)
-            self.admm_iterations.append(int(res.info.iter))
-            status = res.info.status
+            status, x_qp, y_qp, polished = self._solve_qp(data, q, h_data, x_bar, y, warm_duals)
             if not self._elastic and status != "solved":
                 # No slack-free solution (a linearisation through an obstacle, or a start
                 # inside one) or ADMM stalled on it: the elastic QP instead.
@@ -311,21 +324,22 @@ class OsqpSqpSolver:
                 self._solver.warm_start(x=x_bar, y=y)
                 res = self._solver.solve(raise_error=False)
                 self.admm_iterations.append(int(res.info.iter))
-                status = res.info.status
+                status, x_qp, y_qp = res.info.status, res.x, res.y
+                polished = res.info.status_polish == 1
             if self._elastic and status == "solved":
                 # Back to slack-free QPs once the elastic step needs no slack (usually one
                 # step after a guess through an obstacle).
-                self._elastic = bool(np.max(res.x[pb.n_z + pb.n_v :]) > ELASTIC_SLACK_TOL)
+                self._elastic = bool(np.max(x_qp[pb.n_z + pb.n_v :]) > ELASTIC_SLACK_TOL)
+            warm_duals = True
             # An ADMM iterate stopped at its cap is still a usable direction: the merit line
             # search below rejects it if it does not descend.
             usable = status in ("solved", "solved inaccurate", "maximum iterations reached")
-            if not usable or not np.all(np.isfinite(res.x)):
+            if not usable or not np.all(np.isfinite(x_qp)):
                 failed = it == 1
                 break
             inaccurate = status != "solved"
-            polished = res.info.status_polish == 1
-            _, v_qp, s_qp = pb.split(res.x)
-            y = res.y.copy()
+            _, v_qp, s_qp = pb.split(x_qp)
+            y = y_qp.copy()
             if pb.num_slots:
                 lam = np.abs(y[pb.rows["dcbf"]]).reshape(data.dcbf_scale.shape) * data.dcbf_scale
                 need = 1.5 * float(np.max(np.sum(lam, axis=1)))
@@ -405,6 +419,33 @@ class OsqpSqpSolver:
             cost=J,
             violation=V,
         )
+
+    def _solve_qp(self, data, q, h_data, x_bar, y, warm_duals):
+        """One QP: warm active-set steps first (when the duals guess an active set and the
+        QP is slack-free), OSQP when they do not converge.
+
+        Returns:
+            ``(status, x, y, polished)``: OSQP's status string ("solved" for an active-set
+            solution, which is exact), the primal and dual solution, and whether the step
+            is exact (an active-set solution or a polished OSQP one).
+        """
+        st = self.settings
+        if self._active is not None and warm_duals and not self._elastic:
+            res = self._active.solve(h_data, q, data.A_data, data.l, data.u, y)
+            self.active_set_steps.append(res.steps)
+            if res.solved:
+                return "solved", res.x, res.y, True
+        else:
+            self.active_set_steps.append(0)
+        if self._solver is None:
+            self._setup(data, q, h_data)
+        else:
+            self._solver.update(q=q, l=data.l, u=data.u, Ax=data.A_data, Px=h_data)
+        self._set_admm_limit(st.slack_free_admm_max_iter if not self._elastic else None)
+        self._solver.warm_start(x=x_bar, y=y)
+        res = self._solver.solve(raise_error=False)
+        self.admm_iterations.append(int(res.info.iter))
+        return res.info.status, res.x, res.y, res.info.status_polish == 1
 
     def cost_and_violation(self, z, v, goal, quad, v_ref=None) -> tuple[float, np.ndarray]:
         """``J(z, v)`` and the per-step worst DCBF violation ``(N,)`` (>= 0) of a plan."""

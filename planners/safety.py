@@ -19,7 +19,7 @@ therefore checks every plan with :func:`verify_plan` before it is returned as a 
 * :func:`backoff_inputs` is the short move away from the nearest obstacle used when no
   verified plan exists and the start is inside or near one.
 
-Imports numpy and ``torchref.exceptions`` only.
+Imports numpy, numba and ``torchref.exceptions`` only.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from torchref.exceptions import ConfigError, ShapeError
 
@@ -161,24 +162,22 @@ class ObstacleSet:
         M = np.array([obs[i].shape_matrix for i in self._ell]).reshape(-1, 2, 2)
         self._m00, self._m01, self._m11 = M[:, 0, 0], M[:, 0, 1], M[:, 1, 1]
         self._n = np.array([obs[i].normal for i in self._hp]).reshape(-1, 2)
-        self._b = np.array([obs[i].offset for i in self._hp])
+        self._b = np.array([obs[i].offset for i in self._hp]).reshape(-1)
+        f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+        i64 = lambda a: np.ascontiguousarray(a, dtype=np.int64)  # noqa: E731
+        # One dtype per argument, so each kernel compiles once per process.
+        self._kernel_args = (
+            i64(self._ell), f64(self._c), f64(self._m00), f64(self._m01), f64(self._m11),
+            i64(self._hp), f64(self._n), f64(self._b),
+        )  # fmt: skip
 
     def __len__(self) -> int:
         return len(self.obstacles)
 
-    def _form(self, d: np.ndarray, e: np.ndarray) -> np.ndarray:
-        """``d^T M e`` per ellipse (plain arithmetic: einsum's overhead dominates at these
-        sizes). Shape: ``(T, E, 2), (T, E, 2) -> (T, E)``."""
-        m00, m01, m11 = self._m00, self._m01, self._m11
-        dx, dy, ex, ey = d[..., 0], d[..., 1], e[..., 0], e[..., 1]
-        return m00 * dx * ex + m01 * (dx * ey + dy * ex) + m11 * dy * ey
-
     def h(self, p: np.ndarray) -> np.ndarray:
         """Barrier values. Shape: ``(T, 2) -> (T, K)``."""
         out = np.empty((p.shape[0], len(self)))
-        d = p[:, None, :] - self._c[None]
-        out[:, self._ell] = self._form(d, d) - 1.0
-        out[:, self._hp] = p @ self._n.T - self._b
+        _barriers(np.ascontiguousarray(p[:, :2], dtype=float), *self._kernel_args, out)
         return out
 
     def segment_min(self, p: np.ndarray) -> np.ndarray:
@@ -187,16 +186,7 @@ class ObstacleSet:
         if p.shape[0] < 2:
             return self.h(p)
         out = np.empty((p.shape[0] - 1, len(self)))
-        d0 = p[:-1, None, :] - self._c[None]  # (T-1, E, 2)
-        e = (p[1:] - p[:-1])[:, None, :]
-        # h(t) = a t^2 + b t + c along the segment, a >= 0: the minimiser is the clipped vertex.
-        a = self._form(e, e)
-        b = 2.0 * self._form(d0, e)
-        t = np.clip(-b / np.where(a > 0.0, 2.0 * a, np.inf), 0.0, 1.0)
-        d = d0 + t[..., None] * e
-        out[:, self._ell] = self._form(d, d) - 1.0
-        h_hp = p @ self._n.T - self._b
-        out[:, self._hp] = np.minimum(h_hp[:-1], h_hp[1:])
+        _segment_min(np.ascontiguousarray(p[:, :2], dtype=float), *self._kernel_args, out)
         return out
 
     def verify(self, p: np.ndarray, floor: np.ndarray | None = None) -> SafetyReport:
@@ -241,6 +231,47 @@ class ObstacleSet:
         """Floors for a path from ``p0``: 0, or ``h(p0)`` for an obstacle the start is
         already inside (the path may leave it but never go deeper). Shape: ``(2,) -> (K,)``."""
         return np.minimum(self.h(np.asarray(p0, dtype=float)[None, :2])[0], 0.0)
+
+
+# numba kernels: the check runs on every re-plan with (T, K) ~ (26, 20), where numpy's
+# per-call overhead (a dozen (T, E, 2) temporaries) costs ~0.1 ms and the arithmetic ~1 us.
+
+
+@njit(cache=True)
+def _ellipse_h(x, y, c, m00, m01, m11, j):
+    dx, dy = x - c[j, 0], y - c[j, 1]
+    return m00[j] * dx * dx + 2.0 * m01[j] * dx * dy + m11[j] * dy * dy - 1.0
+
+
+@njit(cache=True)
+def _barriers(p, ell, c, m00, m01, m11, hp, n, b, out):
+    """``out[t, k] = h_k(p_t)`` for ellipses ``ell`` and half-planes ``hp`` (their columns)."""
+    for t in range(p.shape[0]):
+        x, y = p[t, 0], p[t, 1]
+        for j in range(ell.size):
+            out[t, ell[j]] = _ellipse_h(x, y, c, m00, m01, m11, j)
+        for j in range(hp.size):
+            out[t, hp[j]] = n[j, 0] * x + n[j, 1] * y - b[j]
+
+
+@njit(cache=True)
+def _segment_min(p, ell, c, m00, m01, m11, hp, n, b, out):
+    """``out[t, k] = min over s in [0, 1] of h_k(p_t + s (p_{t+1} - p_t))``: along a segment
+    an ellipse's ``h`` is ``a s^2 + b s + c`` with ``a >= 0``, minimised at the clipped
+    vertex; a half-plane's is linear, minimised at an end."""
+    for t in range(p.shape[0] - 1):
+        x0, y0 = p[t, 0], p[t, 1]
+        ex, ey = p[t + 1, 0] - x0, p[t + 1, 1] - y0
+        for j in range(ell.size):
+            dx, dy = x0 - c[j, 0], y0 - c[j, 1]
+            a = m00[j] * ex * ex + 2.0 * m01[j] * ex * ey + m11[j] * ey * ey
+            bb = 2.0 * (m00[j] * dx * ex + m01[j] * (dx * ey + dy * ex) + m11[j] * dy * ey)
+            s = min(max(-bb / (2.0 * a), 0.0), 1.0) if a > 0.0 else 0.0
+            out[t, ell[j]] = _ellipse_h(x0 + s * ex, y0 + s * ey, c, m00, m01, m11, j)
+        for j in range(hp.size):
+            h0 = n[j, 0] * x0 + n[j, 1] * y0 - b[j]
+            h1 = n[j, 0] * p[t + 1, 0] + n[j, 1] * p[t + 1, 1] - b[j]
+            out[t, hp[j]] = min(h0, h1)
 
 
 def verify_plan(plan, obstacles: Sequence[Obstacle], *, allow_start_inside: bool = True):

@@ -159,7 +159,9 @@ def test_segment_min_is_exact():
         sampled = ob.h(dense).min(axis=1)
         assert np.all(seg[:, i] <= sampled + 1e-12)  # never above any sample: a true minimum
         np.testing.assert_allclose(seg[:, i], sampled, atol=1e-6)  # and attained
-    np.testing.assert_allclose(ObstacleSet(obs).h(p)[:, 1], obs[1].h(p), rtol=1e-12)
+    h = ObstacleSet(obs).h(p)
+    for i, ob in enumerate(obs):  # the set's kernel against each obstacle's own numpy h
+        np.testing.assert_allclose(h[:, i], ob.h(p), rtol=1e-12, atol=1e-12)
 
 
 def test_verify_plan_reports_the_first_violation():

@@ -1,0 +1,276 @@
+"""Warm-started primal-dual active-set steps for the SQP's QPs, on one fixed KKT pattern.
+
+A re-plan's QPs are close to the previous ones: the shifted duals of the last solve already
+mark almost every active constraint. Guessing the active set from them and solving the
+equality-constrained KKT system gives the exact QP solution whenever the guess is right,
+which the QP's own optimality conditions verify (primal feasibility of the inactive rows,
+dual signs of the active ones). A wrong guess is corrected by the primal-dual active-set
+update (drop rows whose multiplier has the wrong sign, add violated rows; Hintermueller, Ito
+and Kunisch 2002), at most ``max_steps`` times; then the caller falls back to OSQP.
+
+Why not OSQP alone: from a shifted warm start OSQP's ADMM needs 60-120 iterations (~0.8 ms)
+per QP here, while one KKT factorisation and solve is ~0.06 ms, and the guess is right, or
+one or two updates away, on most QPs (measured on 316 captured QPs: 61 % of first and 71 %
+of second QPs of a re-plan converged, 30 % in one step). The factorisation is OSQP's own
+(qdldl): the KKT pattern ``[[P + sigma I, A^T], [A, -D]]`` is built once; a row leaves the
+active set by zeroing its values (``D_ii = 1``, right-hand side 0, so its multiplier is
+exactly 0), so every step is a numeric refactorisation of the same pattern, and iterative
+refinement removes the regularisation ``sigma``, ``delta`` (as in OSQP's polishing).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import qdldl
+import scipy.sparse as sp
+from numba import njit
+
+from torchref.exceptions import ConfigError, ShapeError
+
+__all__ = ["ActiveSetResult", "ActiveSetSettings", "ActiveSetSolver"]
+
+
+@dataclass(frozen=True)
+class ActiveSetSettings:
+    """Settings of the warm active-set QP steps."""
+
+    max_steps: int = 5
+    """KKT solves per QP before giving up (the caller then runs OSQP) (>= 1)."""
+    sigma: float = 1e-9
+    """Primal regularisation added to ``P``'s diagonal (the slack columns have none)."""
+    delta: float = 1e-9
+    """Dual regularisation of the active rows."""
+    refine_steps: int = 1
+    """Iterative-refinement solves against the unregularised system per KKT solve."""
+    primal_tol: float = 1e-6
+    """Largest bound violation of an inactive row accepted as feasible."""
+    dual_tol: float = 1e-9
+    """Largest wrong-signed multiplier of an active row accepted as optimal."""
+
+    def __post_init__(self) -> None:
+        if self.max_steps < 1 or self.refine_steps < 0:
+            raise ConfigError("max_steps must be >= 1 and refine_steps >= 0")
+        if min(self.sigma, self.delta, self.primal_tol, self.dual_tol) <= 0.0:
+            raise ConfigError("sigma, delta, primal_tol and dual_tol must be > 0")
+
+
+@dataclass
+class ActiveSetResult:
+    """Outcome of :meth:`ActiveSetSolver.solve`."""
+
+    x: np.ndarray
+    """Primal solution (valid when ``solved``). Shape: ``(n,)``."""
+    y: np.ndarray
+    """Multipliers in OSQP's convention (< 0 at a lower bound, > 0 at an upper bound).
+    Shape: ``(m,)``."""
+    solved: bool
+    """The KKT conditions of the QP hold to the tolerances."""
+    steps: int
+    """KKT solves made."""
+
+
+class ActiveSetSolver:
+    """Active-set KKT solves of ``min 1/2 x^T P x + q^T x  s.t.  l <= A x <= u`` for one
+    fixed pattern of ``P`` (upper triangle, CSC) and ``A`` (CSC)."""
+
+    def __init__(
+        self,
+        P_pattern: sp.csc_matrix,
+        A_pattern: sp.csc_matrix,
+        settings: ActiveSetSettings | None = None,
+    ) -> None:
+        self.settings = settings or ActiveSetSettings()
+        self.n, self.m = P_pattern.shape[0], A_pattern.shape[0]
+        if A_pattern.shape[1] != self.n or P_pattern.shape != (self.n, self.n):
+            raise ShapeError(f"P {P_pattern.shape} and A {A_pattern.shape} do not match")
+        self._build_kkt(sp.csc_matrix(P_pattern), sp.csc_matrix(A_pattern))
+        self._factor: qdldl.Solver | None = None
+
+    def _build_kkt(self, P: sp.csc_matrix, A: sp.csc_matrix) -> None:
+        """The KKT pattern (upper triangle) with, for each of its entries, where its value
+        comes from: tags 1..nnz(P) are P's values, then A's, then the dual diagonal."""
+        n, m = self.n, self.m
+        nP, nA = P.nnz, A.nnz
+        Pt = sp.csc_matrix((np.arange(1, nP + 1, dtype=float), P.indices, P.indptr), P.shape)
+        At = sp.csc_matrix(
+            (np.arange(nP + 1, nP + nA + 1, dtype=float), A.indices, A.indptr), A.shape
+        )
+        Dt = sp.diags(np.arange(nP + nA + 1, nP + nA + m + 1, dtype=float))
+        K = sp.bmat([[Pt, At.T], [None, Dt]], format="csc")
+        if K.nnz != nP + nA + m:
+            raise ShapeError("internal: the KKT pattern lost entries")
+        tag = K.data.astype(np.int64) - 1
+        self._kkt = sp.csc_matrix((np.zeros(K.nnz), K.indices, K.indptr), K.shape)
+        self._src_P = np.flatnonzero(tag < nP)
+        self._tag_P = tag[self._src_P]
+        self._src_A = np.flatnonzero((tag >= nP) & (tag < nP + nA))
+        self._tag_A = tag[self._src_A] - nP
+        self._src_D = np.flatnonzero(tag >= nP + nA)
+        self._tag_D = tag[self._src_D] - nP - nA
+        # Row of every A value (CSC stores rows in `indices`), to zero inactive rows.
+        self._a_row = A.indices.astype(np.int64)
+        self._p_diag = np.zeros(nP, dtype=bool)
+        cols = np.repeat(np.arange(n), np.diff(P.indptr))
+        self._p_diag[P.indices == cols] = True
+        self._sigma_P = np.where(self._p_diag[self._tag_P], self.settings.sigma, 0.0)
+        self._A_indptr, self._A_indices = A.indptr.astype(np.int64), A.indices.astype(np.int64)
+        self._P_indptr, self._P_indices = P.indptr.astype(np.int64), P.indices.astype(np.int64)
+
+    def solve(
+        self,
+        P_data: np.ndarray,
+        q: np.ndarray,
+        A_data: np.ndarray,
+        l: np.ndarray,
+        u: np.ndarray,
+        y_guess: np.ndarray,
+    ) -> ActiveSetResult:
+        """Solve the QP from the active set the multipliers ``y_guess`` mark.
+
+        Args:
+            P_data: Values of ``P`` (upper triangle) in the pattern's CSC order.
+            q: Linear cost. Shape: ``(n,)``.
+            A_data: Values of ``A`` in the pattern's CSC order.
+            l: Lower bounds (``-inf`` allowed). Shape: ``(m,)``.
+            u: Upper bounds (``inf`` allowed). Shape: ``(m,)``.
+            y_guess: Multipliers guessing the active set (OSQP's sign convention).
+                Shape: ``(m,)``.
+
+        Returns:
+            The result; ``solved`` False means the caller should solve the QP otherwise.
+        """
+        st = self.settings
+        # Row state: EQ (l == u), LOWER / UPPER (active at that bound) or FREE.
+        state = np.where(
+            l == u,
+            EQ,
+            np.where(
+                (y_guess < 0.0) & np.isfinite(l),
+                LOWER,
+                np.where((y_guess > 0.0) & np.isfinite(u), UPPER, FREE),
+            ),
+        ).astype(np.int8)
+        sol = None
+        for step in range(1, st.max_steps + 1):
+            sol = self._kkt_solve(P_data, q, A_data, l, u, state)
+            if sol is None:
+                return ActiveSetResult(np.zeros(self.n), np.zeros(self.m), False, step)
+            x, y = sol[: self.n], sol[self.n :]
+            changed = _update_state(
+                state, x, y, self._A_indptr, self._A_indices, A_data, l, u,
+                st.primal_tol, st.dual_tol,
+            )  # fmt: skip
+            if not changed:
+                return ActiveSetResult(x, y, True, step)
+        return ActiveSetResult(sol[: self.n], sol[self.n :], False, st.max_steps)
+
+    def _kkt_solve(self, P_data, q, A_data, l, u, state):
+        """``[x; y]`` of the equality-constrained QP with the rows ``state`` marks active at
+        their bound (the other multipliers exactly 0), or None if it is singular."""
+        st = self.settings
+        n, m = self.n, self.m
+        rhs = np.empty(n + m)
+        a_vals = np.empty_like(A_data)
+        _fill_kkt(
+            self._kkt.data, self._src_P, self._tag_P, P_data, self._sigma_P, self._src_A,
+            self._tag_A, A_data, self._a_row, state, self._src_D, self._tag_D, st.delta, q, l,
+            u, rhs, a_vals,
+        )  # fmt: skip
+        try:
+            if self._factor is None:
+                self._factor = qdldl.Solver(self._kkt, upper=True)
+            else:
+                self._factor.update(self._kkt, upper=True)
+        except ValueError:
+            self._factor = None
+            return None
+        sol = self._factor.solve(rhs)
+        # Refinement against the unregularised system (sigma = 0, delta = 0 on active rows).
+        r = np.empty(n + m)
+        for _ in range(st.refine_steps):
+            _kkt_residual(
+                self._P_indptr, self._P_indices, P_data, self._A_indptr, self._A_indices,
+                a_vals, state, rhs, sol, r,
+            )  # fmt: skip
+            sol += self._factor.solve(r)
+        if not np.all(np.isfinite(sol)):
+            return None
+        sol[n:][state == FREE] = 0.0
+        return sol
+
+
+FREE, LOWER, UPPER, EQ = 0, 1, 2, 3
+"""Row states of the active-set iteration."""
+
+
+@njit(cache=True)
+def _fill_kkt(
+    kd, src_P, tag_P, P_data, sigma_P, src_A, tag_A, A_data, a_row, state, src_D, tag_D, delta,
+    q, l, u, rhs, a_vals,
+):  # fmt: skip
+    """KKT values (free rows zeroed, unit dual diagonal) and right-hand side ``[-q; b]``;
+    ``a_vals`` receives ``A`` with the free rows zeroed."""
+    n = q.size
+    for k in range(a_vals.size):
+        a_vals[k] = A_data[k] if state[a_row[k]] != FREE else 0.0
+    for k in range(src_P.size):
+        kd[src_P[k]] = P_data[tag_P[k]] + sigma_P[k]
+    for k in range(src_A.size):
+        kd[src_A[k]] = a_vals[tag_A[k]]
+    for k in range(src_D.size):
+        kd[src_D[k]] = -1.0 if state[tag_D[k]] == FREE else -delta
+    for i in range(n):
+        rhs[i] = -q[i]
+    for i in range(l.size):
+        s = state[i]
+        rhs[n + i] = 0.0 if s == FREE else (u[i] if s == UPPER else l[i])
+
+
+@njit(cache=True)
+def _update_state(state, x, y, a_ptr, a_idx, a_val, l, u, primal_tol, dual_tol):
+    """The primal-dual active-set update in place: active rows whose multiplier has the
+    wrong sign are freed, free rows outside their bounds become active. Returns the number
+    of rows changed (0: the KKT conditions hold)."""
+    m = l.size
+    ax = np.zeros(m)
+    for j in range(a_ptr.size - 1):
+        for p in range(a_ptr[j], a_ptr[j + 1]):
+            ax[a_idx[p]] += a_val[p] * x[j]
+    changed = 0
+    for i in range(m):
+        s = state[i]
+        if (s == LOWER and y[i] > dual_tol) or (s == UPPER and y[i] < -dual_tol):
+            state[i] = FREE
+            changed += 1
+        elif s == FREE:
+            if ax[i] < l[i] - primal_tol:
+                state[i] = LOWER
+                changed += 1
+            elif ax[i] > u[i] + primal_tol:
+                state[i] = UPPER
+                changed += 1
+    return changed
+
+
+@njit(cache=True)
+def _kkt_residual(p_ptr, p_idx, p_val, a_ptr, a_idx, a_val, state, rhs, sol, r):
+    """``r = rhs - K sol`` with ``K = [[P, A^T], [A, -E]]`` (``P`` given by its upper
+    triangle, ``A`` with the free rows zeroed, ``E`` the identity on free rows)."""
+    n = p_ptr.size - 1
+    for i in range(rhs.size):
+        r[i] = rhs[i]
+    for i in range(state.size):
+        if state[i] == FREE:
+            r[n + i] += sol[n + i]
+    for j in range(n):
+        for p in range(p_ptr[j], p_ptr[j + 1]):
+            i = p_idx[p]
+            r[i] -= p_val[p] * sol[j]
+            if i != j:
+                r[j] -= p_val[p] * sol[i]
+        for p in range(a_ptr[j], a_ptr[j + 1]):
+            i = a_idx[p]
+            r[n + i] -= a_val[p] * sol[j]
+            r[j] -= a_val[p] * sol[n + i]
