@@ -11,11 +11,12 @@ and Kunisch 2002), at most ``max_steps`` times; then the caller falls back to OS
 Why not OSQP alone: from a shifted warm start OSQP's ADMM needs 60-120 iterations (~0.8 ms)
 per QP here, while one KKT factorisation and solve is ~0.06 ms, and the guess is right, or
 one or two updates away, on most QPs (measured on 316 captured QPs: 61 % of first and 71 %
-of second QPs of a re-plan converged, 30 % in one step). The factorisation is OSQP's own
-(qdldl): the KKT pattern ``[[P + sigma I, A^T], [A, -D]]`` is built once; a row leaves the
-active set by zeroing its values (``D_ii = 1``, right-hand side 0, so its multiplier is
-exactly 0), so every step is a numeric refactorisation of the same pattern, and iterative
-refinement removes the regularisation ``sigma``, ``delta`` (as in OSQP's polishing).
+of second QPs of a re-plan converged, 30 % in one step). The KKT pattern
+``[[P + sigma I, A^T], [A, -D]]`` is built once; a row leaves the active set by zeroing its
+values (``D_ii = 1``, right-hand side 0, so its multiplier is exactly 0), so every step is a
+numeric refactorisation of the same pattern (:class:`planners.ldl.FixedPatternLDL`), and
+iterative refinement removes the regularisation ``sigma``, ``delta`` (as in OSQP's
+polishing). The whole iteration is one numba call.
 """
 
 from __future__ import annotations
@@ -23,11 +24,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import qdldl
 import scipy.sparse as sp
 from numba import njit
 
 from torchref.exceptions import ConfigError, ShapeError
+
+from .ldl import FixedPatternLDL, ldl_factor, ldl_solve
 
 __all__ = ["ActiveSetResult", "ActiveSetSettings", "ActiveSetSolver"]
 
@@ -86,7 +88,7 @@ class ActiveSetSolver:
         if A_pattern.shape[1] != self.n or P_pattern.shape != (self.n, self.n):
             raise ShapeError(f"P {P_pattern.shape} and A {A_pattern.shape} do not match")
         self._build_kkt(sp.csc_matrix(P_pattern), sp.csc_matrix(A_pattern))
-        self._factor: qdldl.Solver | None = None
+        self._ldl = FixedPatternLDL(self._kkt)
 
     def _build_kkt(self, P: sp.csc_matrix, A: sp.csc_matrix) -> None:
         """The KKT pattern (upper triangle) with, for each of its entries, where its value
@@ -142,67 +144,67 @@ class ActiveSetSolver:
             The result; ``solved`` False means the caller should solve the QP otherwise.
         """
         st = self.settings
-        # Row state: EQ (l == u), LOWER / UPPER (active at that bound) or FREE.
-        state = np.where(
-            l == u,
-            EQ,
-            np.where(
-                (y_guess < 0.0) & np.isfinite(l),
-                LOWER,
-                np.where((y_guess > 0.0) & np.isfinite(u), UPPER, FREE),
-            ),
-        ).astype(np.int8)
-        sol = None
-        for step in range(1, st.max_steps + 1):
-            sol = self._kkt_solve(P_data, q, A_data, l, u, state)
-            if sol is None:
-                return ActiveSetResult(np.zeros(self.n), np.zeros(self.m), False, step)
-            x, y = sol[: self.n], sol[self.n :]
-            changed = _update_state(
-                state, x, y, self._A_indptr, self._A_indices, A_data, l, u,
-                st.primal_tol, st.dual_tol,
-            )  # fmt: skip
-            if not changed:
-                return ActiveSetResult(x, y, True, step)
-        return ActiveSetResult(sol[: self.n], sol[self.n :], False, st.max_steps)
-
-    def _kkt_solve(self, P_data, q, A_data, l, u, state):
-        """``[x; y]`` of the equality-constrained QP with the rows ``state`` marks active at
-        their bound (the other multipliers exactly 0), or None if it is singular."""
-        st = self.settings
-        n, m = self.n, self.m
-        rhs = np.empty(n + m)
-        a_vals = np.empty_like(A_data)
-        _fill_kkt(
-            self._kkt.data, self._src_P, self._tag_P, P_data, self._sigma_P, self._src_A,
-            self._tag_A, A_data, self._a_row, state, self._src_D, self._tag_D, st.delta, q, l,
-            u, rhs, a_vals,
+        sol = np.zeros(self.n + self.m)
+        state = np.empty(self.m, np.int8)
+        steps, solved = _pdas(
+            P_data, q, A_data, l, u, y_guess, state, sol, st.max_steps, st.refine_steps,
+            st.delta, st.primal_tol, st.dual_tol, self._kkt.data, self._src_P, self._tag_P,
+            self._sigma_P, self._src_A, self._tag_A, self._a_row, self._src_D, self._tag_D,
+            self._P_indptr, self._P_indices, self._A_indptr, self._A_indices, *self._ldl.arrays,
         )  # fmt: skip
-        try:
-            if self._factor is None:
-                self._factor = qdldl.Solver(self._kkt, upper=True)
-            else:
-                self._factor.update(self._kkt, upper=True)
-        except ValueError:
-            self._factor = None
-            return None
-        sol = self._factor.solve(rhs)
-        # Refinement against the unregularised system (sigma = 0, delta = 0 on active rows).
-        r = np.empty(n + m)
-        for _ in range(st.refine_steps):
-            _kkt_residual(
-                self._P_indptr, self._P_indices, P_data, self._A_indptr, self._A_indices,
-                a_vals, state, rhs, sol, r,
-            )  # fmt: skip
-            sol += self._factor.solve(r)
-        if not np.all(np.isfinite(sol)):
-            return None
-        sol[n:][state == FREE] = 0.0
-        return sol
+        return ActiveSetResult(sol[: self.n], sol[self.n :], bool(solved), int(steps))
 
 
 FREE, LOWER, UPPER, EQ = 0, 1, 2, 3
 """Row states of the active-set iteration."""
+
+
+@njit(cache=True)
+def _pdas(
+    P_data, q, A_data, l, u, y_guess, state, sol, max_steps, refine_steps, delta, primal_tol,
+    dual_tol, kd, src_P, tag_P, sigma_P, src_A, tag_A, a_row, src_D, tag_D, p_ptr, p_idx,
+    a_ptr, a_idx, Ap, Ai, Ax, src, parent, Lp, Li, Lx, D, perm, y, pattern, flag, count,
+):  # fmt: skip
+    """The active-set iteration from the guess's signs; ``sol = [x; y]``. Returns
+    ``(steps, solved)``."""
+    n, m = q.size, l.size
+    for i in range(m):
+        if l[i] == u[i]:
+            state[i] = EQ
+        elif y_guess[i] < 0.0 and np.isfinite(l[i]):
+            state[i] = LOWER
+        elif y_guess[i] > 0.0 and np.isfinite(u[i]):
+            state[i] = UPPER
+        else:
+            state[i] = FREE
+    rhs = np.empty(n + m)
+    r = np.empty(n + m)
+    dx = np.empty(n + m)
+    a_vals = np.empty_like(A_data)
+    for step in range(1, max_steps + 1):
+        _fill_kkt(kd, src_P, tag_P, P_data, sigma_P, src_A, tag_A, A_data, a_row, state,
+                  src_D, tag_D, delta, q, l, u, rhs, a_vals)  # fmt: skip
+        if not ldl_factor(kd, Ap, Ai, Ax, src, parent, Lp, Li, Lx, D, perm, y, pattern, flag,
+                          count):  # fmt: skip
+            return step, False
+        ldl_solve(rhs, sol, Ap, Ai, Ax, src, parent, Lp, Li, Lx, D, perm, y, pattern, flag, count)
+        # Refinement against the unregularised system (sigma = 0, delta = 0 on active rows).
+        for _ in range(refine_steps):
+            _kkt_residual(p_ptr, p_idx, P_data, a_ptr, a_idx, a_vals, state, rhs, sol, r)
+            ldl_solve(r, dx, Ap, Ai, Ax, src, parent, Lp, Li, Lx, D, perm, y, pattern, flag,
+                      count)  # fmt: skip
+            for i in range(n + m):
+                sol[i] += dx[i]
+        for i in range(n + m):
+            if not np.isfinite(sol[i]):
+                return step, False
+        for i in range(m):
+            if state[i] == FREE:
+                sol[n + i] = 0.0
+        if _update_state(state, sol[:n], sol[n:], a_ptr, a_idx, A_data, l, u, primal_tol,
+                         dual_tol) == 0:  # fmt: skip
+            return step, True
+    return max_steps, False
 
 
 @njit(cache=True)

@@ -39,11 +39,13 @@ the tracker follows it unchanged. (The former ``"failed"`` status is now ``"stop
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from torchref.exceptions import ConfigError, NonFiniteError, ShapeError
 
@@ -415,16 +417,13 @@ class NavMPC:
         prev = self._prev
         if prev is None:
             return 0, None, z0
-        d = np.hypot(*(prev.z[:, :2] - z0[:2]).T)
-        d = d + 0.1 * np.abs(wrap_angle(prev.z[:, 2] - z0[2]))
-        shift = int(np.argmin(d[: N + 1]))
-        idx = np.minimum(np.arange(N) + shift, N - 1)
-        v_guess = prev.v[idx].copy()
-        if shift:
-            v_guess[N - shift :] = 0.0  # the new tail comes to rest
+        shift = _nearest_knot(prev.z, z0)
+        v_guess = np.zeros((N, 3))
+        v_guess[: N - shift] = prev.v[shift:]  # the new tail comes to rest
         # The previous plan is unwrapped around its own start; keep the new one continuous.
         z0u = z0.copy()
-        z0u[2] = prev.z[shift, 2] + wrap_angle(z0[2] - prev.z[shift, 2])
+        th = float(prev.z[shift, 2])
+        z0u[2] = th + (z0[2] - th + math.pi) % (2.0 * math.pi) - math.pi
         return shift, v_guess, z0u
 
     def _planning_goal(self, z0: np.ndarray, z0u: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -623,3 +622,17 @@ class NavMPC:
         self._prev = Plan(chosen.z, chosen.v, chosen.status, chosen.cost, 0.0, cfg.dt,
                           chosen.slack, chosen.iterations, "")  # fmt: skip
         self._prev_y, self._prev_xd = chosen.y, chosen.x_dual
+
+
+@njit(cache=True)
+def _nearest_knot(z_prev, z0):
+    """Index of the previous plan's knot nearest to ``z0``: distance plus 0.1 per radian of
+    wrapped heading error (a loop: the numpy form cost ~30 us per re-plan)."""
+    best, shift = np.inf, 0
+    for k in range(z_prev.shape[0]):
+        dx, dy = z_prev[k, 0] - z0[0], z_prev[k, 1] - z0[1]
+        dth = (z_prev[k, 2] - z0[2] + np.pi) % (2.0 * np.pi) - np.pi
+        d = math.sqrt(dx * dx + dy * dy) + 0.1 * abs(dth)
+        if d < best:
+            best, shift = d, k
+    return shift

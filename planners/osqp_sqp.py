@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import osqp
 import scipy.sparse as sp
+from numba import njit
 
 from torchref.exceptions import ConfigError
 
@@ -180,6 +181,12 @@ class OsqpSqpSolver:
         self._P = sp.csc_matrix(
             (h0, problem.H_pattern.indices, problem.H_pattern.indptr), shape=problem.H_pattern.shape
         )
+        # As arrays once: np.clip with the config's tuples converts them on every call.
+        self._v_min = np.asarray(problem.config.v_min, dtype=float)
+        self._v_max = np.asarray(problem.config.v_max, dtype=float)
+        rb = problem.rows
+        blocks = ("init", "dynamics", "dcbf", "input", "slack")
+        self._dual_starts = np.array([rb[b].start for b in blocks], np.int64)
         self._active = (
             ActiveSetSolver(
                 problem.H_pattern,
@@ -256,7 +263,7 @@ class OsqpSqpSolver:
         # Hard DCBFs still get the slack in each QP, at the elastic weight (see the settings).
         hard = cfg.slack_weight is None
         merit_weight_limit = np.inf if hard else cfg.slack_weight
-        v_bar = np.clip(v_guess, cfg.v_min, cfg.v_max)
+        v_bar = np.minimum(np.maximum(v_guess, self._v_min), self._v_max)
         z_bar = rollout(z0, v_bar, cfg.dt)
         # Exact-penalty weight of the merit: just above the DCBF multipliers (Han's rule), not
         # the problem's slack weight. With rho_merit = slack_weight every O(tau^2) violation of
@@ -279,10 +286,8 @@ class OsqpSqpSolver:
             # Trust region: the linearised heading coupling is only good for small turns, so
             # steps are boxed (rows that exist in the pattern anyway; only bounds change).
             rb = pb.rows
-            data.l[rb["heading"]] = z_bar[1:, 2] - tr_th
-            data.u[rb["heading"]] = z_bar[1:, 2] + tr_th
-            data.l[rb["input"]] = np.maximum(data.l[rb["input"]], v_bar.ravel() - tr_v)
-            data.u[rb["input"]] = np.minimum(data.u[rb["input"]], v_bar.ravel() + tr_v)
+            _trust_region(data.l, data.u, z_bar, v_bar, tr_th, tr_v, self._dual_starts[3],
+                          rb["heading"].start)  # fmt: skip
             if hard:
                 data.u[rb["slack"]] = np.inf
             x_bar = pb.join(z_bar, v_bar, s_bar)
@@ -350,7 +355,7 @@ class OsqpSqpSolver:
                         else need
                     )
                     phi = J + rho_m * float(np.sum(V))
-            dv = np.clip(v_qp, cfg.v_min, cfg.v_max) - v_bar
+            dv = np.minimum(np.maximum(v_qp, self._v_min), self._v_max) - v_bar
             if float(np.max(np.abs(dv))) < st.step_tol:
                 converged = True  # the QP confirms the iterate: no line search needed
                 s_bar = s_qp.copy()
@@ -470,21 +475,42 @@ class OsqpSqpSolver:
             Duals for the shifted problem (the tail repeats the last step's). Shape: ``(m,)``.
         """
         pb = self.problem
-        N, K = pb.config.horizon, pb.num_slots
-        rb = pb.rows
         out = np.zeros_like(y)
-        idx = np.minimum(np.arange(N) + shift, N - 1)
-
-        def blk(name, width):
-            return y[rb[name]].reshape(N, width)[idx]
-
-        out[rb["dynamics"]] = blk("dynamics", 3).ravel()
-        # init duals equal the first dynamics row's multipliers after a shift; reuse them
-        out[rb["init"]] = y[rb["init"]] if shift == 0 else y[rb["dynamics"]][3 * (shift - 1) :][:3]
-        out[rb["input"]] = blk("input", 3).ravel()
-        out[rb["slack"]] = blk("slack", 1).ravel()
-        if K:
-            old = blk("dcbf", K)
-            new = np.where(slot_map[None, :] >= 0, old[:, np.maximum(slot_map, 0)], 0.0)
-            out[rb["dcbf"]] = new.ravel()
+        _shift_duals(y, int(shift), np.asarray(slot_map, np.int64), pb.config.horizon,
+                     pb.num_slots, self._dual_starts, out)  # fmt: skip
         return out
+
+
+@njit(cache=True)
+def _shift_duals(y, shift, slot_map, N, K, starts, out):
+    """:meth:`OsqpSqpSolver.shift_duals` as loops (numpy's fancy indexing of five row blocks
+    cost ~45 us per re-plan here). ``starts``: first rows of init, dynamics, dcbf, input,
+    slack; ``out`` is zero on entry. The tail repeats the last step's duals."""
+    r_init, r_dyn, r_cbf, r_in, r_s = starts[0], starts[1], starts[2], starts[3], starts[4]
+    for j in range(3):
+        # the init duals equal the first dynamics rows' multipliers after a shift
+        out[r_init + j] = y[r_init + j] if shift == 0 else y[r_dyn + 3 * (shift - 1) + j]
+    for k in range(N):
+        src = min(k + shift, N - 1)
+        for j in range(3):
+            out[r_dyn + 3 * k + j] = y[r_dyn + 3 * src + j]
+            out[r_in + 3 * k + j] = y[r_in + 3 * src + j]
+        out[r_s + k] = y[r_s + src]
+        for i in range(K):
+            if slot_map[i] >= 0:
+                out[r_cbf + k * K + i] = y[r_cbf + src * K + slot_map[i]]
+
+
+@njit(cache=True)
+def _trust_region(l, u, z_bar, v_bar, tr_th, tr_v, r_input, r_heading):
+    """Box the step in place: headings ``theta_1..N`` within ``tr_th`` of the iterate (the
+    heading rows), inputs within ``tr_v`` (intersected with the input bounds)."""
+    N = v_bar.shape[0]
+    for k in range(N):
+        th = z_bar[k + 1, 2]
+        l[r_heading + k] = th - tr_th
+        u[r_heading + k] = th + tr_th
+        for j in range(3):
+            r = r_input + 3 * k + j
+            l[r] = max(l[r], v_bar[k, j] - tr_v)
+            u[r] = min(u[r], v_bar[k, j] + tr_v)

@@ -260,3 +260,31 @@ def test_ipopt_has_a_wall_clock_cap():
     assert plan.solve_time_s < 1.0
     with pytest.raises(ConfigError, match="max_wall_time_s"):
         IpoptSettings(max_wall_time_s=float("inf"))
+
+
+def test_shift_duals_moves_every_block_and_reslots_the_dcbf_duals():
+    """The dual shift against a direct numpy statement of the same rule."""
+    from planners.osqp_sqp import OsqpSqpSolver
+    from planners.problem import NavConfig, NavProblem
+
+    N, K = 6, 3
+    pb = NavProblem(NavConfig(horizon=N), K)
+    solver = OsqpSqpSolver(pb)
+    rng = np.random.default_rng(0)
+    rb = pb.rows
+    for shift in range(N + 1):
+        y = rng.normal(size=pb.m)
+        slot_map = rng.integers(-1, K, size=K)
+        out = solver.shift_duals(y, shift, slot_map)
+        src = np.minimum(np.arange(N) + shift, N - 1)  # the tail repeats the last step
+        np.testing.assert_array_equal(
+            out[rb["dynamics"]], y[rb["dynamics"]].reshape(N, 3)[src].ravel()
+        )
+        np.testing.assert_array_equal(out[rb["input"]], y[rb["input"]].reshape(N, 3)[src].ravel())
+        np.testing.assert_array_equal(out[rb["slack"]], y[rb["slack"]][src])
+        init = y[rb["init"]] if shift == 0 else y[rb["dynamics"]][3 * (shift - 1) : 3 * shift]
+        np.testing.assert_array_equal(out[rb["init"]], init)
+        old = y[rb["dcbf"]].reshape(N, K)[src]
+        want = np.where(slot_map >= 0, old[:, np.maximum(slot_map, 0)], 0.0)
+        np.testing.assert_array_equal(out[rb["dcbf"]].reshape(N, K), want)
+        np.testing.assert_array_equal(out[rb["heading"]], 0.0)
