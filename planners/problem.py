@@ -33,6 +33,12 @@ The SQP's quadratic program over ``x = [z_0..z_N, v_0..v_{N-1}, s_0..s_{N-1}]`` 
   (the exact Hessian ``2 q_theta cos e`` is indefinite past 90 degrees);
 * ``A`` with a fixed sparsity pattern, built explicitly (values can be exactly zero, e.g. the
   heading coupling at zero speed, and scipy would drop them), so OSQP can update its values.
+
+The per-iteration functions (rollout, cost, DCBF residuals, linearisation, Hessian) run as
+compiled loops in :mod:`planners.kernels` (at N = 25 numpy's per-call overhead, not the
+arithmetic, dominated them); the methods here call them. The kernels take C-contiguous
+float64 arrays only and raise TypeError for anything else, so each wrapper calls the kernel
+directly and converts its arguments (:func:`_f64`) only when that happens.
 """
 
 from __future__ import annotations
@@ -151,17 +157,35 @@ def dynamics(z: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
     return z + dt * np.stack([dx, dy, v[..., 2]], axis=-1)
 
 
+class _LazyKernels:
+    """Stands in for :mod:`planners.kernels` until a wrapper first calls a kernel: importing
+    it compiles every kernel (~5 s on 2 cores) or loads them from numba's cache (~0.3 s),
+    which only a process that plans needs. The first attribute access replaces the module
+    global ``_k`` with the module itself, so later calls look kernels up directly."""
+
+    def __getattr__(self, name: str):
+        global _k
+        from . import kernels
+
+        _k = kernels
+        return getattr(kernels, name)
+
+
+_k = _LazyKernels()
+
+
+def _f64(a) -> np.ndarray:
+    """``a`` as a kernel argument: a C-contiguous, aligned, writable float64 array (a copy
+    only where ``a`` is not one, e.g. an int, strided or read-only array, or a list)."""
+    return np.require(a, dtype=np.float64, requirements=("C", "A", "W"))
+
+
 def rollout(z0: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
     """States from ``z0`` under inputs ``v``. Shape: ``(3,), (N, 3) -> (N + 1, 3)``."""
-    # The heading does not depend on the position, so Euler integration is two cumsums.
-    z = np.empty((v.shape[0] + 1, 3))
-    z[0] = z0
-    z[1:, 2] = z0[2] + dt * np.cumsum(v[:, 2])
-    th = z[:-1, 2]
-    c, s = np.cos(th), np.sin(th)
-    z[1:, 0] = z0[0] + dt * np.cumsum(c * v[:, 0] - s * v[:, 1])
-    z[1:, 1] = z0[1] + dt * np.cumsum(s * v[:, 0] + c * v[:, 1])
-    return z
+    try:
+        return _k.rollout(z0, v, dt)
+    except TypeError:  # not float64 C-contiguous arrays: convert once and retry
+        return _k.rollout(_f64(z0), _f64(v), float(dt))
 
 
 def obstacle_quadratic(obstacles: list[Obstacle | None]) -> tuple[np.ndarray, ...]:
@@ -342,6 +366,8 @@ class NavProblem:
             (np.ones(nnz), tag.indices.copy(), tag.indptr.copy()), shape=(self.m, self.n)
         )
         self._coo_rows, self._coo_cols = rows_a, cols_a
+        iperm = np.empty(nnz, dtype=np.int64)  # COO entry -> CSC slot
+        iperm[self._perm] = np.arange(nnz, dtype=np.int64)
         p = np.concatenate(
             [
                 np.tile([2 * cfg.q_xy, 2 * cfg.q_xy, 2 * cfg.q_theta], N + 1),
@@ -352,16 +378,21 @@ class NavProblem:
         # Zero diagonal entries are kept explicitly so OSQP's P pattern never changes.
         idx = np.arange(self.n)
         self.P = sp.csc_matrix((p, idx, np.arange(self.n + 1)), shape=(self.n, self.n))
-        # Buffers and constant parts of the linearisation (only some values change per call).
-        self._dyn_buf = np.zeros((N, 13))
-        self._dyn_buf[:, 0:3] = 1.0
-        self._dyn_buf[:, 3:6] = -1.0
-        self._dyn_buf[:, 12] = -cfg.dt
-        self._cbf_buf = np.zeros((N, K, 5))
+        # The linearisation's constant values in CSC order, and the CSC slots of the values
+        # that change per call (the kernel writes only those): per step entries 6..11 of the
+        # 13 dynamics entries above (heading coupling of x and y, the rotation entries of B),
+        # per DCBF row all five (grad h at p_{k+1}, -(1 - alpha) grad h at p_k, slack).
         n_dyn, n_cbf = 13 * N, 5 * N * K
-        self._coo_buf = np.ones(3 + n_dyn + n_cbf + 3 * N + 2 * N)
-        self._coo_dyn = slice(3, 3 + n_dyn)
-        self._coo_cbf = slice(3 + n_dyn, 3 + n_dyn + n_cbf)
+        coo = np.ones(nnz)
+        dyn = np.zeros((N, 13))
+        dyn[:, 0:3] = 1.0
+        dyn[:, 3:6] = -1.0
+        dyn[:, 12] = -cfg.dt
+        coo[3 : 3 + n_dyn] = dyn.ravel()
+        coo[3 + n_dyn : 3 + n_dyn + n_cbf] = 0.0
+        self._A_static = coo[self._perm]
+        self._slot_dyn = np.ascontiguousarray(iperm[3 : 3 + n_dyn].reshape(N, 13)[:, 6:12])
+        self._slot_cbf = iperm[3 + n_dyn : 3 + n_dyn + n_cbf].reshape(N, K, 5).copy()
         rb = self.rows
         lo, hi = np.empty(self.m), np.empty(self.m)
         lo[rb["dcbf"]], hi[rb["dcbf"]] = -np.inf, np.inf
@@ -370,13 +401,17 @@ class NavProblem:
         hi[rb["slack"]] = np.inf if cfg.slack_weight is not None else 0.0
         lo[rb["heading"]], hi[rb["heading"]] = -np.inf, np.inf  # the SQP's trust region goes here
         self._l_static, self._u_static = lo, hi
-        self._r_flat = np.tile(np.asarray(cfg.r), N)
-        self._rc_flat = np.tile(np.asarray(cfg.r_consistency), N)
-        self._has_consistency = bool(np.any(self._rc_flat > 0.0))
         self._q_static = np.zeros(self.n)
         self._q_static[self.n_z + self.n_v :] = (
             cfg.slack_weight if cfg.slack_weight is not None else 0.0
         )
+        # The kernels' constant arguments, typed once (float64 arrays, Python floats and ints
+        # match their signatures) and packed once (a re-plan calls them dozens of times).
+        r, r_c = np.array(cfg.r, dtype=np.float64), np.array(cfg.r_consistency, dtype=np.float64)
+        self._cost_par = (cfg.q_xy, cfg.q_theta, r, r_c)
+        self._lin_par = (cfg.dt, cfg.q_xy, cfg.q_theta, cfg.alpha, cfg.delta, r_c)
+        self._lin_par += (self._A_static, self._slot_dyn, self._slot_cbf, lo, hi, self._q_static)
+        self._lin_par += (int(rb["dynamics"].start), int(rb["dcbf"].start))
 
     # --- nonlinear functions ----------------------------------------------------------------
 
@@ -390,21 +425,49 @@ class NavProblem:
 
     def cost(self, z: np.ndarray, v: np.ndarray, goal: np.ndarray, s=None, v_ref=None) -> float:
         """Objective ``J`` (plus the slack penalty when ``s`` is given; ``v_ref`` (``(N, 3)``)
-        is the consistency term's reference, None: zero)."""
+        is the consistency term's reference, None: zero). Shape: ``(N + 1, 3), (N, 3), (3,),
+        (N,), (N, 3) -> ()``."""
         cfg = self.config
-        # Flat dot products: this runs once per line-search trial, and numpy's per-call
-        # overhead (not the arithmetic) dominates at N = 25.
-        dp = (z[:, :2] - goal[:2]).ravel()
-        J = cfg.q_xy * float(dp @ dp)
-        J += cfg.q_theta * float(np.sum(2.0 - 2.0 * np.cos(z[:, 2] - goal[2])))
-        vf = v.ravel()
-        J += float((vf * vf) @ self._r_flat)
-        if self._has_consistency:
-            dv = vf if v_ref is None else vf - v_ref.ravel()
-            J += float((dv * dv) @ self._rc_flat)
-        if s is not None and cfg.slack_weight is not None:
-            J += cfg.slack_weight * float(np.sum(s))
-        return J
+        has_s = s is not None and cfg.slack_weight is not None
+        weight = cfg.slack_weight if has_s else 0.0
+        has_ref = v_ref is not None
+        ref = v_ref if has_ref else v  # placeholders the kernel does not read
+        s = s if has_s else goal
+        par = self._cost_par
+        try:
+            return _k.cost(z, v, goal, *par, ref, has_ref, s, weight)
+        except TypeError:
+            z, v, goal, ref, s = (_f64(x) for x in (z, v, goal, ref, s))
+            return _k.cost(z, v, goal, *par, ref, has_ref, s, weight)
+
+    def cost_and_violation(self, z, v, goal, M, w, c0, v_ref=None) -> tuple[float, np.ndarray]:
+        """``J`` without the slack penalty (:meth:`cost` with ``s=None``) and the per-step
+        worst DCBF violation ``max(0, -min_i dcbf[k, i])`` (0 without slots), in one kernel
+        call: the SQP's line search evaluates both per trial step.
+
+        Args:
+            z: States. Shape: ``(N + 1, 3)``.
+            v: Inputs. Shape: ``(N, 3)``.
+            goal: Goal pose. Shape: ``(3,)``.
+            M, w, c0: Slot quadratic forms, ``(K, 2, 2), (K, 2), (K,)``.
+            v_ref: Reference of the consistency term. Shape: ``(N, 3)``; None: zero.
+
+        Returns:
+            ``(J, violation)``, the violation of shape ``(N,)`` and ``>= 0``.
+        """
+        cfg = self.config
+        has_ref = v_ref is not None
+        ref = v_ref if has_ref else v  # a placeholder the kernel does not read
+        par = self._cost_par
+        try:
+            return _k.cost_and_violation(
+                z, v, goal, M, w, c0, *par, ref, has_ref, cfg.alpha, cfg.delta
+            )
+        except TypeError:
+            z, v, goal, M, w, c0, ref = (_f64(x) for x in (z, v, goal, M, w, c0, ref))
+            return _k.cost_and_violation(
+                z, v, goal, M, w, c0, *par, ref, has_ref, cfg.alpha, cfg.delta
+            )
 
     @staticmethod
     def barrier(p: np.ndarray, M, w, c0) -> tuple[np.ndarray, np.ndarray]:
@@ -439,8 +502,11 @@ class NavProblem:
 
     def dcbf(self, z: np.ndarray, M, w, c0) -> np.ndarray:
         """``g_ik - delta = h(p_{k+1}) - (1 - alpha) h(p_k) - delta``. Shape: ``(N, K)``."""
-        h = self.barrier_values(z[:, :2], M, w, c0)
-        return h[1:] - (1.0 - self.config.alpha) * h[:-1] - self.config.delta
+        cfg = self.config
+        try:
+            return _k.dcbf(z, M, w, c0, cfg.alpha, cfg.delta)
+        except TypeError:
+            return _k.dcbf(_f64(z), _f64(M), _f64(w), _f64(c0), cfg.alpha, cfg.delta)
 
     # --- linearisation ----------------------------------------------------------------------
 
@@ -469,65 +535,26 @@ class NavProblem:
             ``q``, ``A`` values (CSC order of :attr:`A_pattern`), ``l``, ``u``.
         """
         cfg = self.config
-        N, dt = cfg.horizon, cfg.dt
+        N = cfg.horizon
         if z_bar.shape != (N + 1, 3) or v_bar.shape != (N, 3):
             raise ShapeError(f"z_bar/v_bar must be ({N + 1}, 3)/({N}, 3)")
-        th = z_bar[:-1, 2]
-        c, s = np.cos(th), np.sin(th)
-        vp, vq = v_bar[:, 0], v_bar[:, 1]
-        dx, dy = dt * (c * vp - s * vq), dt * (s * vp + c * vq)
-        d02, d12 = -dy, dx  # d(x_{k+1}, y_{k+1}) / d(theta_k)
-        # Dynamics values in the order of _build_structure; the constant columns are cached.
-        dyn = self._dyn_buf
-        dyn[:, 6], dyn[:, 7] = -d02, -d12
-        dyn[:, 8], dyn[:, 9], dyn[:, 10], dyn[:, 11] = -dt * c, dt * s, -dt * s, -dt * c
-        # z_{k+1} - A z_k - B v_k = c_k with f = z + [dx, dy, dt om] and B v_bar = f - z:
-        # c_k = f - (z + coupling * theta) - (f - z) = -coupling * theta
-        c_dyn = np.zeros((N, 3))
-        c_dyn[:, 0] = -d02 * th
-        c_dyn[:, 1] = -d12 * th
-
-        p = z_bar[:, :2]
-        h, gh = self.barrier(p, M, w, c0)  # (N+1, K), (N+1, K, 2)
-        a1 = 1.0 - cfg.alpha
-        lin = h - gh[..., 0] * p[:, 0:1] - gh[..., 1] * p[:, 1:2]  # h - grad . p
-        dcbf_lb = cfg.delta - lin[1:] + a1 * lin[:-1]
-        # Each row (slack coefficient included) is divided by its gradient norm: the same
-        # constraint, but ellipse barriers grow quadratically and far rows would otherwise
-        # dominate OSQP's conditioning (measured: ADMM stalls at 4000 iterations without it).
-        g_next = gh[1:]
-        scale = 1.0 / np.maximum(1.0, np.hypot(g_next[..., 0], g_next[..., 1]))  # (N, K)
-        cb = self._cbf_buf
-        cb[..., 0:2] = g_next * scale[..., None]
-        cb[..., 2:4] = gh[:-1] * (-a1 * scale)[..., None]
-        cb[..., 4] = scale
-        coo = self._coo_buf
-        coo[self._coo_dyn] = dyn.ravel()
-        coo[self._coo_cbf] = cb.ravel()
-        A_data = coo[self._perm]
-
-        l = self._l_static.copy()
-        u = self._u_static.copy()
-        rb = self.rows
-        l[rb["init"]] = u[rb["init"]] = z0
-        l[rb["dynamics"]] = u[rb["dynamics"]] = c_dyn.ravel()
-        l[rb["dcbf"]] = (dcbf_lb * scale).ravel()
-
-        q = self._q_static.copy()
-        qz = q[: self.n_z].reshape(N + 1, 3)
-        qz[:, 0] = -2.0 * cfg.q_xy * goal[0]
-        qz[:, 1] = -2.0 * cfg.q_xy * goal[1]
-        qz[:, 2] = 2.0 * cfg.q_theta * (np.sin(z_bar[:, 2] - goal[2]) - z_bar[:, 2])
-        if v_ref is not None:
-            r_c = np.asarray(cfg.r_consistency)
-            q[self.n_z : self.n_z + self.n_v] = (-2.0 * r_c * v_ref).ravel()
+        # The kernel writes the values that change into copies of the constant parts (A's
+        # straight into CSC order through the slots from _build_structure); q, l and u are
+        # fresh arrays (the SQP sets its trust region in them).
+        has_ref = v_ref is not None
+        args = (z_bar, v_bar, z0, goal, M, w, c0, v_ref if has_ref else v_bar)
+        try:
+            q, A_data, l, u, scale = _k.linearise(*args, has_ref, *self._lin_par)
+        except TypeError:
+            args = (_f64(x) for x in args)
+            q, A_data, l, u, scale = _k.linearise(*args, has_ref, *self._lin_par)
         return QPData(q=q, A_data=A_data, l=l, u=u, dcbf_scale=scale)
 
     def _build_hessian_pattern(self) -> None:
         """Upper-triangular pattern of the full Hessian: the diagonal plus, per step, the
         (theta_k, v_par_k), (theta_k, v_perp_k) and (v_par_k, v_perp_k) couplings."""
         N = self.config.horizon
-        k = np.arange(N)
+        k = np.arange(N, dtype=np.int64)
         self._h_idx = np.stack([3 * k + 2, self.n_z + 3 * k, self.n_z + 3 * k + 1], axis=1)
         th, vp, vq = self._h_idx.T
         rows = np.concatenate([np.arange(self.n), th, th, vp])
@@ -552,43 +579,28 @@ class NavProblem:
         """The Lagrangian Hessian: ``diag`` (Gauss-Newton cost Hessian plus any proximal term)
         plus the dynamics' curvature in ``(theta_k, v_par_k, v_perp_k)`` weighted by the
         multipliers ``y_dyn`` (``(N, 3)``), each 3x3 block projected to eigenvalues
-        ``>= floor`` so the QP stays convex. (Raising only the heading entry to the Schur
-        bound is cheaper but measured 2 % worse plans; the eigen projection keeps the model.)
+        ``>= floor`` so the QP stays convex (the eigenvalues below it raised to it; a block
+        already above it is kept exactly; ``floor=-inf``: no projection). (Raising only the
+        heading entry to the Schur bound is cheaper but measured 2 % worse plans; the eigen
+        projection keeps the model.)
 
         Returns:
             ``(data, d, blocks)``: values in the CSC order of :attr:`H_pattern`, the diagonal
             ``(n,)`` and the projected blocks ``(N, 3, 3)`` (for :meth:`hessian_matvec`).
         """
-        dt = self.config.dt
-        th = z_bar[:-1, 2]
-        c, s = np.cos(th), np.sin(th)
-        vp, vq = v_bar[:, 0], v_bar[:, 1]
-        fx, fy = dt * (c * vp - s * vq), dt * (s * vp + c * vq)
-        lx, ly = y_dyn[:, 0], y_dyn[:, 1]
-        # constraint z_{k+1} - z_k - dt F(z_k, v_k) = 0 with multiplier y: curvature -y^T d2F
-        idx = self._h_idx
-        B = np.zeros((th.size, 3, 3))
-        B[:, 0, 0] = diag[idx[:, 0]] + lx * fx + ly * fy
-        B[:, 1, 1] = diag[idx[:, 1]]
-        B[:, 2, 2] = diag[idx[:, 2]]
-        B[:, 0, 1] = B[:, 1, 0] = lx * dt * s - ly * dt * c
-        B[:, 0, 2] = B[:, 2, 0] = lx * dt * c + ly * dt * s
-        w, V = np.linalg.eigh(B)
-        B = (V * np.maximum(w, floor)[:, None, :]) @ V.transpose(0, 2, 1)
-        d = diag.copy()
-        d[idx[:, 0]], d[idx[:, 1]], d[idx[:, 2]] = B[:, 0, 0], B[:, 1, 1], B[:, 2, 2]
-        data = np.concatenate([d, B[:, 0, 1], B[:, 0, 2], B[:, 1, 2]])[self._hperm]
-        return data, d, B
+        dt, idx, perm = self.config.dt, self._h_idx, self._hperm
+        try:
+            return _k.hessian(z_bar, v_bar, y_dyn, diag, floor, dt, idx, perm)
+        except TypeError:  # not float64 C-contiguous arrays (or an int floor): convert
+            a = [_f64(x) for x in (z_bar, v_bar, y_dyn, diag)]
+            return _k.hessian(*a, float(floor), dt, idx, perm)
 
     def hessian_matvec(self, d: np.ndarray, blocks: np.ndarray, x: np.ndarray) -> np.ndarray:
         """``H x`` for the Hessian returned by :meth:`hessian`. Shape: ``(n,) -> (n,)``."""
-        out = d * x
-        idx = self._h_idx
-        xb = x[idx]  # (N, 3)
-        off = blocks.copy()
-        off[:, [0, 1, 2], [0, 1, 2]] = 0.0  # the diagonal is already in d * x
-        out[idx.ravel()] += np.einsum("kij,kj->ki", off, xb).ravel()
-        return out
+        try:
+            return _k.hessian_matvec(d, blocks, x, self._h_idx)
+        except TypeError:
+            return _k.hessian_matvec(_f64(d), _f64(blocks), _f64(x), self._h_idx)
 
     def A_matrix(self, data: QPData) -> sp.csc_matrix:
         """The constraint matrix with ``data``'s values (explicit zeros kept)."""
