@@ -37,6 +37,7 @@ __all__ = [
     "dcbf",
     "hessian",
     "hessian_matvec",
+    "line_search",
     "linearise",
     "rollout",
 ]
@@ -232,6 +233,52 @@ def cost_and_violation(z, v, goal, M, w, c0, q_xy, q_theta, r, r_c, v_ref, has_r
                 viol[k] = -g
             h_prev = h_next
     return J, viol
+
+
+@njit(
+    (_F1, _F2, _F2, _F, _F, _I, _F)  # z0, v_bar, dv, phi, rho, steps, dt
+    + (_F1, _F3, _F2, _F1, _F, _F, _F1, _F1, _F2, _B, _F, _F),  # as for cost_and_violation
+    cache=True,
+)
+def line_search(
+    z0, v_bar, dv, phi, rho, steps, dt, goal, M, w, c0, q_xy, q_theta, r, r_c, v_ref, has_ref,
+    alpha, delta,
+):  # fmt: skip
+    """Backtracking on the exact L1 merit ``J + rho sum_k viol_k`` of the re-rolled plan:
+    trial steps ``tau = 1, 1/2, ...`` (``steps`` of them) along ``dv``, stopping at the first
+    below ``phi``.
+
+    Returns:
+        ``(tau, accepted, phi_full, phi_try, J_try, z_try, v_try, viol_try)``: the last
+        trial (the accepted one when ``accepted``) and the merit of the full step.
+
+    Shape:
+        ``(3,), (N, 3), (N, 3) -> ..., (N + 1, 3), (N, 3), (N,)``.
+    """
+    tau = 1.0
+    phi_full = np.inf
+    phi_try = np.inf
+    J_try = np.inf
+    v_try = v_bar.copy()
+    z_try = rollout(z0, v_try, dt)
+    viol = np.zeros(v_bar.shape[0])
+    for _ in range(steps):
+        for k in range(v_bar.shape[0]):
+            for j in range(3):
+                v_try[k, j] = v_bar[k, j] + tau * dv[k, j]
+        z_try = rollout(z0, v_try, dt)
+        J_try, viol = cost_and_violation(z_try, v_try, goal, M, w, c0, q_xy, q_theta, r, r_c,
+                                         v_ref, has_ref, alpha, delta)  # fmt: skip
+        total = 0.0
+        for k in range(viol.shape[0]):
+            total += viol[k]
+        phi_try = J_try + rho * total
+        if tau == 1.0:
+            phi_full = phi_try
+        if phi_try < phi:
+            return tau, True, phi_full, phi_try, J_try, z_try, v_try, viol
+        tau *= 0.5
+    return tau, False, phi_full, phi_try, J_try, z_try, v_try, viol
 
 
 # fmt: off

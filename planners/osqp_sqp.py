@@ -362,19 +362,9 @@ class OsqpSqpSolver:
                 break
             # Backtracking on the exact-penalty merit of the re-rolled trajectory: full SQP
             # steps oscillate (the linearised heading coupling is poor for large turns).
-            tau, accepted = 1.0, False
-            phi_full = np.inf
-            for _ in range(st.line_search_steps):
-                v_try = v_bar + tau * dv
-                z_try = rollout(z0, v_try, cfg.dt)
-                J_try, V_try = self.cost_and_violation(z_try, v_try, goal, quad, v_ref)
-                phi_try = J_try + rho_m * float(np.sum(V_try))
-                if tau == 1.0:
-                    phi_full = phi_try
-                if phi_try < phi:
-                    accepted = True
-                    break
-                tau *= 0.5
+            tau, accepted, phi_full, phi_try, J_try, z_try, v_try, V_try = pb.line_search(
+                z0, v_bar, dv, phi, rho_m, st.line_search_steps, goal, *quad, v_ref
+            )
             step = tau * float(np.max(np.abs(dv)))
             # A full step that changes the merit by less than the tolerance means the iterate
             # is optimal to the QP's accuracy (ADMM's inexact step): shrinking the trust region
@@ -454,9 +444,7 @@ class OsqpSqpSolver:
 
     def cost_and_violation(self, z, v, goal, quad, v_ref=None) -> tuple[float, np.ndarray]:
         """``J(z, v)`` and the per-step worst DCBF violation ``(N,)`` (>= 0) of a plan."""
-        pb = self.problem
-        viol = np.maximum(-np.min(pb.dcbf(z, *quad), axis=1, initial=0.0), 0.0)
-        return pb.cost(z, v, goal, v_ref=v_ref), viol
+        return self.problem.cost_and_violation(z, v, goal, *quad, v_ref=v_ref)
 
     def merit(self, z, v, goal, quad, rho: float) -> float:
         """Exact L1 merit: cost plus ``rho`` times the per-step worst DCBF violation."""

@@ -469,6 +469,37 @@ class NavProblem:
                 z, v, goal, M, w, c0, *par, ref, has_ref, cfg.alpha, cfg.delta
             )
 
+    def line_search(self, z0, v_bar, dv, phi, rho, steps, goal, M, w, c0, v_ref=None):
+        """Backtracking on the exact L1 merit along ``dv`` (:func:`planners.kernels.line_search`,
+        one kernel call for all trials).
+
+        Args:
+            z0: Initial state. Shape: ``(3,)``.
+            v_bar: Current inputs. Shape: ``(N, 3)``.
+            dv: Step. Shape: ``(N, 3)``.
+            phi: Merit to beat.
+            rho: Penalty weight of the violations.
+            steps: Trials (``tau = 1, 1/2, ...``).
+            goal: Goal pose. Shape: ``(3,)``.
+            M, w, c0: Slot quadratic forms, ``(K, 2, 2), (K, 2), (K,)``.
+            v_ref: Reference of the consistency term. Shape: ``(N, 3)``; None: zero.
+
+        Returns:
+            ``(tau, accepted, phi_full, phi_try, J_try, z_try, v_try, viol_try)``, see the
+            kernel.
+        """
+        cfg = self.config
+        has_ref = v_ref is not None
+        ref = v_ref if has_ref else v_bar  # a placeholder the kernel does not read
+        args = (float(phi), float(rho), int(steps), cfg.dt)
+        tail = (*self._cost_par, ref, has_ref, cfg.alpha, cfg.delta)
+        try:
+            return _k.line_search(z0, v_bar, dv, *args, goal, M, w, c0, *tail)
+        except TypeError:
+            z0, v_bar, dv, goal, M, w, c0 = (_f64(x) for x in (z0, v_bar, dv, goal, M, w, c0))
+            tail = (*self._cost_par, _f64(ref), has_ref, cfg.alpha, cfg.delta)
+            return _k.line_search(z0, v_bar, dv, *args, goal, M, w, c0, *tail)
+
     @staticmethod
     def barrier(p: np.ndarray, M, w, c0) -> tuple[np.ndarray, np.ndarray]:
         """``h`` and ``dh/dp`` for every slot at every point.

@@ -97,6 +97,36 @@ def test_cost_dcbf_and_violation_match_reference(seed, N, K):
             assert g.shape == (N, K)
 
 
+@pytest.mark.parametrize("K", SLOTS)
+@pytest.mark.parametrize("seed", SEEDS)
+def test_line_search_matches_the_python_backtracking(seed, K):
+    """The kernel's backtracking against the loop it replaced in the SQP: the same trials,
+    the same accepted step (or the same rejection), for merits to beat from easy to none."""
+    N = 25
+    pb, quad, z0, _, v, goal, v_ref, rng = _case(seed, N, K)
+    dv = rng.normal(0.0, 0.2, (N, 3))
+    J0, V0 = ref.cost_and_violation(pb, rollout(z0, v, pb.config.dt), v, goal, *quad)
+    for phi in (J0 + 1e3, J0, J0 - 1e-3, -np.inf):
+        for vr in (None, v_ref):
+            rho = 10.0
+            got = pb.line_search(z0, v, dv, phi, rho, 4, goal, *quad, v_ref=vr)
+            tau, accepted, phi_full = 1.0, False, np.inf
+            for _ in range(4):  # the former Python loop, on the reference functions
+                v_try = v + tau * dv
+                z_try = ref.rollout(z0, v_try, pb.config.dt)
+                J_try, V_try = ref.cost_and_violation(pb, z_try, v_try, goal, *quad, v_ref=vr)
+                phi_try = J_try + rho * float(np.sum(V_try))
+                phi_full = phi_try if tau == 1.0 else phi_full
+                if phi_try < phi:
+                    accepted = True
+                    break
+                tau *= 0.5
+            assert got[0] == tau and got[1] == accepted
+            np.testing.assert_allclose(got[2:5], (phi_full, phi_try, J_try), **TOL)
+            for a, b in zip(got[5:], (z_try, v_try, V_try), strict=True):
+                np.testing.assert_allclose(a, b, **TOL)
+
+
 def test_violation_is_active_somewhere():
     # the random cases above are not all trivially safe: some step violates a DCBF
     viol = [
