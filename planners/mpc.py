@@ -242,12 +242,14 @@ class NavMPC:
         ell = [i for i, ob in enumerate(obs) if isinstance(ob, Ellipse)]
         hp = [i for i, ob in enumerate(obs) if isinstance(ob, HalfPlane)]
         self._ell_idx, self._hp_idx = np.asarray(ell, dtype=int), np.asarray(hp, dtype=int)
-        self._ell_c = np.array([obs[i].center for i in ell]).reshape(-1, 2)
-        self._ell_r = np.array([max(obs[i].semi_axes) for i in ell])
+        self._ell_c = np.array([obs[i].center for i in ell], dtype=np.float64).reshape(-1, 2)
+        self._ell_r = np.array([max(obs[i].semi_axes) for i in ell], dtype=np.float64)
         hp_n = np.array([obs[i].normal for i in hp]).reshape(-1, 2)
         hp_norm = np.linalg.norm(hp_n, axis=1)
         self._hp_n = hp_n / np.maximum(hp_norm, 1e-300)[:, None]
-        self._hp_b = np.array([obs[i].offset for i in hp]) / np.maximum(hp_norm, 1e-300)
+        self._hp_b = np.array([obs[i].offset for i in hp], dtype=np.float64).reshape(-1) / (
+            np.maximum(hp_norm, 1e-300)
+        )
         # A replaced list invalidates the slot identities, so duals of new slots start at 0.
         self._slot_ids = [-1] * (
             len(obs) if self.max_obstacles is None else min(len(obs), self.max_obstacles)
@@ -296,13 +298,10 @@ class NavMPC:
         else:
             # Lower bounds on the distance of every obstacle to every path point, vectorised:
             # ellipses |p - c| - max(a, b), half-planes (n^T p - b) / |n|.
-            d_ell = (
-                np.linalg.norm(path_w[None] - self._ell_c[:, None], axis=-1) - self._ell_r[:, None]
-            )
-            d_hp = (path_w @ self._hp_n.T - self._hp_b).T
             dist = np.empty(len(obs))
-            dist[self._ell_idx] = d_ell.min(axis=1, initial=np.inf)
-            dist[self._hp_idx] = d_hp.min(axis=1, initial=np.inf)
+            _distance_bounds(np.ascontiguousarray(path_w, dtype=np.float64), self._ell_c,
+                             self._ell_r, self._ell_idx, self._hp_n, self._hp_b, self._hp_idx,
+                             dist)  # fmt: skip
             chosen = np.argsort(dist, kind="stable")[:K].tolist()
         old = self._slot_ids
         new = [-1] * K
@@ -465,7 +464,7 @@ class NavMPC:
         origin = np.array([z0[0], z0[1], 0.0])
         M, w, c0 = quad
         o = origin[:2]
-        quad_l = (M, w + 2.0 * M @ o, np.einsum("i,kij,j->k", o, M, o) + w @ o + c0)
+        quad_l = (M, *_translated(M, w, c0, float(o[0]), float(o[1])))
         res = self._solver.solve(
             z0u - origin, goal_u - origin, quad_l, z_guess - origin, v_guess, y_guess, rti,
             xd_guess, v_ref=self._v_ref,
@@ -481,7 +480,10 @@ class NavMPC:
             cost = res.cost
             if cfg.slack_weight is not None:
                 cost += cfg.slack_weight * float(np.sum(slack))
-        h0 = np.min(pb.barrier_values(z0[None, :2], *self._quad())[0], initial=np.inf)
+        # The start's barriers: the slots' (for the status) and every obstacle's floor.
+        h_start = self._obs.h(z0[None, :2])[0]
+        ids = [i for i in self._slot_ids if i >= 0]
+        h0 = float(h_start[ids].min()) if ids else np.inf
         if h0 < 0.0 or float(np.max(res.s, initial=0.0)) > SLACK_TOL:
             status = "infeasible_recovered"
         elif res.inaccurate:
@@ -494,7 +496,7 @@ class NavMPC:
         z = z.copy()
         z[:, 2] += z0[2] - z0u[2]
         z[0] = z0
-        report = self._obs.verify(z[:, :2], self._obs.start_floor(z0[:2]))
+        report = self._obs.verify(z[:, :2], np.minimum(h_start, 0.0))
         return _Attempt(
             z, v, status, float(cost), slack, res.iterations, res.y, res.x_dual, report,
             list(self._slot_ids),
@@ -636,3 +638,36 @@ def _nearest_knot(z_prev, z0):
         if d < best:
             best, shift = d, k
     return shift
+
+
+@njit(cache=True)
+def _translated(M, w, c0, ox, oy):
+    """``(w', c0')`` of the quadratic forms in a frame moved by ``o``: ``h(p + o) =
+    p^T M p + (w + 2 M o)^T p + (o^T M o + w^T o + c0)``. Shapes ``(K, 2, 2), (K, 2), (K,)``."""
+    K = c0.size
+    w2 = np.empty((K, 2))
+    c2 = np.empty(K)
+    for i in range(K):
+        mx = M[i, 0, 0] * ox + M[i, 0, 1] * oy
+        my = M[i, 1, 0] * ox + M[i, 1, 1] * oy
+        w2[i, 0] = w[i, 0] + 2.0 * mx
+        w2[i, 1] = w[i, 1] + 2.0 * my
+        c2[i] = ox * mx + oy * my + w[i, 0] * ox + w[i, 1] * oy + c0[i]
+    return w2, c2
+
+
+@njit(cache=True)
+def _distance_bounds(path, ell_c, ell_r, ell_idx, hp_n, hp_b, hp_idx, out):
+    """Lower bounds on each obstacle's distance to the path's points, into ``out``: ellipses
+    ``|p - c| - max(a, b)``, half-planes ``n^T p - b`` (unit ``n``)."""
+    for j in range(ell_idx.size):
+        best = np.inf
+        for t in range(path.shape[0]):
+            d = math.hypot(path[t, 0] - ell_c[j, 0], path[t, 1] - ell_c[j, 1]) - ell_r[j]
+            best = min(best, d)
+        out[ell_idx[j]] = best
+    for j in range(hp_idx.size):
+        best = np.inf
+        for t in range(path.shape[0]):
+            best = min(best, hp_n[j, 0] * path[t, 0] + hp_n[j, 1] * path[t, 1] - hp_b[j])
+        out[hp_idx[j]] = best

@@ -102,7 +102,7 @@ class OsqpSqpSettings:
     """OSQP checks its termination criteria every this many ADMM iterations (10: a QP warm
     started at its solution stops after 10 iterations instead of 25; measured -18 % median
     solve time against 25)."""
-    active_set_max_steps: int = 3
+    active_set_max_steps: int = 6
     """Warm active-set KKT solves tried per slack-free QP before OSQP (0: OSQP only; see
     :mod:`planners.active_set`). Their solution is the exact QP solution, verified by the
     QP's optimality conditions; a guess that does not converge in this many steps costs
@@ -339,15 +339,14 @@ class OsqpSqpSolver:
             # An ADMM iterate stopped at its cap is still a usable direction: the merit line
             # search below rejects it if it does not descend.
             usable = status in ("solved", "solved inaccurate", "maximum iterations reached")
-            if not usable or not np.all(np.isfinite(x_qp)):
+            if not usable or not np.isfinite(x_qp).all():
                 failed = it == 1
                 break
             inaccurate = status != "solved"
             _, v_qp, s_qp = pb.split(x_qp)
             y = y_qp.copy()
             if pb.num_slots:
-                lam = np.abs(y[pb.rows["dcbf"]]).reshape(data.dcbf_scale.shape) * data.dcbf_scale
-                need = 1.5 * float(np.max(np.sum(lam, axis=1)))
+                need = 1.5 * _largest_step_multiplier(y, self._dual_starts[2], data.dcbf_scale)
                 if need > rho_m:
                     rho_m = (
                         min(max(need, 2.0 * rho_m), merit_weight_limit)
@@ -356,7 +355,8 @@ class OsqpSqpSolver:
                     )
                     phi = J + rho_m * float(np.sum(V))
             dv = np.minimum(np.maximum(v_qp, self._v_min), self._v_max) - v_bar
-            if float(np.max(np.abs(dv))) < st.step_tol:
+            dv_max = float(np.abs(dv).max())
+            if dv_max < st.step_tol:
                 converged = True  # the QP confirms the iterate: no line search needed
                 s_bar = s_qp.copy()
                 break
@@ -365,7 +365,7 @@ class OsqpSqpSolver:
             tau, accepted, phi_full, phi_try, J_try, z_try, v_try, V_try = pb.line_search(
                 z0, v_bar, dv, phi, rho_m, st.line_search_steps, goal, *quad, v_ref
             )
-            step = tau * float(np.max(np.abs(dv)))
+            step = tau * dv_max
             # A full step that changes the merit by less than the tolerance means the iterate
             # is optimal to the QP's accuracy (ADMM's inexact step): shrinking the trust region
             # or taking the cut step would only spend iterations confirming it.
@@ -502,3 +502,17 @@ def _trust_region(l, u, z_bar, v_bar, tr_th, tr_v, r_input, r_heading):
             r = r_input + 3 * k + j
             l[r] = max(l[r], v_bar[k, j] - tr_v)
             u[r] = min(u[r], v_bar[k, j] + tr_v)
+
+
+@njit(cache=True)
+def _largest_step_multiplier(y, r_dcbf, scale):
+    """``max_k sum_i |y_ik| scale_ik``: the largest per-step sum of the unscaled DCBF
+    multipliers (what the L1 merit's weight must exceed). ``scale``: ``(N, K)``."""
+    N, K = scale.shape
+    best = 0.0
+    for k in range(N):
+        total = 0.0
+        for i in range(K):
+            total += abs(y[r_dcbf + k * K + i]) * scale[k, i]
+        best = max(best, total)
+    return best

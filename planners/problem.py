@@ -645,6 +645,6 @@ def check_state(z, name: str) -> np.ndarray:
     arr = np.asarray(z, dtype=float)
     if arr.shape != (3,):
         raise ShapeError(f"{name} must have shape (3,), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise NonFiniteError(f"{name} must be finite, got {arr.tolist()}")
     return arr

@@ -201,20 +201,16 @@ class ObstacleSet:
             The report.
         """
         K = len(self)
-        floor = np.zeros(K) if floor is None else np.asarray(floor, dtype=float)
-        seg = self.segment_min(p)
-        per = seg.min(axis=0, initial=np.inf)
-        bad = seg < floor[None, :]
-        rows = np.flatnonzero(bad.any(axis=1))
-        first = obstacle = None
-        if rows.size:
-            first = int(rows[0])
-            obstacle = int(np.argmin(seg[first] - floor))
+        floor = np.zeros(K) if floor is None else np.asarray(floor, dtype=np.float64)
+        per = np.full(K, np.inf)
+        first, obstacle = _first_violation(
+            np.ascontiguousarray(p[:, :2], dtype=np.float64), floor, *self._kernel_args, per
+        )
         return SafetyReport(
-            safe=first is None,
+            safe=first < 0,
             min_h=float(per.min(initial=np.inf)),
-            first_violation=first,
-            obstacle=obstacle,
+            first_violation=None if first < 0 else int(first),
+            obstacle=None if first < 0 else int(obstacle),
             min_h_per_obstacle=per,
             floor=floor,
         )
@@ -272,6 +268,33 @@ def _segment_min(p, ell, c, m00, m01, m11, hp, n, b, out):
             h0 = n[j, 0] * x0 + n[j, 1] * y0 - b[j]
             h1 = n[j, 0] * p[t + 1, 0] + n[j, 1] * p[t + 1, 1] - b[j]
             out[t, hp[j]] = min(h0, h1)
+
+
+@njit(cache=True)
+def _first_violation(p, floor, ell, c, m00, m01, m11, hp, n, b, per):
+    """The exact segment minima of :func:`_segment_min` reduced to what a report needs:
+    ``per[k]`` the minimum over the path (in place), and the first segment (``-1``: none)
+    with some ``h_k`` below ``floor[k]`` with the obstacle furthest below its floor there."""
+    K = per.size
+    T = p.shape[0]
+    seg = np.empty((max(T - 1, 1), K))
+    if T < 2:
+        _barriers(p, ell, c, m00, m01, m11, hp, n, b, seg)
+    else:
+        _segment_min(p, ell, c, m00, m01, m11, hp, n, b, seg)
+    first, obstacle = -1, -1
+    for t in range(seg.shape[0]):
+        worst = 0.0
+        for k in range(K):
+            h = seg[t, k]
+            if h < per[k]:
+                per[k] = h
+            if first < 0 and h - floor[k] < worst:
+                worst = h - floor[k]
+                obstacle = k
+        if first < 0 and obstacle >= 0:
+            first = t
+    return first, obstacle
 
 
 def verify_plan(plan, obstacles: Sequence[Obstacle], *, allow_start_inside: bool = True):
