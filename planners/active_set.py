@@ -188,7 +188,15 @@ def _pdas(
                           count):  # fmt: skip
             return step, False
         ldl_solve(rhs, sol, Ap, Ai, Ax, src, parent, Lp, Li, Lx, D, perm, y, pattern, flag, count)
-        # Refinement against the unregularised system (sigma = 0, delta = 0 on active rows).
+        for i in range(n + m):
+            if not np.isfinite(sol[i]):
+                return step, False
+        if _update_state(state, sol[:n], sol[n:], a_ptr, a_idx, A_data, l, u, primal_tol,
+                         dual_tol) > 0:  # fmt: skip
+            continue
+        # The guess holds: refine against the unregularised system (sigma = 0, delta = 0 on
+        # active rows; only now, the intermediate steps only decide the next active set),
+        # then confirm the conditions on the refined solution.
         for _ in range(refine_steps):
             _kkt_residual(p_ptr, p_idx, P_data, a_ptr, a_idx, a_vals, state, rhs, sol, r)
             ldl_solve(r, dx, Ap, Ai, Ax, src, parent, Lp, Li, Lx, D, perm, y, pattern, flag,

@@ -296,7 +296,7 @@ class NavMPC:
         if len(obs) == K:
             chosen = list(range(K))
         else:
-            # Lower bounds on the distance of every obstacle to every path point, vectorised:
+            # Lower bounds on the distance of every obstacle to the path (a numba loop):
             # ellipses |p - c| - max(a, b), half-planes (n^T p - b) / |n|.
             dist = np.empty(len(obs))
             _distance_bounds(np.ascontiguousarray(path_w, dtype=np.float64), self._ell_c,
@@ -304,6 +304,9 @@ class NavMPC:
                              dist)  # fmt: skip
             chosen = np.argsort(dist, kind="stable")[:K].tolist()
         old = self._slot_ids
+        if sorted(chosen) == sorted(i for i in old if i >= 0) and len(chosen) == K:
+            # The same obstacles as before (the common case): every slot keeps its obstacle.
+            return [obs[i] for i in old], np.arange(K)
         new = [-1] * K
         slot_map = np.full(K, -1)
         rest = []
@@ -370,7 +373,7 @@ class NavMPC:
         if v_guess is None:
             v_guess = initial_guess(z0, goal_u, self.config)
         # A new goal moves the optimum far from the shifted plan: allow the cold iteration cap.
-        rti = warm and self._prev_goal is not None and np.array_equal(goal, self._prev_goal)
+        rti = warm and self._prev_goal is not None and bool((goal == self._prev_goal).all())
         ctx = (z0, z0u, goal_u, list(self._slot_ids))
         shift_d = shift if warm else None
         first, runs = None, 0
@@ -479,12 +482,12 @@ class NavMPC:
             slack = res.violation
             cost = res.cost
             if cfg.slack_weight is not None:
-                cost += cfg.slack_weight * float(np.sum(slack))
+                cost += cfg.slack_weight * float(slack.sum())
         # The start's barriers: the slots' (for the status) and every obstacle's floor.
         h_start = self._obs.h(z0[None, :2])[0]
         ids = [i for i in self._slot_ids if i >= 0]
         h0 = float(h_start[ids].min()) if ids else np.inf
-        if h0 < 0.0 or float(np.max(res.s, initial=0.0)) > SLACK_TOL:
+        if h0 < 0.0 or float(res.s.max(initial=0.0)) > SLACK_TOL:
             status = "infeasible_recovered"
         elif res.inaccurate:
             status = "solved_inaccurate"
@@ -492,8 +495,8 @@ class NavMPC:
             status = "max_iter"
         else:
             status = "solved"
-        # Report the plan in the caller's heading convention: z[0] == z0 exactly.
-        z = z.copy()
+        # Report the plan in the caller's heading convention: z[0] == z0 exactly (z is
+        # already a new array: res.z + origin).
         z[:, 2] += z0[2] - z0u[2]
         z[0] = z0
         report = self._obs.verify(z[:, :2], np.minimum(h_start, 0.0))

@@ -185,6 +185,8 @@ class OsqpSqpSolver:
         self._v_min = np.asarray(problem.config.v_min, dtype=float)
         self._v_max = np.asarray(problem.config.v_max, dtype=float)
         rb = problem.rows
+        self._rows_tr = np.array([rb["input"].start, rb["heading"].start, rb["slack"].start])
+        self._zeros_n = np.zeros(problem.n)
         blocks = ("init", "dynamics", "dcbf", "input", "slack")
         self._dual_starts = np.array([rb[b].start for b in blocks], np.int64)
         self._active = (
@@ -271,7 +273,7 @@ class OsqpSqpSolver:
         # (the Maratos effect, measured: warm solves stalled 1-2 % above IPOPT's cost).
         rho_m = st.merit_rho_min
         J, V = self.cost_and_violation(z_bar, v_bar, goal, quad, v_ref)
-        phi = J + rho_m * float(np.sum(V))
+        phi = J + rho_m * float(V.sum())
         s_bar = np.zeros(cfg.horizon)
         tr_th, tr_v = st.trust_theta, st.trust_v
         y = y_guess
@@ -283,13 +285,6 @@ class OsqpSqpSolver:
         it = 0
         for it in range(1, iteration_limit + 1):  # noqa: B007 (it is reported)
             data = pb.linearise(z_bar, v_bar, z0, goal, *quad, v_ref=v_ref)
-            # Trust region: the linearised heading coupling is only good for small turns, so
-            # steps are boxed (rows that exist in the pattern anyway; only bounds change).
-            rb = pb.rows
-            _trust_region(data.l, data.u, z_bar, v_bar, tr_th, tr_v, self._dual_starts[3],
-                          rb["heading"].start)  # fmt: skip
-            if hard:
-                data.u[rb["slack"]] = np.inf
             x_bar = pb.join(z_bar, v_bar, s_bar)
             y_dyn = None if y is None or y.shape != (pb.m,) else y[pb.rows["dynamics"]]
             if st.exact_hessian and y_dyn is not None:
@@ -299,22 +294,20 @@ class OsqpSqpSolver:
                 h_data, hd, blocks = pb.hessian(
                     z_bar, v_bar, y_dyn.reshape(-1, 3), self._diag, st.hessian_floor
                 )
-                q = data.q - (pb.hessian_matvec(hd, blocks, x_bar) - self._gn_diag * x_bar)
+                hx, base = pb.hessian_matvec(hd, blocks, x_bar), self._gn_diag
             else:
-                h_data = self._P.data
-                q = data.q - self._prox * x_bar
-            if hard:
-                q[pb.n_z + pb.n_v :] = st.elastic_weight
+                h_data, hx, base = self._P.data, self._prox * x_bar, self._zeros_n
+            # In place: q -= (H - P_gn) x_bar (absolute variables), the trust region (the
+            # linearised heading coupling is only good for small turns, so steps are boxed;
+            # rows that exist in the pattern anyway) and the slack's bounds and cost.
             # Slack-free first: the slack's large linear cost sets OSQP's cost scaling, and
             # with it in the QP ADMM stops (eps 1e-4) with input errors ~0.1 (measured on
             # 94 captured QPs: 0.002 with the slack fixed to 0, same iteration count). The
-            # slack rows stay in the pattern; only their upper bound changes.
-            slack_rows = rb["slack"]
-            elastic_hi = data.u[slack_rows].copy()
-            slack_cost = q[pb.n_z + pb.n_v :].copy()
-            if not self._elastic:
-                data.u[slack_rows] = 0.0
-                q[pb.n_z + pb.n_v :] = 0.0  # its cost too, or it still sets the scaling
+            # slack rows stay in the pattern; only their upper bound and cost change.
+            q = data.q
+            _subproblem(data.l, data.u, q, hx, base, x_bar, z_bar, v_bar, tr_th, tr_v,
+                        self._rows_tr, pb.n_z + pb.n_v, hard, self._elastic,
+                        st.elastic_weight)  # fmt: skip
             if y is None or y.shape != (pb.m,):
                 y = np.zeros(pb.m)  # else OSQP would reuse the last solve's duals silently
             status, x_qp, y_qp, polished = self._solve_qp(data, q, h_data, x_bar, y, warm_duals)
@@ -322,8 +315,8 @@ class OsqpSqpSolver:
                 # No slack-free solution (a linearisation through an obstacle, or a start
                 # inside one) or ADMM stalled on it: the elastic QP instead.
                 self._elastic = True
-                data.u[slack_rows] = elastic_hi
-                q[pb.n_z + pb.n_v :] = slack_cost
+                data.u[pb.rows["slack"]] = np.inf
+                q[pb.n_z + pb.n_v :] = st.elastic_weight if hard else cfg.slack_weight
                 self._solver.update(q=q, l=data.l, u=data.u)
                 self._set_admm_limit(None)
                 self._solver.warm_start(x=x_bar, y=y)
@@ -334,7 +327,7 @@ class OsqpSqpSolver:
             if self._elastic and status == "solved":
                 # Back to slack-free QPs once the elastic step needs no slack (usually one
                 # step after a guess through an obstacle).
-                self._elastic = bool(np.max(x_qp[pb.n_z + pb.n_v :]) > ELASTIC_SLACK_TOL)
+                self._elastic = bool(x_qp[pb.n_z + pb.n_v :].max() > ELASTIC_SLACK_TOL)
             warm_duals = True
             # An ADMM iterate stopped at its cap is still a usable direction: the merit line
             # search below rejects it if it does not descend.
@@ -353,7 +346,7 @@ class OsqpSqpSolver:
                         if np.isfinite(merit_weight_limit)
                         else need
                     )
-                    phi = J + rho_m * float(np.sum(V))
+                    phi = J + rho_m * float(V.sum())
             dv = np.minimum(np.maximum(v_qp, self._v_min), self._v_max) - v_bar
             dv_max = float(np.abs(dv).max())
             if dv_max < st.step_tol:
@@ -400,7 +393,7 @@ class OsqpSqpSolver:
                 break
         # The next solve starts elastic only while plans need slack (a start in an obstacle):
         # otherwise every re-plan would first pay a failed slack-free QP.
-        self._elastic = bool(np.max(s_bar, initial=0.0) > ELASTIC_SLACK_TOL)
+        self._elastic = bool(s_bar.max(initial=0.0) > ELASTIC_SLACK_TOL)
         return SolveResult(
             z=z_bar,
             v=v_bar,
@@ -490,9 +483,16 @@ def _shift_duals(y, shift, slot_map, N, K, starts, out):
 
 
 @njit(cache=True)
-def _trust_region(l, u, z_bar, v_bar, tr_th, tr_v, r_input, r_heading):
-    """Box the step in place: headings ``theta_1..N`` within ``tr_th`` of the iterate (the
-    heading rows), inputs within ``tr_v`` (intersected with the input bounds)."""
+def _subproblem(l, u, q, hx, base, x_bar, z_bar, v_bar, tr_th, tr_v, rows, n_zv, hard, elastic,
+                elastic_weight):  # fmt: skip
+    """The QP's vectors around the iterate, in place: ``q -= hx - base * x_bar``; headings
+    ``theta_1..N`` within ``tr_th`` of the iterate, inputs within ``tr_v`` (intersected with
+    their bounds); the slack's upper bound (``inf``, or 0 for a slack-free QP) and cost
+    (``elastic_weight`` with hard DCBFs, 0 slack-free). ``rows``: first input, heading and
+    slack rows."""
+    r_input, r_heading, r_slack = rows[0], rows[1], rows[2]
+    for i in range(q.size):
+        q[i] -= hx[i] - base[i] * x_bar[i]
     N = v_bar.shape[0]
     for k in range(N):
         th = z_bar[k + 1, 2]
@@ -502,6 +502,12 @@ def _trust_region(l, u, z_bar, v_bar, tr_th, tr_v, r_input, r_heading):
             r = r_input + 3 * k + j
             l[r] = max(l[r], v_bar[k, j] - tr_v)
             u[r] = min(u[r], v_bar[k, j] + tr_v)
+        if hard:
+            u[r_slack + k] = np.inf
+            q[n_zv + k] = elastic_weight
+        if not elastic:
+            u[r_slack + k] = 0.0
+            q[n_zv + k] = 0.0
 
 
 @njit(cache=True)
