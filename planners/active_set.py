@@ -14,9 +14,32 @@ one or two updates away, on most QPs (measured on 316 captured QPs: 61 % of firs
 of second QPs of a re-plan converged, 30 % in one step). The KKT pattern
 ``[[P + sigma I, A^T], [A, -D]]`` is built once; a row leaves the active set by zeroing its
 values (``D_ii = 1``, right-hand side 0, so its multiplier is exactly 0), so every step is a
-numeric refactorisation of the same pattern (:class:`planners.ldl.FixedPatternLDL`), and
+numeric refactorisation of the same pattern (:class:`FixedPatternLDL`, below), and
 iterative refinement removes the regularisation ``sigma``, ``delta`` (as in OSQP's
 polishing). The whole iteration is one numba call.
+
+**The factorisation** (:class:`FixedPatternLDL`): sparse LDL^T of a quasi-definite matrix
+with a fixed pattern, in numba. Why our own and not qdldl (OSQP's, used here before): the
+active-set steps refactorise one ~500 x 500 KKT matrix (~1,700 entries) two or three
+times per QP. qdldl's Python binding costs ~22 us per refactorisation (most of it converting
+the scipy matrix) plus ~9 us per solve, and it cannot be called from numba, so every step
+went back to Python. Here the symbolic part (ordering, elimination tree, column counts) is
+done once and the numeric factorisation and the solves are numba functions that the whole
+active-set iteration calls without leaving compiled code.
+
+The algorithm is the classic up-looking LDL^T: row ``k`` of ``L`` is a sparse triangular
+solve whose pattern is the path of the elimination tree from each entry of column ``k`` of
+the upper triangle (T. A. Davis, "Algorithm 849: a concise sparse Cholesky factorization
+package", ACM TOMS 31(4), 2005). As the pattern never changes, the tree walks are done once:
+the symbolic pass records every row's pattern in topological order and where each entry
+lands in ``L``, so the numeric pass is plain gathers and scatters (measured: 27 -> 18 us per
+factorisation of the navigation KKT). Quasi-definite matrices (``[[P + sigma I, A^T], [A, -D]]``
+with ``P + sigma I`` and ``D`` positive definite) factor stably in any symmetric order, so
+no pivoting is needed; the fill-reducing order is qdldl's AMD permutation, taken once.
+
+It lives in this module, with the iteration that calls it from compiled code, because
+numba's cache only checks the source file of the cached function: a kernel in another file
+could change without the cached caller noticing.
 """
 
 from __future__ import annotations
@@ -24,14 +47,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import qdldl
 import scipy.sparse as sp
 from numba import njit
 
 from torchref.exceptions import ConfigError, ShapeError
 
-from .ldl import FixedPatternLDL, ldl_factor, ldl_solve
-
-__all__ = ["ActiveSetResult", "ActiveSetSettings", "ActiveSetSolver"]
+__all__ = ["ActiveSetResult", "ActiveSetSettings", "ActiveSetSolver", "FixedPatternLDL"]
 
 
 @dataclass(frozen=True)
@@ -163,7 +185,7 @@ FREE, LOWER, UPPER, EQ = 0, 1, 2, 3
 def _pdas(
     P_data, q, A_data, l, u, y_guess, state, sol, max_steps, refine_steps, delta, primal_tol,
     dual_tol, kd, src_P, tag_P, sigma_P, src_A, tag_A, a_row, src_D, tag_D, p_ptr, p_idx,
-    a_ptr, a_idx, Ap, Ai, Ax, src, parent, Lp, Li, Lx, D, perm, y, pattern, flag, count,
+    a_ptr, a_idx, Ap, Ai, Ax, src, Lp, Li, Lx, D, perm, y, row_ptr, row_col, row_pos,
 ):  # fmt: skip
     """The active-set iteration from the guess's signs; ``sol = [x; y]``. Returns
     ``(steps, solved)``."""
@@ -184,10 +206,10 @@ def _pdas(
     for step in range(1, max_steps + 1):
         _fill_kkt(kd, src_P, tag_P, P_data, sigma_P, src_A, tag_A, A_data, a_row, state,
                   src_D, tag_D, delta, q, l, u, rhs, a_vals)  # fmt: skip
-        if not ldl_factor(kd, Ap, Ai, Ax, src, parent, Lp, Li, Lx, D, perm, y, pattern, flag,
-                          count):  # fmt: skip
+        if not ldl_factor(kd, Ap, Ai, Ax, src, Lp, Li, Lx, D, perm, y, row_ptr, row_col,
+                          row_pos):  # fmt: skip
             return step, False
-        ldl_solve(rhs, sol, Ap, Ai, Ax, src, parent, Lp, Li, Lx, D, perm, y, pattern, flag, count)
+        ldl_solve(rhs, sol, Ap, Ai, Ax, src, Lp, Li, Lx, D, perm, y, row_ptr, row_col, row_pos)
         for i in range(n + m):
             if not np.isfinite(sol[i]):
                 return step, False
@@ -199,8 +221,8 @@ def _pdas(
         # then confirm the conditions on the refined solution.
         for _ in range(refine_steps):
             _kkt_residual(p_ptr, p_idx, P_data, a_ptr, a_idx, a_vals, state, rhs, sol, r)
-            ldl_solve(r, dx, Ap, Ai, Ax, src, parent, Lp, Li, Lx, D, perm, y, pattern, flag,
-                      count)  # fmt: skip
+            ldl_solve(r, dx, Ap, Ai, Ax, src, Lp, Li, Lx, D, perm, y, row_ptr, row_col,
+                      row_pos)  # fmt: skip
             for i in range(n + m):
                 sol[i] += dx[i]
         for i in range(n + m):
@@ -284,3 +306,187 @@ def _kkt_residual(p_ptr, p_idx, p_val, a_ptr, a_idx, a_val, state, rhs, sol, r):
             i = a_idx[p]
             r[n + i] -= a_val[p] * sol[j]
             r[j] -= a_val[p] * sol[n + i]
+
+
+# --- the fixed-pattern LDL^T ---------------------------------------------------------------
+
+
+class FixedPatternLDL:
+    """LDL^T of symmetric matrices sharing one upper-triangular CSC pattern.
+
+    Attributes:
+        n: Matrix size.
+        perm: Fill-reducing order (row ``a`` of the permuted matrix is row ``perm[a]``).
+        src: For each entry of the permuted upper triangle (CSC order), the index of its value
+            in the original pattern's data array.
+    """
+
+    def __init__(self, upper: sp.csc_matrix) -> None:
+        upper = sp.csc_matrix(upper)
+        n = upper.shape[0]
+        if upper.shape != (n, n):
+            raise ShapeError(f"the matrix must be square, got {upper.shape}")
+        rows = upper.indices
+        cols = np.repeat(np.arange(n), np.diff(upper.indptr))
+        if np.any(rows > cols):
+            raise ShapeError("the pattern must be upper triangular")
+        self.n = n
+        # The order: qdldl's AMD on the pattern (tags keep every entry nonzero).
+        tagged = sp.csc_matrix(
+            (np.arange(1, upper.nnz + 1, dtype=float), upper.indices, upper.indptr), (n, n)
+        )
+        ident = sp.eye(n, format="csc") * (upper.nnz + 1.0)  # a nonsingular stand-in diagonal
+        self.perm = np.asarray(qdldl.Solver(tagged + ident, upper=True).factors()[2], np.int64)
+        iperm = np.empty(n, np.int64)
+        iperm[self.perm] = np.arange(n)
+        a, b = iperm[rows], iperm[cols]
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        permuted = sp.coo_matrix(
+            (np.arange(1, upper.nnz + 1, dtype=float), (lo, hi)), shape=(n, n)
+        ).tocsc()
+        if permuted.nnz != upper.nnz:
+            raise ShapeError("internal: the permuted pattern lost entries")
+        self.src = permuted.data.astype(np.int64) - 1
+        self._Ap = permuted.indptr.astype(np.int64)
+        self._Ai = permuted.indices.astype(np.int64)
+        parent, lnz = _etree(n, self._Ap, self._Ai)
+        self._Lp = np.zeros(n + 1, np.int64)
+        self._Lp[1:] = np.cumsum(lnz)
+        self._Li, self._row_ptr, self._row_col, self._row_pos = _symbolic(
+            n, self._Ap, self._Ai, parent, self._Lp
+        )
+        self._Lx = np.zeros(int(self._Lp[-1]))
+        self._D = np.zeros(n)
+        self._Ax = np.zeros(upper.nnz)
+        self._y = np.zeros(n)
+
+    @property
+    def arrays(self) -> tuple:
+        """The arrays the numba functions :func:`ldl_factor` / :func:`ldl_solve` take."""
+        return (self._Ap, self._Ai, self._Ax, self.src, self._Lp, self._Li, self._Lx, self._D,
+                self.perm, self._y, self._row_ptr, self._row_col, self._row_pos)  # fmt: skip
+
+    def factor(self, data: np.ndarray) -> bool:
+        """Factorise the matrix with values ``data`` (the original pattern's order).
+        Returns False on a zero pivot (the matrix is singular)."""
+        return ldl_factor(data, *self.arrays)
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """``x`` with ``K x = b`` for the last factorised ``K``. Shape: ``(n,) -> (n,)``."""
+        x = np.empty(self.n)
+        ldl_solve(b, x, *self.arrays)
+        return x
+
+
+@njit(cache=True)
+def _etree(n, Ap, Ai):
+    """Elimination tree (parent, -1 at roots) and the entry count of each column of ``L``."""
+    parent = np.full(n, -1, np.int64)
+    lnz = np.zeros(n, np.int64)
+    flag = np.full(n, -1, np.int64)
+    for k in range(n):
+        flag[k] = k
+        for p in range(Ap[k], Ap[k + 1]):
+            i = Ai[p]
+            while flag[i] != k:  # walk up from i to the root of its subtree, marking it
+                if parent[i] == -1:
+                    parent[i] = k
+                lnz[i] += 1
+                flag[i] = k
+                i = parent[i]
+    return parent, lnz
+
+
+@njit(cache=True)
+def _symbolic(n, Ap, Ai, parent, Lp):
+    """Row indices of ``L`` and, per row ``k``, its pattern in topological order
+    (``row_col[row_ptr[k]:row_ptr[k + 1]]``) with the position of each entry in ``L``."""
+    nnz = Lp[n]
+    Li = np.empty(nnz, np.int64)
+    row_ptr = np.zeros(n + 1, np.int64)
+    row_col = np.empty(nnz, np.int64)
+    row_pos = np.empty(nnz, np.int64)
+    flag = np.full(n, -1, np.int64)
+    count = np.zeros(n, np.int64)
+    pattern = np.empty(n, np.int64)
+    out = 0
+    for k in range(n):
+        top = n
+        flag[k] = k
+        for p in range(Ap[k], Ap[k + 1]):
+            i = Ai[p]
+            length = 0
+            while flag[i] != k:  # the path from i to k in the tree: row k's pattern
+                pattern[length] = i
+                length += 1
+                flag[i] = k
+                i = parent[i]
+            while length > 0:  # pushed in reverse so the pattern ends topologically sorted
+                top -= 1
+                length -= 1
+                pattern[top] = pattern[length]
+        for t in range(top, n):
+            i = pattern[t]
+            pos = Lp[i] + count[i]
+            Li[pos] = k
+            count[i] += 1
+            row_col[out] = i
+            row_pos[out] = pos
+            out += 1
+        row_ptr[k + 1] = out
+    return Li, row_ptr, row_col, row_pos
+
+
+@njit(cache=True)
+def ldl_factor(data, Ap, Ai, Ax, src, Lp, Li, Lx, D, perm, y, row_ptr, row_col, row_pos):
+    """Numeric LDL^T of the permuted matrix; False on a zero pivot."""
+    n = D.size
+    for p in range(Ax.size):
+        Ax[p] = data[src[p]]
+    for k in range(n):
+        y[k] = 0.0  # the scratch is shared with ldl_solve
+    for k in range(n):
+        dk = 0.0
+        for p in range(Ap[k], Ap[k + 1]):  # scatter column k of the upper triangle
+            i = Ai[p]
+            if i == k:
+                dk += Ax[p]
+            else:
+                y[i] += Ax[p]
+        for t in range(row_ptr[k], row_ptr[k + 1]):
+            i = row_col[t]
+            pos = row_pos[t]
+            yi = y[i]
+            y[i] = 0.0
+            if yi != 0.0:  # structural zeros are common (free rows of a KKT are zeroed)
+                for p in range(Lp[i], pos):  # the entries of column i above row k
+                    y[Li[p]] -= Lx[p] * yi
+            l_ki = yi / D[i]
+            dk -= l_ki * yi
+            Lx[pos] = l_ki
+        D[k] = dk
+        if dk == 0.0:
+            return False
+    return True
+
+
+@njit(cache=True)
+def ldl_solve(b, x, Ap, Ai, Ax, src, Lp, Li, Lx, D, perm, y, row_ptr, row_col, row_pos):
+    """``x = K^{-1} b`` from the last :func:`ldl_factor` (``y`` is scratch)."""
+    n = D.size
+    for a in range(n):
+        y[a] = b[perm[a]]
+    for j in range(n):
+        yj = y[j]
+        if yj != 0.0:
+            for p in range(Lp[j], Lp[j + 1]):
+                y[Li[p]] -= Lx[p] * yj
+    for j in range(n):
+        y[j] /= D[j]
+    for j in range(n - 1, -1, -1):
+        s = y[j]
+        for p in range(Lp[j], Lp[j + 1]):
+            s -= Lx[p] * y[Li[p]]
+        y[j] = s
+    for a in range(n):
+        x[perm[a]] = y[a]

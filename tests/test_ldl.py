@@ -1,4 +1,4 @@
-"""Fixed-pattern sparse LDL^T (planners/ldl.py) against dense solves and scipy."""
+"""Fixed-pattern sparse LDL^T (planners/active_set.py) against dense solves and scipy."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spl
 
-from planners.ldl import FixedPatternLDL
+from planners.active_set import FixedPatternLDL
 from torchref.exceptions import ShapeError
 
 
