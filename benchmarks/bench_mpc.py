@@ -19,13 +19,15 @@ is cold for both and left out.
 No torch here (the planners are numpy/scipy/osqp/casadi), so no torch thread setting; numpy's
 BLAS is not on the hot path (the matrices are tiny).
 
-Run: ``.venv/bin/python benchmarks/bench_mpc.py [--scenes 200] [--scene-time 15]``
+Run: ``.venv/bin/python benchmarks/bench_mpc.py [--scenes 200] [--scene-time 15]
+[--sqp max_iter=1 ...]`` (``--sqp``: OsqpSqpSettings fields of the OSQP planner)
 (~4 min on 2 cores with the defaults).
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import platform
 import sys
 import time
@@ -37,7 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from common import emit as _emit_json  # noqa: E402
 
-from planners import NavMPC  # noqa: E402
+from planners import NavMPC, OsqpSqpSettings  # noqa: E402
 from planners.comparison import compare_scene, summarize  # noqa: E402
 from planners.course import default_course, random_scene  # noqa: E402
 from planners.simulation import SimConfig, run_closed_loop  # noqa: E402
@@ -72,7 +74,7 @@ _PROFILED = (
 )
 
 
-def profile(scenes: int, scene_time: float) -> None:
+def profile(scenes: int, scene_time: float, sqp: OsqpSqpSettings) -> None:
     """Time the parts of every OSQP ``NavMPC.solve`` in closed loops on random scenes and
     emit the mean over the warm solves within 25 % of the median total (the typical solve)."""
     import functools
@@ -99,7 +101,7 @@ def profile(scenes: int, scene_time: float) -> None:
     rows, iters = [], []
     for s in range(scenes):
         sc = random_scene(np.random.default_rng(1000 + s))
-        mpc = NavMPC(list(sc.obstacles), max_obstacles=MAX_OBS)
+        mpc = NavMPC(list(sc.obstacles), max_obstacles=MAX_OBS, sqp=sqp)
         solve = mpc.solve
 
         def timed_solve(*a, _solve=solve, **k):
@@ -137,12 +139,17 @@ def main() -> None:
     ap.add_argument("--scene-time", type=float, default=15.0, help="closed-loop seconds each")
     ap.add_argument("--profile", action="store_true",
                     help="instead: where an OSQP re-plan's time goes (OSQP only)")  # fmt: skip
+    ap.add_argument("--sqp", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="OsqpSqpSettings fields of the OSQP planner (max_iter=1 ...)")  # fmt: skip
     args = ap.parse_args()
+    sqp = OsqpSqpSettings(
+        **{k: ast.literal_eval(v) for k, v in (a.split("=", 1) for a in args.sqp)}
+    )
     if args.profile:
-        profile(min(args.scenes, 20), args.scene_time)
+        profile(min(args.scenes, 20), args.scene_time, sqp)
         return
     t_start = time.perf_counter()
-    osqp_mpc = NavMPC([], max_obstacles=MAX_OBS)
+    osqp_mpc = NavMPC([], max_obstacles=MAX_OBS, sqp=sqp)
     warm = NavMPC([], max_obstacles=MAX_OBS, solver="ipopt")
     fresh = NavMPC([], max_obstacles=MAX_OBS, solver="ipopt")
     # warm-up (imports, CasADi code generation, OSQP setup) outside the timed loops
@@ -185,7 +192,7 @@ def main() -> None:
     _line("mpc_executed_violations", violations, "plant samples with h<0 (OSQP-driven loops)",
           "", None, None)  # fmt: skip
     course = default_course()
-    mpc = NavMPC(list(course.obstacles), max_obstacles=MAX_OBS)
+    mpc = NavMPC(list(course.obstacles), max_obstacles=MAX_OBS, sqp=sqp)
     res = run_closed_loop(mpc, course, sim=SimConfig(max_time_s=200.0, seed=0, keep_plans_every=0))
     frac = float(np.mean([st == "max_iter" for st in res.statuses]))
     _line("mpc_course_max_iter_fraction", round(frac, 4), "fraction of re-plans", "", None, None,
