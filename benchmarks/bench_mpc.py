@@ -21,7 +21,7 @@ BLAS is not on the hot path (the matrices are tiny).
 
 Run: ``.venv/bin/python benchmarks/bench_mpc.py [--scenes 200] [--scene-time 15]
 [--sqp max_iter=1 ...]`` (``--sqp``: OsqpSqpSettings fields of the OSQP planner)
-(~4 min on 2 cores with the defaults).
+(~3 min on 2 cores with the defaults).
 """
 
 from __future__ import annotations
