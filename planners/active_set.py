@@ -51,7 +51,7 @@ import qdldl
 import scipy.sparse as sp
 from numba import njit
 
-from torchref.exceptions import ConfigError, ShapeError
+from torchref.exceptions import ConfigError, NonFiniteError, ShapeError
 
 __all__ = ["ActiveSetResult", "ActiveSetSettings", "ActiveSetSolver", "FixedPatternLDL"]
 
@@ -166,6 +166,7 @@ class ActiveSetSolver:
             The result; ``solved`` False means the caller should solve the QP otherwise.
         """
         st = self.settings
+        P_data, q, A_data, l, u, y_guess = self._checked(P_data, q, A_data, l, u, y_guess)
         sol = np.zeros(self.n + self.m)
         state = np.empty(self.m, np.int8)
         steps, solved = _pdas(
@@ -175,6 +176,26 @@ class ActiveSetSolver:
             self._P_indptr, self._P_indices, self._A_indptr, self._A_indices, *self._ldl.arrays,
         )  # fmt: skip
         return ActiveSetResult(sol[: self.n], sol[self.n :], bool(solved), int(steps))
+
+    def _checked(self, P_data, q, A_data, l, u, y_guess) -> tuple:
+        """The arguments as contiguous float64 arrays of the pattern's sizes (the kernels do
+        not bounds-check); ShapeError / NonFiniteError otherwise."""
+        sizes = {"P_data": self._tag_P.size, "q": self.n, "A_data": self._a_row.size,
+                 "l": self.m, "u": self.m, "y_guess": self.m}  # fmt: skip
+        out = []
+        for (name, size), arr in zip(sizes.items(), (P_data, q, A_data, l, u, y_guess),
+                                     strict=True):  # fmt: skip
+            arr = np.ascontiguousarray(arr, dtype=np.float64)
+            if arr.shape != (size,):
+                raise ShapeError(f"{name} must have shape ({size},), got {arr.shape}")
+            out.append(arr)
+        for name, arr in (("P_data", out[0]), ("q", out[1]), ("A_data", out[2]),
+                          ("y_guess", out[5])):  # fmt: skip
+            if not np.isfinite(arr).all():
+                raise NonFiniteError(f"{name} holds NaN or inf")
+        if np.isnan(out[3]).any() or np.isnan(out[4]).any():
+            raise NonFiniteError("l and u may be infinite but not NaN")
+        return tuple(out)
 
 
 FREE, LOWER, UPPER, EQ = 0, 1, 2, 3
@@ -369,10 +390,16 @@ class FixedPatternLDL:
     def factor(self, data: np.ndarray) -> bool:
         """Factorise the matrix with values ``data`` (the original pattern's order).
         Returns False on a zero pivot (the matrix is singular)."""
+        data = np.ascontiguousarray(data, dtype=np.float64)
+        if data.shape != (self.src.size,):
+            raise ShapeError(f"data must have shape ({self.src.size},), got {data.shape}")
         return ldl_factor(data, *self.arrays)
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         """``x`` with ``K x = b`` for the last factorised ``K``. Shape: ``(n,) -> (n,)``."""
+        b = np.ascontiguousarray(b, dtype=np.float64)
+        if b.shape != (self.n,):
+            raise ShapeError(f"b must have shape ({self.n},), got {b.shape}")
         x = np.empty(self.n)
         ldl_solve(b, x, *self.arrays)
         return x

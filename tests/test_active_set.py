@@ -12,7 +12,7 @@ from planners.active_set import ActiveSetSettings, ActiveSetSolver
 from planners.course import random_scene
 from planners.osqp_sqp import OsqpSqpSettings
 from planners.simulation import SimConfig, run_closed_loop
-from torchref.exceptions import ConfigError, ShapeError
+from torchref.exceptions import ConfigError, NonFiniteError, ShapeError
 
 
 def _random_qp(rng, n=12, m_ineq=18, m_eq=3):
@@ -112,6 +112,17 @@ def test_bad_settings_and_shapes_raise():
     P = sp.csc_matrix(np.eye(3))
     with pytest.raises(ShapeError):
         ActiveSetSolver(P, sp.csc_matrix(np.ones((2, 4))))
+    Pq, q, A, l, u = _random_qp(np.random.default_rng(0))
+    solver = ActiveSetSolver(Pq, A)
+    y = np.zeros(A.shape[0])
+    with pytest.raises(ShapeError, match="q must have shape"):
+        solver.solve(Pq.data, q[:-1], A.data, l, u, y)
+    with pytest.raises(ShapeError, match="A_data"):
+        solver.solve(Pq.data, q, A.data[:-1], l, u, y)
+    with pytest.raises(NonFiniteError, match="q holds NaN"):
+        solver.solve(Pq.data, np.where(np.arange(q.size) == 0, np.nan, q), A.data, l, u, y)
+    with pytest.raises(NonFiniteError):
+        solver.solve(Pq.data, q, A.data, np.full_like(l, np.nan), u, y)
 
 
 def test_planner_with_active_set_steps_matches_osqp_only():

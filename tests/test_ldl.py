@@ -65,3 +65,7 @@ def test_singular_matrix_is_reported_and_bad_patterns_raise():
         FixedPatternLDL(sp.csc_matrix(np.array([[1.0, 0.0], [1.0, 1.0]])))  # lower triangle
     with pytest.raises(ShapeError):
         FixedPatternLDL(sp.csc_matrix(np.ones((2, 3))))
+    with pytest.raises(ShapeError):
+        ldl.factor(np.ones(2))  # the pattern has 3 entries
+    with pytest.raises(ShapeError):
+        ldl.solve(np.ones(3))
