@@ -1,11 +1,13 @@
 """SQP for the navigation OCP on OSQP: one sparse QP per iteration, values updated in place.
 
 Each iteration linearises the dynamics and DCBFs around the current iterate
-(:meth:`NavProblem.linearise`), writes the new values into the QP whose pattern OSQP already
-factorised (``OSQP.update``: no re-setup), warm starts OSQP with the previous primal and dual
-values, solves it slack-free and polished (elastic only when the linearisation is
-infeasible, see :meth:`OsqpSqpSolver.solve`) and line-searches an exact L1 merit, accepting
-full steps near convergence. Default policy: iterate until the convergence test passes,
+(:meth:`NavProblem.linearise`), solves the QP slack-free (elastic only when the linearisation
+is infeasible, see :meth:`OsqpSqpSolver.solve`) and line-searches an exact L1 merit, accepting
+full steps near convergence. Each QP is first tried by warm active-set steps from the
+previous duals (:mod:`planners.active_set`: exact when they converge, on about two thirds of
+the QPs); otherwise the new values go into the QP whose pattern OSQP already factorised
+(``OSQP.update``: no re-setup), warm started with the previous primal and dual values and
+polished. Default policy: iterate until the convergence test passes,
 capped at ``max_iter`` (see :class:`OsqpSqpSettings` for why not one iteration per re-plan).
 
 Why our own SQP and not a general NLP solver: the problem has one fixed structure, so a QP
@@ -44,10 +46,11 @@ class OsqpSqpSettings:
     policy is *converge or cap*: iterate until the convergence test passes. Measured on 20
     random scenes (2-core CPU, cost against a fresh IPOPT solve from the same state; table in
     docs/planners.md, "Iteration policy"): one iteration per re-plan (the former real-time
-    iteration) is 2.85 ms at the median but its p95 plan costs 21 % more and 63 % of its
-    re-plans end at the cap; converging is 3.87 ms, cost ratio 1.000 median / 1.014 p95, 1 %
-    at the cap, since a converged warm start needs one or two QPs. The cap bounds the rare
-    slow solve; ``deadline_s`` bounds wall time where that matters more than determinism."""
+    iteration) is 0.42 ms at the median but its p95 plan costs 45 % more and 47 % of the
+    default course's re-plans end at the cap; converging is 0.57 ms, cost ratio 1.000 median
+    / 1.022 p95, none at the cap, since a converged warm start needs one or two QPs. The cap
+    bounds the rare slow solve; ``deadline_s`` bounds wall time where that matters more than
+    determinism."""
     max_iter_cold: int = 15
     """SQP iteration cap when there is no previous plan to start from (>= 1)."""
     step_tol: float = 1e-3
@@ -57,8 +60,8 @@ class OsqpSqpSettings:
     Near the optimum the SQP with exact QP steps contracts fast (traces: full steps of
     0.07-0.16 were followed by steps of 0.009-0.015), so little is left after such a step;
     without this test every re-plan spends a second QP confirming it (measured, 20 random
-    scenes: 2.3x -> 2.9x warm IPOPT, cost ratio p95 1.008 -> 1.014 against a fresh IPOPT
-    solve; 0.2 gave 3.4x at p95 1.036)."""
+    scenes: 10.6x -> 12.7x warm IPOPT, cost ratio p95 1.009 -> 1.022 against a fresh IPOPT
+    solve; 0.2 gave 13.7x at p95 1.038)."""
     merit_rtol: float = 1e-4
     """Stop when a full step decreases the merit by less than this (relative)."""
     line_search_steps: int = 4
