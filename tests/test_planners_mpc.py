@@ -288,3 +288,39 @@ def test_shift_duals_moves_every_block_and_reslots_the_dcbf_duals():
         want = np.where(slot_map >= 0, old[:, np.maximum(slot_map, 0)], 0.0)
         np.testing.assert_array_equal(out[rb["dcbf"]].reshape(N, K), want)
         np.testing.assert_array_equal(out[rb["heading"]], 0.0)
+
+
+def test_compiled_helpers_match_their_numpy_statements():
+    """The NavMPC / SQP loops against the numpy expressions they replaced."""
+    from planners.mpc import _distance_bounds, _translated
+    from planners.osqp_sqp import _largest_step_multiplier
+    from planners.problem import obstacle_quadratic
+
+    rng = np.random.default_rng(3)
+    obs = [Ellipse((1.0, 2.0), (0.5, 0.3), 0.4), HalfPlane((0.6, -0.8), 1.5),
+           Ellipse((-2.0, 0.5), (0.2, 0.7), -1.1), None]  # fmt: skip
+    M, w, c0 = obstacle_quadratic(obs)
+    o = rng.normal(size=2)
+    w2, c2 = _translated(M, w, c0, float(o[0]), float(o[1]))
+    np.testing.assert_allclose(w2, w + 2.0 * M @ o, rtol=1e-12)
+    np.testing.assert_allclose(c2, np.einsum("i,kij,j->k", o, M, o) + w @ o + c0, rtol=1e-12)
+    p = rng.normal(size=(7, 2))  # h(p + o) in the moved frame equals h in the world
+    h_world = np.einsum("tj,kij,ti->tk", p + o, M, p + o) + (p + o) @ w.T + c0
+    h_moved = np.einsum("tj,kij,ti->tk", p, M, p) + p @ w2.T + c2
+    np.testing.assert_allclose(h_moved, h_world, rtol=1e-10, atol=1e-9)
+
+    mpc = NavMPC([ob for ob in obs if ob is not None])
+    path = rng.normal(size=(26, 2)) * 3.0
+    dist = np.empty(3)
+    _distance_bounds(path, mpc._ell_c, mpc._ell_r, mpc._ell_idx, mpc._hp_n, mpc._hp_b,
+                     mpc._hp_idx, dist)  # fmt: skip
+    d_ell = np.linalg.norm(path[None] - mpc._ell_c[:, None], axis=-1) - mpc._ell_r[:, None]
+    d_hp = (path @ mpc._hp_n.T - mpc._hp_b).T
+    np.testing.assert_allclose(dist[mpc._ell_idx], d_ell.min(axis=1), rtol=1e-12)
+    np.testing.assert_allclose(dist[mpc._hp_idx], d_hp.min(axis=1), rtol=1e-12)
+
+    N, K, r0 = 5, 3, 4
+    y = rng.normal(size=r0 + N * K + 2)
+    scale = rng.uniform(0.1, 1.0, (N, K))
+    want = np.max(np.sum(np.abs(y[r0 : r0 + N * K]).reshape(N, K) * scale, axis=1))
+    assert _largest_step_multiplier(y, r0, scale) == pytest.approx(want, rel=1e-12)
