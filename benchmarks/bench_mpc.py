@@ -66,8 +66,8 @@ _PROFILED = (
     ("linearise", "planners.problem", "NavProblem.linearise"),
     ("hessian", "planners.problem", "NavProblem.hessian"),
     ("hessian", "planners.problem", "NavProblem.hessian_matvec"),
-    ("line_search", "planners.osqp_sqp", "OsqpSqpSolver.cost_and_violation"),
-    ("line_search", "planners.osqp_sqp", "rollout"),
+    ("line_search", "planners.problem", "NavProblem.line_search"),
+    ("line_search", "planners.osqp_sqp", "OsqpSqpSolver.cost_and_violation"),  # start's merit
     ("safety", "planners.safety", "ObstacleSet.verify"),
     ("safety", "planners.safety", "ObstacleSet.start_floor"),
     ("safety", "planners.mpc", "NavMPC._crosses_deep"),

@@ -228,7 +228,6 @@ class NavMPC:
             if not isinstance(ob, (Ellipse, HalfPlane)):
                 raise ShapeError(f"obstacles[{i}] must be an Ellipse or HalfPlane, got {ob!r}")
         self._obstacles = obs
-        self._quad_cache: dict = {}
         self._obs = ObstacleSet(obs)
         self._M, self._w, self._c0 = obstacle_quadratic(obs)
         # Repairs solve with ellipses scaled so that knot constraints also bound the segments
@@ -324,15 +323,7 @@ class NavMPC:
         return [obs[i] if i >= 0 else None for i in new], slot_map
 
     def _quad(self, tight: bool = False):
-        """Quadratic forms of the current slots (of the scaled ellipses when ``tight``);
-        cached per slot assignment (they change only when the slots do). Not to be modified."""
-        key = (tuple(self._slot_ids), tight)
-        quad = self._quad_cache.get(key)
-        if quad is None:
-            quad = self._quad_cache[key] = self._slot_quadratics(tight)
-        return quad
-
-    def _slot_quadratics(self, tight: bool):
+        """Quadratic forms of the current slots (of the scaled ellipses when ``tight``)."""
         Ms, ws, cs = self._tight if tight else (self._M, self._w, self._c0)
         ids = np.asarray(self._slot_ids, dtype=int)
         used = ids >= 0
@@ -424,8 +415,7 @@ class NavMPC:
         v_guess[: N - shift] = prev.v[shift:]  # the new tail comes to rest
         # The previous plan is unwrapped around its own start; keep the new one continuous.
         z0u = z0.copy()
-        th = float(prev.z[shift, 2])
-        z0u[2] = th + (z0[2] - th + math.pi) % (2.0 * math.pi) - math.pi
+        z0u[2] = prev.z[shift, 2] + wrap_angle(z0[2] - prev.z[shift, 2])
         return shift, v_guess, z0u
 
     def _planning_goal(self, z0: np.ndarray, z0u: np.ndarray, goal: np.ndarray) -> np.ndarray:

@@ -187,11 +187,10 @@ class OsqpSqpSolver:
         # As arrays once: np.clip with the config's tuples converts them on every call.
         self._v_min = np.asarray(problem.config.v_min, dtype=float)
         self._v_max = np.asarray(problem.config.v_max, dtype=float)
-        rb = problem.rows
-        self._rows_tr = np.array([rb["input"].start, rb["heading"].start, rb["slack"].start])
         self._zeros_n = np.zeros(problem.n)
-        blocks = ("init", "dynamics", "dcbf", "input", "slack")
-        self._dual_starts = np.array([rb[b].start for b in blocks], np.int64)
+        # First rows of the blocks, in this order, for the kernels below.
+        blocks = ("init", "dynamics", "dcbf", "input", "slack", "heading")
+        self._row_starts = np.array([problem.rows[b].start for b in blocks], np.int64)
         self._active = (
             ActiveSetSolver(
                 problem.H_pattern,
@@ -309,7 +308,7 @@ class OsqpSqpSolver:
             # slack rows stay in the pattern; only their upper bound and cost change.
             q = data.q
             _subproblem(data.l, data.u, q, hx, base, x_bar, z_bar, v_bar, tr_th, tr_v,
-                        self._rows_tr, pb.n_z + pb.n_v, hard, self._elastic,
+                        self._row_starts, pb.n_z + pb.n_v, hard, self._elastic,
                         st.elastic_weight)  # fmt: skip
             if y is None or y.shape != (pb.m,):
                 y = np.zeros(pb.m)  # else OSQP would reuse the last solve's duals silently
@@ -342,7 +341,7 @@ class OsqpSqpSolver:
             _, v_qp, s_qp = pb.split(x_qp)
             y = y_qp.copy()
             if pb.num_slots:
-                need = 1.5 * _largest_step_multiplier(y, self._dual_starts[2], data.dcbf_scale)
+                need = 1.5 * _largest_step_multiplier(y, self._row_starts[2], data.dcbf_scale)
                 if need > rho_m:
                     rho_m = (
                         min(max(need, 2.0 * rho_m), merit_weight_limit)
@@ -461,7 +460,7 @@ class OsqpSqpSolver:
         pb = self.problem
         out = np.zeros_like(y)
         _shift_duals(y, int(shift), np.asarray(slot_map, np.int64), pb.config.horizon,
-                     pb.num_slots, self._dual_starts, out)  # fmt: skip
+                     pb.num_slots, self._row_starts, out)  # fmt: skip
         return out
 
 
@@ -469,7 +468,7 @@ class OsqpSqpSolver:
 def _shift_duals(y, shift, slot_map, N, K, starts, out):
     """:meth:`OsqpSqpSolver.shift_duals` as loops (numpy's fancy indexing of five row blocks
     cost ~45 us per re-plan here). ``starts``: first rows of init, dynamics, dcbf, input,
-    slack; ``out`` is zero on entry. The tail repeats the last step's duals."""
+    slack (and heading); ``out`` is zero on entry. The tail repeats the last step's duals."""
     r_init, r_dyn, r_cbf, r_in, r_s = starts[0], starts[1], starts[2], starts[3], starts[4]
     for j in range(3):
         # the init duals equal the first dynamics rows' multipliers after a shift
@@ -491,9 +490,9 @@ def _subproblem(l, u, q, hx, base, x_bar, z_bar, v_bar, tr_th, tr_v, rows, n_zv,
     """The QP's vectors around the iterate, in place: ``q -= hx - base * x_bar``; headings
     ``theta_1..N`` within ``tr_th`` of the iterate, inputs within ``tr_v`` (intersected with
     their bounds); the slack's upper bound (``inf``, or 0 for a slack-free QP) and cost
-    (``elastic_weight`` with hard DCBFs, 0 slack-free). ``rows``: first input, heading and
-    slack rows."""
-    r_input, r_heading, r_slack = rows[0], rows[1], rows[2]
+    (``elastic_weight`` with hard DCBFs, 0 slack-free). ``rows``: the blocks' first rows
+    (init, dynamics, dcbf, input, slack, heading)."""
+    r_input, r_slack, r_heading = rows[3], rows[4], rows[5]
     for i in range(q.size):
         q[i] -= hx[i] - base[i] * x_bar[i]
     N = v_bar.shape[0]
