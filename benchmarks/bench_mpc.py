@@ -62,7 +62,7 @@ _PROFILED = (
     ("osqp_update", "osqp", "OSQP.update"),
     ("osqp_solve", "osqp", "OSQP.solve"),
     ("osqp_warm_start", "osqp", "OSQP.warm_start"),
-    ("active_set", "planners.active_set", "ActiveSetSolver.solve"),
+    ("active_set", "planners.active_set", "ActiveSetSolver.solve_unchecked"),
     ("linearise", "planners.problem", "NavProblem.linearise"),
     ("hessian", "planners.problem", "NavProblem.hessian"),
     ("hessian", "planners.problem", "NavProblem.hessian_matvec"),

@@ -165,8 +165,13 @@ class ActiveSetSolver:
         Returns:
             The result; ``solved`` False means the caller should solve the QP otherwise.
         """
+        return self.solve_unchecked(*self._checked(P_data, q, A_data, l, u, y_guess))
+
+    def solve_unchecked(self, P_data, q, A_data, l, u, y_guess) -> ActiveSetResult:
+        """:meth:`solve` without the argument checks (~18 us of a ~70 us step), for a caller
+        that builds the arrays for this pattern itself (the SQP: C-contiguous float64 of the
+        pattern's sizes, finite). Wrong sizes read out of bounds: the kernels do not check."""
         st = self.settings
-        P_data, q, A_data, l, u, y_guess = self._checked(P_data, q, A_data, l, u, y_guess)
         sol = np.zeros(self.n + self.m)
         state = np.empty(self.m, np.int8)
         steps, solved = _pdas(

@@ -421,7 +421,8 @@ class OsqpSqpSolver:
         """
         st = self.settings
         if self._active is not None and warm_duals and not self._elastic:
-            res = self._active.solve(h_data, q, data.A_data, data.l, data.u, y)
+            # Arrays of the problem's own pattern, built here: no argument checks needed.
+            res = self._active.solve_unchecked(h_data, q, data.A_data, data.l, data.u, y)
             self.active_set_steps.append(res.steps)
             if res.solved:
                 return "solved", res.x, res.y, True
