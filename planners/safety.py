@@ -156,20 +156,19 @@ class ObstacleSet:
             if not isinstance(ob, (Ellipse, HalfPlane)):
                 raise ShapeError(f"obstacles[{i}] must be an Ellipse or HalfPlane, got {ob!r}")
         self.obstacles = obs
-        self._ell = np.array([i for i, ob in enumerate(obs) if isinstance(ob, Ellipse)], int)
-        self._hp = np.array([i for i, ob in enumerate(obs) if isinstance(ob, HalfPlane)], int)
-        self._c = np.array([obs[i].center for i in self._ell]).reshape(-1, 2)
-        M = np.array([obs[i].shape_matrix for i in self._ell]).reshape(-1, 2, 2)
-        self._m00, self._m01, self._m11 = M[:, 0, 0], M[:, 0, 1], M[:, 1, 1]
-        self._n = np.array([obs[i].normal for i in self._hp]).reshape(-1, 2)
-        self._b = np.array([obs[i].offset for i in self._hp]).reshape(-1)
-        f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
-        i64 = lambda a: np.ascontiguousarray(a, dtype=np.int64)  # noqa: E731
-        # One dtype per argument, so each kernel compiles once per process.
+        ell = [i for i, ob in enumerate(obs) if isinstance(ob, Ellipse)]
+        hp = [i for i, ob in enumerate(obs) if isinstance(ob, HalfPlane)]
+        self._ell = np.array(ell, dtype=np.int64)
+        M = np.array([obs[i].shape_matrix for i in ell], dtype=np.float64).reshape(-1, 2, 2)
+        # The kernels' arguments, one dtype and layout each (each kernel compiles once).
         self._kernel_args = (
-            i64(self._ell), f64(self._c), f64(self._m00), f64(self._m01), f64(self._m11),
-            i64(self._hp), f64(self._n), f64(self._b),
-        )  # fmt: skip
+            self._ell,
+            np.array([obs[i].center for i in ell], dtype=np.float64).reshape(-1, 2),
+            *(np.ascontiguousarray(M[:, r, c]) for r, c in ((0, 0), (0, 1), (1, 1))),
+            np.array(hp, dtype=np.int64),
+            np.array([obs[i].normal for i in hp], dtype=np.float64).reshape(-1, 2),
+            np.array([obs[i].offset for i in hp], dtype=np.float64).reshape(-1),
+        )
 
     def __len__(self) -> int:
         return len(self.obstacles)
@@ -201,7 +200,9 @@ class ObstacleSet:
             The report.
         """
         K = len(self)
-        floor = np.zeros(K) if floor is None else np.asarray(floor, dtype=np.float64)
+        floor = np.zeros(K) if floor is None else np.ascontiguousarray(floor, dtype=np.float64)
+        if floor.shape != (K,):
+            raise ShapeError(f"floor must have shape ({K},), got {floor.shape}")
         per = np.full(K, np.inf)
         first, obstacle = _first_violation(
             np.ascontiguousarray(p[:, :2], dtype=np.float64), floor, *self._kernel_args, per
