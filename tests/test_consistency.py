@@ -73,7 +73,7 @@ def test_flat_terrain_leaves_reference_unchanged():
     torch.testing.assert_close(ref.swing_rpy_w, ref_flat.swing_rpy_w, atol=1e-6, rtol=0)
 
 
-def _one_step_up(device, phase):
+def _one_step_up(device, phase, ccfg=None):
     """Straight step from tread 1 onto tread 2 of the hardest pyramid (0.23 m risers), +x."""
     grid, idx = _terrain(TerrainType.STAIRS_UP)
     sub = grid.sub(1, 0)
@@ -92,7 +92,7 @@ def _one_step_up(device, phase):
     )
     cfg = ReferenceConfig(step_width=0.24)
     cmd = torch.tensor([[0.75, 0.0, 0.0]], device=device)  # u_x = 0.3 m: onto tread 2
-    return consistent_reference(cmd, gait, cfg, idx.to(device), check=True), cfg
+    return consistent_reference(cmd, gait, cfg, idx.to(device), ccfg, check=True), cfg
 
 
 def test_golden_step_up(device):
@@ -107,11 +107,20 @@ def test_golden_step_up(device):
     # touchdown: the hull ends on the target (0.46), the lift is 0
     end, _ = _one_step_up(device, phase=0.4 - 1e-6)
     assert abs(end.swing_pos_w[0, 2].item() - 0.46) <= 1e-5
-    # CoM: z0 - ... at t = T/2 the line from stance (0.23) to target (0.46) is at 0.345
-    want_com = 0.345 + ref.com_height[0].item()
+    # CoM, the default reachable line: lift-off and stance on tread 1 (0.23), target 0.46; it
+    # starts at min(0.23, 0.23 + 0.05) = 0.23 and ends at min(0.46, 0.23 + 0.05) = 0.28, so at
+    # t = T/2 it is at 0.255 and rises at 0.05 / T
+    want_com = 0.255 + ref.com_height[0].item()
     assert abs(ref.com_pos_w[0, 2].item() - want_com) <= 1e-5
     torch.testing.assert_close(
-        ref.com_vel_w[0, 2], ref.com_height_rate[0] + torch.tensor(0.23 / cfg.T, device=device)
+        ref.com_vel_w[0, 2], ref.com_height_rate[0] + torch.tensor(0.05 / cfg.T, device=device)
+    )
+    # The paper's line: at t = T/2 the line from stance (0.23) to target (0.46) is at 0.345
+    paper, _ = _one_step_up(device, phase=0.2, ccfg=ConsistencyConfig(com_line="phase"))
+    want_com = 0.345 + paper.com_height[0].item()
+    assert abs(paper.com_pos_w[0, 2].item() - want_com) <= 1e-5
+    torch.testing.assert_close(
+        paper.com_vel_w[0, 2], paper.com_height_rate[0] + torch.tensor(0.23 / cfg.T, device=device)
     )
 
 

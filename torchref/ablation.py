@@ -20,7 +20,13 @@ from torchref.consistency_metrics import step_metrics
 from torchref.gait import GaitState
 from torchref.reference import ReferenceConfig
 from torchref.terrain.footholds import build_footholds
-from torchref.terrain.generator import TerrainGrid, TerrainType, generate, single_config
+from torchref.terrain.generator import (
+    TerrainConfig,
+    TerrainGrid,
+    TerrainType,
+    generate,
+    single_config,
+)
 from torchref.terrain.index import FootholdIndex, build_index
 
 
@@ -135,4 +141,75 @@ def reference_ablation(
                     com_height_error_m=float(m.com_height_error.mean()),
                 )
             )
+    return rows
+
+
+@dataclass(frozen=True)
+class ReachRow:
+    """How often the leg IK reaches a reference on one terrain (a walked reference rollout)."""
+
+    terrain: str
+    """Case name."""
+    com_line: str
+    """The CoM line (c) of the reference (:class:`~torchref.consistency.ConsistencyConfig`)."""
+    reach_fraction: float
+    """Fraction of control steps at which both soles are within ``tol_m`` after the IK."""
+    worst_pos_err_m: float
+    """Largest sole position error of the IK over the rollout (m)."""
+
+
+def reach_rates(
+    cases: dict[str, TerrainConfig],
+    com_lines: tuple[str, ...] = ("phase", "reachable"),
+    num: int = 32,
+    duration_s: float = 8.0,
+    speed_mps: tuple[float, float] = (0.3, 0.6),
+    tol_m: float = 0.01,
+    seed: int = 0,
+) -> list[ReachRow]:
+    """The leg IK's reach rate on terrain-consistent references walked over each terrain.
+
+    ``num`` references start at the centre of each case's (single) tile facing +x within
+    +-0.1 rad, at forward speeds spread over ``speed_mps``, and walk with perfect tracking (each
+    swing foot lands on its projected target) for ``duration_s`` at 50 Hz; at every control
+    step the 40-iteration IK (:func:`torchref.ik.ik`) solves for the reference's pelvis and
+    soles.
+
+    Args:
+        cases: Name -> one-tile terrain configuration.
+        com_lines: CoM lines to compare.
+        num: References per case.
+        duration_s: Rollout length (s).
+        speed_mps: Range of the forward speed commands.
+        tol_m: Sole position error within which the reference counts as reached.
+        seed: Seed of the headings.
+    """
+    from torchref.consistency import consistent_reference
+    from torchref.ik import IKConfig, ik, reference_ik_target
+    from torchref.kinematics import G1Kinematics
+
+    kin = G1Kinematics(dtype=torch.float32)
+    cfg, dt = ReferenceConfig(), 0.02
+    rows = []
+    g = torch.Generator().manual_seed(seed)
+    yaw = (torch.rand(num, generator=g) * 2 - 1) * 0.1
+    cmd = torch.zeros(num, 3)
+    cmd[:, 0] = torch.linspace(*speed_mps, num)
+    for name, tc in cases.items():
+        grid = generate(tc)
+        index = build_index(build_footholds(grid), grid.heightfield)
+        cx, cy = grid.sub(0, 0).centre_xy_w
+        xy = torch.tensor([[cx, cy]]).expand(num, 2)
+        ground = grid.heightfield.height_at(xy)
+        for line in com_lines:
+            ccfg = ConsistencyConfig(com_line=line)
+            gait = GaitState.standing(num, cfg, base_xy_w=xy, base_yaw_w=yaw, ground_z_w=ground)
+            ok, worst, n = 0, 0.0, 0
+            for _ in range(int(round(duration_s / dt))):
+                ref = consistent_reference(cmd, gait, cfg, index, ccfg)
+                err = ik(kin, reference_ik_target(ref), IKConfig(seeds=1)).pos_err.amax(-1)
+                ok += int((err <= tol_m).sum())
+                worst, n = max(worst, float(err.max())), n + num
+                gait = gait.advance(dt, cfg, ref.step_target_pos_w, ref.step_target_yaw_w)
+            rows.append(ReachRow(name, line, ok / n, worst))
     return rows

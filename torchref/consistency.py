@@ -11,19 +11,20 @@ Paper Sec. III-B ("Adjustment for Terrain Consistency"), on top of
     heights scanned along the swing x-y path, evaluated at the current path parameter ``b(t)``
     (its rate by the chain rule, ``z_sw' + H'(b) b'``);
 (c) the CoM z is ``z^d(t)`` plus the height of the line joining the stance foot to the projected
-    step, as a function of phase: ``z_st + (t / T) (z*_target - z_st)``.
+    step, as a function of phase: ``z_st + (t / T) (z*_target - z_st)`` (``com_line="phase"``).
 
-``ConsistencyConfig(modify=False)`` is the paper's ``unMod-Ref`` ablation: the same entry point
-returns the flat reference unchanged. The projected ``ref.step_target_pos_w`` /
-``ref.step_target_yaw_w`` are where the swing foot is led; at the stance switch the training env
-anchors the next stance to the *measured* swing sole (it passes the sole where it actually is to
-:meth:`~torchref.gait.GaitState.advance`), so the next reference starts from where the foot
-landed, not from where it was meant to.
-
-Roll and pitch frame: the projection reports terrain roll and pitch in the frame yawed by the
-touchdown yaw ``step_target_yaw_w`` (= stance yaw + omega T), so ``Rz(yaw) Ry(pitch) Rx(roll)``
-of the landing foot aligns its sole exactly with the foothold plane; the lift-off roll and pitch
-are those of the terrain under the lift-off point in the lift-off yaw frame.
+The paper's line (c) raises the CoM by the whole riser *before* the swing foot lands on it:
+at the end of a step up a 0.15 m riser the pelvis would be 0.15 m above its nominal height over
+a stance foot that is still on the lower tread, beyond the G1's leg reach. The default
+``com_line="reachable"`` writes the line through its end points instead: a step that starts on
+the stance sole at ``z_st`` after lifting off at ``z_lo`` starts at ``g(z_lo, z_st)`` and ends at
+``g(z_st, z*_target)``, linear in the phase between, with ``g(a, b) = min(b, a + m)``,
+``m = max_com_rise_m``: at a support change the line may rise at most ``m`` above the foot that
+was in stance. Where each step rises less than ``m`` (flat ground, slopes, descents) it is the
+paper's line exactly; up a riser higher than ``m`` it lifts the body while the leading foot
+stands on the upper tread, as people climb stairs. Each step ends where the next one starts
+(both are ``g`` of the same two heights), so the line is continuous at every stance switch, and
+it never rises more than ``m`` above the stance sole plus the nominal height.
 """
 
 from __future__ import annotations
@@ -50,6 +51,13 @@ class ConsistencyConfig:
     max_swing_length_m: float = 1.0
     """Longest swing path whose terrain scan is exact (sets the padded sample count, 72 at
     5 cm cells); longer paths drop the crossings beyond it."""
+    com_line: str = "reachable"
+    """CoM height line (c): ``"phase"`` (the paper's text: stance foot to projected step) or
+    ``"reachable"`` (the paper's line with its rise at a support change capped by
+    ``max_com_rise_m``; module docstring)."""
+    max_com_rise_m: float = 0.05
+    """With ``"reachable"``: the most the line rises above the stance sole plus the nominal
+    height (m)."""
     hull_iters: int = 3
     """Newton steps of the hull evaluation (3 converge for 99.9 % of curriculum queries, 5 on
     random point clouds; the returned value is an upper bound of the hull whatever the count,
@@ -58,6 +66,10 @@ class ConsistencyConfig:
     def __post_init__(self) -> None:
         if not self.max_swing_length_m > 0 or self.hull_iters < 1:
             raise ConfigError("max_swing_length_m must be > 0 and hull_iters >= 1")
+        if not self.max_com_rise_m >= 0:
+            raise ConfigError(f"max_com_rise_m must be >= 0, got {self.max_com_rise_m}")
+        if self.com_line not in ("phase", "reachable"):
+            raise ConfigError(f"com_line must be 'phase' or 'reachable', got {self.com_line!r}")
 
 
 @dataclass(frozen=True)
@@ -125,10 +137,9 @@ def make_consistent(
     rpy_rate = torch.stack([b_dot * d_roll, b_dot * d_pitch, yaw_rate], dim=-1)
 
     # (c) CoM z: z^d(t) above the line from the stance foot to the projected step.
-    rise = target[:, 2] - st_z
-    line = st_z + (ref.phase_time / T) * rise
+    line, line_rate = com_line(st_z, target[:, 2], start[:, 2], ref.phase_time / T, T, ccfg)
     com_pos = torch.cat([ref.com_pos_w[:, :2], (line + ref.com_height)[:, None]], dim=-1)
-    com_vel = torch.cat([ref.com_vel_w[:, :2], (ref.com_height_rate + rise / T)[:, None]], dim=-1)
+    com_vel = torch.cat([ref.com_vel_w[:, :2], (ref.com_height_rate + line_rate)[:, None]], dim=-1)
 
     out = dataclasses.replace(
         ref,
@@ -142,6 +153,36 @@ def make_consistent(
         com_vel_w=com_vel,
     )
     return out, ConsistencyInfo(proj, H, dH, resid)
+
+
+def com_line(
+    z_stance: torch.Tensor,
+    z_target: torch.Tensor,
+    z_liftoff: torch.Tensor,
+    s: torch.Tensor,
+    T: float,
+    ccfg: ConsistencyConfig,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Height and rate of the CoM line (c) under the CoM height ``z^d(t)``.
+
+    Args:
+        z_stance: Stance sole height. Shape: (B,).
+        z_target: Projected footstep height. Shape: (B,).
+        z_liftoff: Height where the swing foot lifted off (the previous stance). Shape: (B,).
+        s: Phase fraction ``t / T`` in [0, 1). Shape: (B,).
+        T: Step period (s).
+        ccfg: Which line (``com_line``).
+
+    Returns:
+        ``(z_line, z_line_rate)``. Shape: (B,) each.
+    """
+    if ccfg.com_line == "phase":
+        rise = z_target - z_stance
+        return z_stance + s * rise, rise / T
+    m = ccfg.max_com_rise_m
+    start = torch.minimum(z_stance, z_liftoff + m)
+    end = torch.minimum(z_target, z_stance + m)
+    return start + s * (end - start), (end - start) / T
 
 
 def consistent_reference(
