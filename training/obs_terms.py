@@ -13,12 +13,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import torch
 
 from torchref.angles import wrap_to_pi
 from torchref.robots import g1
+from torchref.terrain import scan
+from torchref.terrain.scan import HeightScanSpec
 from training import observations
 
 if TYPE_CHECKING:  # annotations only: config.py imports this module
@@ -63,9 +65,10 @@ class ObsTerm:
     scan's grid)."""
     scale: float | str = 1.0
     """Scale, or the :class:`~training.config.ObservationConfig` field that holds it."""
-    noise: str | None = None
-    """The :class:`~training.config.ObservationConfig` field with the uniform noise half range
-    of the actor's copy (before scaling); None: no noise (e.g. computed values)."""
+    noise: str | float | None = None
+    """The uniform noise half range of the actor's copy (before scaling): a number, or the
+    :class:`~training.config.ObservationConfig` field that holds it; None: no noise (e.g.
+    computed values)."""
     encoder_offset: bool = False
     """The actor's copy carries the per-env joint-encoder offsets (randomisation)."""
     when: Callable[[EnvConfig], bool] | None = None
@@ -96,6 +99,13 @@ def term_scale(term: ObsTerm, oc: ObservationConfig) -> float:
     return float(getattr(oc, term.scale) if isinstance(term.scale, str) else term.scale)
 
 
+def term_noise(term: ObsTerm, oc: ObservationConfig) -> float:
+    """Uniform noise half range of ``term``'s actor copy (0 without noise)."""
+    if term.noise is None:
+        return 0.0
+    return float(getattr(oc, term.noise) if isinstance(term.noise, str) else term.noise)
+
+
 def noise_sizes(cfg: EnvConfig, num_actions: int) -> tuple[int, ...]:
     """Uniform draws per env for each noised actor term, in order."""
     terms = active(cfg.observations.policy_terms, cfg)
@@ -103,15 +113,21 @@ def noise_sizes(cfg: EnvConfig, num_actions: int) -> tuple[int, ...]:
 
 
 def layout(terms: tuple[ObsTerm, ...], cfg: EnvConfig, num_actions: int) -> list[dict]:
-    """Layout entries (name, size, scale, frame, formula, mirror) of the present terms."""
+    """Layout entries (name, size, scale, frame, formula, mirror; ``params`` where the term's
+    function has them, e.g. the height scan's grid) of the present terms."""
     T = float(cfg.reference.T)
     nx, ny = cfg.observations.height_scan_size
-    return [
-        {"name": t.name, "size": term_size(t, cfg, num_actions),
-         "scale": term_scale(t, cfg.observations), "frame": t.frame,
-         "formula": t.formula.format(T=T), "mirror": t.mirror.format(nx=nx, ny=ny)}
-        for t in active(terms, cfg)
-    ]  # fmt: skip
+    entries = []
+    for t in active(terms, cfg):
+        entry = {"name": t.name, "size": term_size(t, cfg, num_actions),
+                 "scale": term_scale(t, cfg.observations), "frame": t.frame,
+                 "formula": t.formula.format(T=T),
+                 "mirror": t.mirror.format(nx=nx, ny=ny)}  # fmt: skip
+        params = getattr(t.func, "params", None)
+        if params is not None:
+            entry["params"] = params()
+        entries.append(entry)
+    return entries
 
 
 def policy_and_critic(
@@ -137,7 +153,7 @@ def policy_and_critic(
             if t.noise is not None:
                 if t.encoder_offset:
                     v = v + joint_offset[:, x.c.actuated_ids]
-                v = observations.with_noise(v, getattr(oc, t.noise), next(draws))
+                v = observations.with_noise(v, term_noise(t, oc), next(draws))
             noisy.append(v * term_scale(t, oc))
     privileged = [t.func(x) * term_scale(t, oc) for t in active(oc.critic_terms, cfg)]
     return {"policy": torch.cat(noisy, -1), "critic": torch.cat(clean + privileged, -1)}
@@ -246,6 +262,52 @@ def height_scan(x: ObsInputs) -> torch.Tensor:
     return observations.height_scan(x.c.heightfield, x.out.base_pos_w, _yaw(x), x.c.scan_points_b)
 
 
+class HeightScan(NamedTuple):
+    """The actor's height-scan term function: :func:`torchref.terrain.scan.height_scan` of the
+    pelvis pose on the env's height field (the one MuJoCo collides with), batched in torch.
+
+    The grid is the public rough-terrain default (17 x 11 at 0.1 m): at the fastest stair
+    command (0.6 m/s, 0.4 s steps) it sees the next three 0.3 m treads ahead and behind and
+    both feet beside the pelvis. A named tuple holding the spec: checkpoints store the term
+    lists through ``dataclasses.asdict``.
+    """
+
+    spec: HeightScanSpec = HeightScanSpec()
+    """Grid and value parameters."""
+
+    def __call__(self, x: ObsInputs) -> torch.Tensor:
+        return scan.height_scan(x.c.heightfield, x.out.base_pos_w, _yaw(x), self.spec)
+
+    def params(self) -> dict:
+        """The grid and value parameters for the sidecar."""
+        return self.spec.to_dict()
+
+
+def height_scan_term(spec: HeightScanSpec | None = None, noise_m: float = 0.05) -> ObsTerm:
+    """The actor's height-scan term (:class:`HeightScan`) with uniform noise of ``noise_m``.
+
+    The noise half range is half the public default (+-0.1 m): the terrain-consistent
+    reference already carries the terrain into the feedforward, and 0.1 m is two thirds of a
+    0.15 m riser.
+    """
+    spec = (spec or HeightScanSpec()).validate()
+    nx, ny = spec.size
+    return ObsTerm(
+        "height_scan", HeightScan(spec), spec.num_points, f"scan:{nx},{ny}", noise=noise_m,
+        frame="yaw",
+        formula=f"clip(z_pelvis - h(p_pelvis,xy + Rz(yaw) (x_i, y_j)) - {spec.offset_m}, "
+        f"-{spec.clip_m}, {spec.clip_m}); x_i = (i - {(nx - 1) / 2}) {spec.spacing_m}, "
+        f"i < {nx}; y_j = (j - {(ny - 1) / 2}) {spec.spacing_m}, j < {ny}; x-major; h the "
+        "terrain height under the point (the scene's height field; a robot: its elevation map; "
+        "torchref.terrain.scan.height_scan)",
+    )  # fmt: skip
+
+
+def terrain_policy_terms() -> tuple[ObsTerm, ...]:
+    """The default actor terms followed by the height scan (:func:`height_scan_term`)."""
+    return (*default_policy_terms(), height_scan_term())
+
+
 def default_policy_terms() -> tuple[ObsTerm, ...]:
     """The actor's proprioception, command and clock (+ the feedforward targets when the
     actions are residuals on the reference's leg IK)."""
@@ -271,7 +333,8 @@ def default_policy_terms() -> tuple[ObsTerm, ...]:
         ObsTerm("feedforward_minus_default", feedforward_minus_default, "actions", "joints",
                 when=_uses_feedforward, frame="joint",
                 formula=f"q_ff[{ids}] - default_joint_pos[{ids}], q_ff = "
-                "torchref.feedforward.reference_leg_joints of the flat reference "
+                "torchref.feedforward.reference_leg_joints of the sidecar's reference (its kind: "
+                "reference.kind) "
                 "(iterations in action_offset)"),
     )  # fmt: skip
 

@@ -1,0 +1,95 @@
+"""The height scan: terrain heights on a yaw-aligned grid around the pelvis.
+
+One definition for the training env's observation term and for a deployment that rebuilds the
+observation from its own scene (or, on a robot, from its elevation map). Value per grid point
+``(x_i, y_j)`` of the pelvis yaw frame::
+
+    clip(z_pelvis - h(p_pelvis,xy + Rz(yaw) (x_i, y_j)) - offset_m, -clip_m, clip_m)
+    x_i = (i - (nx - 1) / 2) spacing_m,  y_j = (j - (ny - 1) / 2) spacing_m,  x-major order
+
+with ``h`` the terrain height under the point (bilinear on the height field).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from torchref.exceptions import ConfigError
+from torchref.terrain.heightfield import HeightField
+
+
+class HeightScanSpec(NamedTuple):
+    """Grid and value parameters of a height scan.
+
+    The default is the public rough-terrain grid (legged_gym, Isaac Lab, mjlab's G1 task:
+    17 x 11 points at 0.1 m, 1.6 m x 1.0 m). A named tuple, not a dataclass: training configs
+    that hold it are stored through ``dataclasses.asdict``, which turns nested dataclasses into
+    dicts.
+    """
+
+    size: tuple[int, int] = (17, 11)
+    """Points along x (forward) and y (left)."""
+    spacing_m: float = 0.1
+    """Grid spacing (m)."""
+    offset_m: float = 0.75
+    """Subtracted from the pelvis height above each point (the nominal pelvis height), so flat
+    ground under a standing G1 reads about 0 (m)."""
+    clip_m: float = 1.0
+    """Clip of the value (m): a drop or a wall beyond it reads as +-clip."""
+
+    @property
+    def num_points(self) -> int:
+        """Number of grid points ``nx * ny``."""
+        return int(self.size[0]) * int(self.size[1])
+
+    def validate(self) -> HeightScanSpec:
+        """Raise :class:`ConfigError` for an empty grid or non-positive lengths; return self."""
+        nx, ny = self.size
+        if nx < 1 or ny < 1 or not self.spacing_m > 0 or not self.clip_m > 0:
+            raise ConfigError(f"height scan needs a non-empty grid and spacing, clip > 0: {self}")
+        return self
+
+    def to_dict(self) -> dict:
+        """JSON-ready parameters (for a policy sidecar)."""
+        return {"size": [int(v) for v in self.size], "spacing_m": float(self.spacing_m),
+                "offset_m": float(self.offset_m), "clip_m": float(self.clip_m)}  # fmt: skip
+
+
+def scan_points_b(spec: HeightScanSpec, device=None, dtype=torch.float32) -> torch.Tensor:
+    """The grid in the pelvis yaw frame, x-major. Shape: (nx * ny, 2)."""
+    nx, ny = spec.size
+    xs = (torch.arange(nx, device=device, dtype=dtype) - (nx - 1) / 2) * spec.spacing_m
+    ys = (torch.arange(ny, device=device, dtype=dtype) - (ny - 1) / 2) * spec.spacing_m
+    gx, gy = torch.meshgrid(xs, ys, indexing="ij")
+    return torch.stack([gx.reshape(-1), gy.reshape(-1)], dim=-1)
+
+
+def height_scan(
+    heightfield: HeightField | None,
+    base_pos_w: torch.Tensor,
+    base_yaw_w: torch.Tensor,
+    spec: HeightScanSpec,
+) -> torch.Tensor:
+    """The height scan of B pelvis poses (module docstring).
+
+    Args:
+        heightfield: The terrain (None: the plane z = 0).
+        base_pos_w: Pelvis positions. Shape: (B, 3).
+        base_yaw_w: Pelvis yaws (rad). Shape: (B,).
+        spec: Grid and value parameters.
+
+    Returns:
+        Shape: (B, nx * ny).
+    """
+    B = base_pos_w.shape[0]
+    pts = scan_points_b(spec, base_pos_w.device, base_pos_w.dtype)
+    c, s = base_yaw_w.cos()[:, None], base_yaw_w.sin()[:, None]
+    px, py = pts[None, :, 0], pts[None, :, 1]
+    xy = torch.stack([c * px - s * py, s * px + c * py], dim=-1) + base_pos_w[:, None, :2]
+    if heightfield is None:
+        h = torch.zeros(B, pts.shape[0], dtype=base_pos_w.dtype, device=base_pos_w.device)
+    else:
+        h = heightfield.height_at(xy.reshape(-1, 2)).reshape(B, -1)
+    return (base_pos_w[:, 2:3] - h - spec.offset_m).clamp(-spec.clip_m, spec.clip_m)
