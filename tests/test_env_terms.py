@@ -106,6 +106,28 @@ def test_curriculum_rule_golden():
     assert 0 <= new[3] < 10
 
 
+def test_commanded_displacement_is_the_rotated_command_integrated():
+    """The curriculum's commanded distance: a reversal asks for no distance from the spawn."""
+    from training.config import EnvConfig
+    from training.env import G1Env
+
+    cfg = EnvConfig(num_envs=2, device="cpu")
+    cfg.terrain.kind, cfg.observations.depth, cfg.randomization.enabled = "flat", False, False
+    cfg.init_on_reference, cfg.compile = False, False
+    env = G1Env(cfg)
+    try:
+        want = torch.zeros(2, 2)
+        for _ in range(10):
+            env.step(torch.zeros(2, env.num_actions))
+            yaw = observations.base_yaw(env.backend.qpos[:, 3:7].float())
+            c, s = yaw.cos(), yaw.sin()
+            vx, vy = env.command[:, 0], env.command[:, 1]
+            want += torch.stack([c * vx - s * vy, s * vx + c * vy], -1) * cfg.control_dt
+        assert torch.allclose(env.commanded_xy_w, want, atol=1e-6)
+    finally:
+        env.close()
+
+
 def test_gravity_gait_phase_and_scan():
     q = torch.tensor([[1.0, 0.0, 0.0, 0.0], [math.cos(0.25), math.sin(0.25), 0.0, 0.0]])
     g = observations.projected_gravity_b(q)

@@ -3,6 +3,12 @@
 At reset an env moves one level up if it walked farther than half a sub-terrain side, one level
 down if it walked less than half the distance its commands asked for; envs past the top level
 go to a random level (so the hardest terrain keeps being revisited without saturating).
+
+"The distance its commands asked for" is the norm of the commanded displacement (the commanded
+planar velocity rotated by the robot's yaw, integrated over the episode), not the commanded
+path length: with commands resampled every few seconds (turns, reversals) a robot that tracks
+them perfectly ends far less than its path length from the spawn, and the path-length rule
+demoted it (the first ``cpu_terrain`` run's levels fell on flat ground, docs/training.md).
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ def update_levels(
     Args:
         levels: Current levels. Shape: (B,), long.
         walked_m: Distance from the episode's spawn point (m). Shape: (B,).
-        commanded_m: Commanded distance over the episode, |v_cmd| integrated (m). Shape: (B,).
+        commanded_m: Norm of the displacement the episode's commands asked for (m). Shape: (B,).
         mask: Envs being reset. Shape: (B,), bool.
         sub_size_m: Sub-terrain side (m).
         num_levels: Number of levels.

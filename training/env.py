@@ -120,10 +120,11 @@ class G1Env(VecEnv):
         self.joint_offset = torch.zeros(B, model.nu, **f32)  # every hinge's encoder
         self.push_timer = torch.zeros(B, **f32)
         self.spawn_xy = torch.zeros(B, 2, **f32)
-        self.commanded_m = torch.zeros(B, **f32)
+        self.commanded_xy_w = torch.zeros(B, 2, **f32)
         self.heading_w = torch.zeros(B, **f32)
         self.levels = torch.zeros(B, dtype=torch.long, device=dev)
         self.cols = torch.arange(B, device=dev) % max(1, self.num_cols)
+        self._envs_by_type = self._envs_by_terrain_type()
         if self.grid is not None:
             top = max(0, min(cfg.terrain.max_init_level, self.grid.num_levels - 1))
             self.levels = torch.randint(0, top + 1, (B,), generator=self.gen, device=dev)
@@ -209,7 +210,7 @@ class G1Env(VecEnv):
             # On the plane the terrain-consistent reference equals the flat one.
             self.grid, self.num_cols, self.heightfield = None, 1, None
             return
-        kw = {"size_m": t.size_m, "border_m": t.border_m, "platform_m": t.platform_m}
+        kw = t.generator_kwargs()
         if t.kind == "curriculum" and t.columns:
             cols = tuple(tgen.TerrainType[c.upper()] for c in t.columns)
             tc = tgen.TerrainConfig(columns=cols, num_levels=t.num_levels, seed=t.seed, **kw)
@@ -225,6 +226,19 @@ class G1Env(VecEnv):
         if self.cfg.consistent_reference:
             index = build_index(build_footholds(self.grid), self.grid.heightfield)
             self.foothold_index = index.to(self.device, torch.float32)
+
+    def _envs_by_terrain_type(self) -> dict[str, torch.Tensor]:
+        """Env indices per terrain type of their column (for per-type curriculum levels)."""
+        if self.grid is None:
+            return {}
+        kinds = [t.name.lower() for t in self.grid.config.columns]
+        out = {}
+        for name in dict.fromkeys(kinds):
+            cols = torch.tensor([i for i, k in enumerate(kinds) if k == name], device=self.device)
+            envs = torch.isin(self.cols, cols).nonzero().flatten()
+            if envs.numel():
+                out[name] = envs
+        return out
 
     def _make_backend(self, pool):
         s = self.cfg.sim
@@ -291,6 +305,8 @@ class G1Env(VecEnv):
             with self._timed("reset"):
                 extras["log"] = dict(r.episode_log)
                 extras["log"]["/curriculum/level"] = self.levels.float().mean()
+                for name, envs in self._envs_by_type.items():
+                    extras["log"][f"/curriculum/level_{name}"] = self.levels[envs].float().mean()
                 self._reset_envs(r.dones)
                 self._refresh_after_reset()
         extras["log"].update(r.step_log)
@@ -398,7 +414,7 @@ class G1Env(VecEnv):
         if self.grid is not None and cfg.curriculum.enabled and self.ref is not None:
             walked = (self._out.base_pos_w[:, :2] - self.spawn_xy).norm(dim=-1)
             self.levels = curriculum.update_levels(
-                self.levels, walked, self.commanded_m, mask, cfg.terrain.size_m,
+                self.levels, walked, self.commanded_xy_w.norm(dim=-1), mask, cfg.terrain.size_m,
                 self.grid.num_levels, self.gen, cfg.curriculum.promote_fraction,
                 cfg.curriculum.demote_fraction,
             )  # fmt: skip
@@ -446,7 +462,7 @@ class G1Env(VecEnv):
             gait=self.gait,
             command_state=self.command_state,
             command=self.command,
-            commanded_m=self.commanded_m,
+            commanded_xy_w=self.commanded_xy_w,
             heading_w=self.heading_w,
             episode_length=self.episode_length_buf,
             V_prev=self.V_prev,
@@ -456,7 +472,7 @@ class G1Env(VecEnv):
 
     def _set_step_state(self, st: StepState) -> None:
         self.gait, self.command_state, self.command = st.gait, st.command_state, st.command
-        self.commanded_m, self.episode_length_buf = st.commanded_m, st.episode_length
+        self.commanded_xy_w, self.episode_length_buf = st.commanded_xy_w, st.episode_length
         self.heading_w = st.heading_w
         self.V_prev, self.has_prev, self.episode_sums = st.V_prev, st.has_prev, st.episode_sums
 

@@ -27,7 +27,7 @@ from collections.abc import Callable
 
 import torch
 
-from torchref.angles import wrap_to_pi
+from torchref.angles import rotate_xy, wrap_to_pi
 from torchref.consistency import make_consistent
 from torchref.feedforward import reference_leg_joints
 from torchref.g1_outputs import g1_objective_outputs
@@ -81,7 +81,9 @@ def _advance(c: StepConstants, s: StepState, out: SimOutputs, u_cmd: torch.Tenso
     cstate, command = cmds.updated(
         s.command_state, cfg.control_dt, out.base_pos_w[:, :2], yaw, cfg.commands, u_cmd,
     )  # fmt: skip
-    commanded = s.commanded_m + command[:, :2].norm(dim=-1) * cfg.control_dt
+    # A vector, not a path length: commands that turn back or reverse ask for less distance
+    # from the spawn, and the curriculum compares that distance with the one walked.
+    commanded = s.commanded_xy_w + rotate_xy(yaw, command[:, :2]) * cfg.control_dt
     heading = _heading_target(c, s.heading_w, command, yaw)
     return gait, cstate, command, commanded, heading, switched
 
@@ -215,7 +217,7 @@ def post_physics(
         gait=gait,
         command_state=cstate,
         command=command,
-        commanded_m=commanded,
+        commanded_xy_w=commanded,
         heading_w=heading,
         episode_length=episode_length,
         # Contiguous like the buffers they replace: a stride change would recompile the graph.
@@ -328,7 +330,7 @@ def reset_state(
         gait=s.gait.reset(mask, fresh),
         command_state=cstate,
         command=command,
-        commanded_m=torch.where(mask, 0.0, s.commanded_m),
+        commanded_xy_w=torch.where(mask[:, None], 0.0, s.commanded_xy_w),
         heading_w=torch.where(mask, observations.base_yaw(qpos[:, 3:7]), s.heading_w),
         episode_length=torch.where(mask, 0, s.episode_length),
         V_prev=s.V_prev,

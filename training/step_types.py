@@ -128,8 +128,10 @@ class StepState:
     """Command modes, held velocities, targets, timers."""
     command: torch.Tensor
     """Current SE(2) command. Shape: (B, 3)."""
-    commanded_m: torch.Tensor
-    """Distance commanded since the reset (curriculum). Shape: (B,)."""
+    commanded_xy_w: torch.Tensor
+    """Displacement the commands asked for since the reset: the commanded planar velocity
+    rotated by the measured yaw, integrated (world frame, m; the curriculum compares the walked
+    distance with its norm). Shape: (B, 2)."""
     heading_w: torch.Tensor
     """The commanded yaw rate integrated from the start heading, never more than
     ``RewardConfig.heading_lag_rad`` from the pelvis yaw (rad). Shape: (B,)."""
