@@ -52,15 +52,18 @@ class SimConfig:
     """Warp constraint rows allocated per world."""
     contacts: str = "full"
     """``"full"``: every contact pair of ``scene_mjx.xml`` (49); ``"feet_only"``: feet-ground,
-    feet-feet/shin and hand-thigh pairs (CPU training; falls are caught by the terminations)."""
+    feet-feet/shin and hand-thigh pairs (CPU training; falls are caught by the terminations);
+    ``"feet_shins"``: those and the shin-ground pairs (terrain: a shin meets a stair edge)."""
     iterations: int | None = None
     """Constraint solver iterations (None: the scene's 5; CPU training uses 3)."""
     ls_iterations: int | None = None
     """Solver line-search iterations (None: the scene's 8; CPU training uses 5)."""
 
     def __post_init__(self) -> None:
-        if self.contacts not in ("full", "feet_only"):
-            raise ConfigError(f"sim.contacts must be 'full' or 'feet_only', got {self.contacts!r}")
+        if self.contacts not in ("full", "feet_only", "feet_shins"):
+            raise ConfigError(
+                f"sim.contacts must be 'full', 'feet_only' or 'feet_shins', got {self.contacts!r}"
+            )
         for name in ("iterations", "ls_iterations"):
             v = getattr(self, name)
             if v is not None and v < 1:
@@ -89,6 +92,20 @@ class TerrainSetup:
     """Side of the flat central platform of stairs, slopes and stones (spawn area), metres."""
     seed: int = 0
     """Terrain seed."""
+    step_height_m: tuple[float, float] = (0.05, 0.23)
+    """Stair riser height from the easiest to the hardest level (m; Isaac Lab's range)."""
+    slope: tuple[float, float] = (0.0, 0.4)
+    """Slope rise over run from the easiest to the hardest level."""
+    rough_amplitude_m: tuple[float, float] = (0.02, 0.10)
+    """Random-rough half range from the easiest to the hardest level (m)."""
+
+    def generator_kwargs(self) -> dict:
+        """The :class:`~torchref.terrain.generator.TerrainConfig` fields this setup sets."""
+        return {
+            "size_m": self.size_m, "border_m": self.border_m, "platform_m": self.platform_m,
+            "step_height_m": self.step_height_m, "slope": self.slope,
+            "rough_amplitude_m": self.rough_amplitude_m,
+        }  # fmt: skip
 
 
 @dataclass
@@ -531,7 +548,45 @@ def cpu_walk() -> TrainConfig:
     return cfg
 
 
-VARIANTS = {"ours": ours, "unmod_ref": unmod_ref, "ours_attn": ours_attn, "cpu_walk": cpu_walk}
+TERRAIN_COLUMNS = (
+    "stairs_down", "stairs_up", "rough", "slope_up", "stairs_down", "stairs_up", "slope_down",
+    "flat",
+)  # fmt: skip
+"""Column types of the ``cpu_terrain`` curriculum: half stairs (a ``stairs_down`` tile's
+platform is its lowest level, so walking out of it climbs; ``stairs_up`` descends), a quarter
+slopes, rough and flat ground."""
+
+
+def cpu_terrain() -> TrainConfig:
+    """The stairs recipe on a 2-core CPU (docs/training.md, "The terrain recipe").
+
+    :func:`cpu_walk` on the terrain curriculum (8 levels x 8 columns of 8 m tiles, half of
+    them stairs with risers 0.04-0.18 m and 0.3 m treads, slopes up to 0.35 rise over run,
+    rough ground up to +-0.08 m), the terrain-consistent reference (Ours) in the reward, the
+    leg-IK action offset and the observation, and a 17 x 11 height scan for the actor
+    (:func:`training.obs_terms.terrain_policy_terms`). Shin-ground contacts are on, so a shin
+    meets a stair edge as in the full scene. Start it from the flat policy
+    (``torchref-train --variant cpu_terrain --init-from policies/g1_flat_walk/model.pt``): the
+    new input weights start at zero, so iteration 0 walks as the flat policy does.
+    """
+    cfg = cpu_walk()
+    cfg.variant = "cpu_terrain"
+    e = cfg.env
+    e.consistent_reference = True
+    t = e.terrain
+    t.kind, t.columns, t.num_levels, t.max_init_level = "curriculum", TERRAIN_COLUMNS, 8, 1
+    t.step_height_m, t.slope, t.rough_amplitude_m = (0.04, 0.18), (0.0, 0.35), (0.02, 0.08)
+    e.sim.contacts = "feet_shins"
+    e.observations.policy_terms = obs_terms.terrain_policy_terms()
+    # Stairs are climbed forward: fewer backward and sideways commands than on flat ground.
+    e.commands.vx, e.commands.vy, e.commands.wz = (-0.3, 0.7), (-0.2, 0.2), (-0.5, 0.5)
+    return cfg
+
+
+VARIANTS = {
+    "ours": ours, "unmod_ref": unmod_ref, "ours_attn": ours_attn, "cpu_walk": cpu_walk,
+    "cpu_terrain": cpu_terrain,
+}  # fmt: skip
 """Variant factories by name."""
 
 

@@ -107,6 +107,9 @@ class TrainArgs:
     """Root of the run folders; the run goes to <log_dir>/<variant>."""
     resume: str | None = None
     """Checkpoint to resume from, or 'latest' for the newest in the run folder."""
+    init_from: str | None = None
+    """Checkpoint of another run whose networks start this one (iteration 0; observation terms
+    matched by name, new inputs at zero weight: :mod:`training.warm_start`)."""
     time_limit_s: float | None = None
     """Stop after the iteration that crosses this wall-clock budget (seconds)."""
     save_interval: int = 50
@@ -267,6 +270,7 @@ def train(
     run_dir: str | os.PathLike,
     *,
     resume: str | os.PathLike | None = None,
+    init_from: str | os.PathLike | None = None,
     time_limit_s: float | None = None,
     quiet: bool = False,
     progress: bool = True,
@@ -277,6 +281,8 @@ def train(
         cfg: Run configuration.
         run_dir: Folder of checkpoints ``model_<it>.pt``, tensorboard events and summary.json.
         resume: Checkpoint path, or ``"latest"`` for the newest one in ``run_dir``.
+        init_from: Checkpoint of another run to warm-start the networks from (ignored when
+            resuming: the resumed checkpoint already holds them).
         time_limit_s: Wall-clock budget; training stops after the iteration that crosses it.
         quiet: Hide rsl-rl's per-iteration report.
         progress: Show a tqdm progress bar.
@@ -299,6 +305,8 @@ def train(
         runner = TorchrefRunner(env, train_cfg, str(run_dir), cfg.env.device, cfg)
     if path is not None:
         runner.load(str(path))
+    elif init_from is not None:
+        _warm_start(runner, cfg, init_from)
     start = runner.current_learning_iteration
     bar = None
     if progress:
@@ -362,6 +370,18 @@ def train(
     return summary
 
 
+def _warm_start(runner: TorchrefRunner, cfg: TrainConfig, init_from) -> None:
+    from training.policy_io import config_from_checkpoint
+    from training.warm_start import warm_start
+
+    ckpt = checkpoint.load(init_from)
+    state = warm_start(ckpt, config_from_checkpoint(ckpt), cfg)
+    try:
+        runner.alg.load(state, {"actor": True, "critic": True}, strict=True)
+    except RuntimeError as err:
+        raise CheckpointError(f"cannot warm-start from {init_from}: {err}") from err
+
+
 def main() -> None:
     """Console entry point: a project error ends in one line and exit status 2."""
     run_cli("torchref-train", _main)
@@ -374,8 +394,9 @@ def _main() -> None:
     cfg = configure(args)
     run_dir = Path(args.log_dir) / (args.experiment or cfg.variant)
     summary = train(
-        cfg, run_dir, resume=args.resume, time_limit_s=args.time_limit_s, quiet=args.quiet
-    )
+        cfg, run_dir, resume=args.resume, init_from=args.init_from,
+        time_limit_s=args.time_limit_s, quiet=args.quiet,
+    )  # fmt: skip
     print(json.dumps(summary, indent=2))
 
 

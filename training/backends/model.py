@@ -78,7 +78,8 @@ def build_model(
         contacts: ``"full"`` keeps every contact pair of the scene; ``"feet_only"`` keeps the
             feet-ground, feet-feet, feet-shin and hand-thigh/hip pairs (MuJoCo Playground's
             ``g1_mjx_feetonly.xml`` choice): falls are then detected by the env's height and tilt
-            terminations, not by a knee or a hand hitting the ground.
+            terminations, not by a knee or a hand hitting the ground; ``"feet_shins"`` adds the
+            shin-ground pairs (terrain training: a shin meets a stair edge).
         edit: Called with the finished spec just before it compiles (e.g. to add obstacles).
 
     Returns:
@@ -94,12 +95,15 @@ def build_model(
         spec.option.iterations = iterations
     if ls_iterations is not None:
         spec.option.ls_iterations = ls_iterations
-    if contacts == "feet_only":
+    if contacts in ("feet_only", "feet_shins"):
+        shins = contacts == "feet_shins"
         for pair in list(spec.pairs):
-            if not _feet_only_pair(pair.geomname1, pair.geomname2):
+            if not _feet_only_pair(pair.geomname1, pair.geomname2, shins):
                 spec.delete(pair)
     elif contacts != "full":
-        raise RobotModelError(f"contacts must be 'full' or 'feet_only', got {contacts!r}")
+        raise RobotModelError(
+            f"contacts must be 'full', 'feet_only' or 'feet_shins', got {contacts!r}"
+        )
     ground = "floor"
     if terrain is not None:
         add_heightfield(spec, terrain, name="terrain", contype=0, conaffinity=0)
@@ -141,12 +145,16 @@ def build_model(
         raise RobotModelError(f"cannot compile the G1 scene: {err}") from err
 
 
-def _feet_only_pair(geom1: str, geom2: str) -> bool:
+def _feet_only_pair(geom1: str, geom2: str, shins_on_ground: bool = False) -> bool:
     """Whether a contact pair survives ``contacts="feet_only"``: a foot against the ground or
-    the other leg, the shins against each other, a hand against its thigh or hip."""
+    the other leg, the shins against each other, a hand against its thigh or hip; with
+    ``shins_on_ground`` (``"feet_shins"``) also a shin against the ground, so a stair edge
+    stops a shin as it does in the full scene."""
     names = {geom1, geom2}
     foot = any("foot" in g for g in names)
     if foot:
+        return True
+    if shins_on_ground and "floor" in names and any("shin" in g for g in names):
         return True
     if names == {"left_shin_collision", "right_shin_collision"}:
         return True

@@ -1,0 +1,63 @@
+"""The terrain recipe end to end on a tiny scale: a flat checkpoint warm-starts ``cpu_terrain``
+on stairs with the consistent reference and the height scan, it trains, exports and deploys
+on a fixed flight from its sidecar alone."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import pytest
+import torch
+
+from torchref.exceptions import CheckpointError
+from training import checkpoint, terrain_eval
+from training.config import cpu_terrain, cpu_walk
+from training.export_cli import export_checkpoint
+from training.train import train
+
+from .test_training import _tiny as _tiny_flat
+
+
+def _tiny(cfg, terrain: str):
+    """``tests.test_training._tiny`` (small networks, 2 envs, 2 iterations) on ``terrain``."""
+    cfg = _tiny_flat(cfg)
+    cfg.env.terrain = dataclasses.replace(cfg.env.terrain, kind=terrain, num_levels=2)
+    return cfg
+
+
+def test_cpu_terrain_is_ours_on_the_curriculum_with_a_scan():
+    cfg = cpu_terrain()
+    e = cfg.env
+    assert e.consistent_reference and e.action_offset == "reference"
+    assert e.terrain.kind == "curriculum" and e.terrain.step_height_m[1] >= 0.15
+    assert e.terrain.columns.count("stairs_down") + e.terrain.columns.count("stairs_up") == 4
+    assert e.observations.policy_terms[-1].name == "height_scan"
+    assert e.sim.contacts == "feet_shins"
+
+
+def test_warm_start_train_export_deploy_on_stairs(tmp_path):
+    flat = train(_tiny(cpu_walk(), "flat"), tmp_path / "flat", quiet=True, progress=False)
+    cfg = _tiny(cpu_terrain(), "stairs_down")
+    s = train(cfg, tmp_path / "terrain", init_from=flat["checkpoint"], quiet=True,
+              progress=False)  # fmt: skip
+    assert (s["start_iteration"], s["last_iteration"]) == (0, 1)
+    assert all(math.isfinite(v) for v in s["losses"].values())
+    ckpt = checkpoint.load(s["checkpoint"])
+    assert ckpt["actor_state_dict"]["mlp.0.weight"].shape[1] == 59 + 187
+    onnx = export_checkpoint(s["checkpoint"], str(tmp_path / "policy.onnx"))
+    side = json.loads(onnx.with_suffix(".json").read_text())
+    assert side["reference_source"]["kind"] == "terrain_consistent"
+    results = terrain_eval.evaluate_terrains(onnx, ["stairs_up_0.10"], episodes=1,
+                                             duration_s=1.0, nthread=1)  # fmt: skip
+    assert results[0].episodes == 1 and math.isfinite(results[0].edge_contacts_per_step)
+
+
+def test_warm_start_refuses_other_hidden_sizes(tmp_path):
+    flat = train(_tiny(cpu_walk(), "flat"), tmp_path / "flat", quiet=True, progress=False)
+    cfg = _tiny(cpu_terrain(), "stairs_down")
+    cfg.policy.actor_hidden = (16,)
+    with pytest.raises(CheckpointError, match="warm start"):
+        train(cfg, tmp_path / "t", init_from=flat["checkpoint"], quiet=True, progress=False)
+    torch.manual_seed(0)
