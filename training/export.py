@@ -100,7 +100,11 @@ class PolicyInterface:
     action_offset: dict = field(default_factory=dict)
     """What a zero action means: ``{"kind": "default"}`` (the default pose) or
     ``{"kind": "reference", "iterations": k, "rule": ...}``: the leg hinges' zero-action target
-    is ``torchref.feedforward.reference_leg_joints`` of the flat reference (k LM iterations)."""
+    is ``torchref.feedforward.reference_leg_joints`` of the reference (k LM iterations)."""
+    reference_source: dict = field(default_factory=lambda: {"kind": "flat"})
+    """The reference the policy was trained on: ``{"kind": "flat"}`` or ``{"kind":
+    "terrain_consistent", "consistency": ConsistencyConfig fields, "terrain_input": ...}`` (a
+    deployment that cannot build the kind must refuse the policy)."""
 
 
 def export_onnx(

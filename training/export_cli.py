@@ -30,8 +30,8 @@ class ExportArgs:
 
 HELD_RULE = (
     "target = default_joint_pos, except the shoulder pitch joints when held: "
-    "arm_pitch of torchref.reference.flat_reference(command, gait, ReferenceConfig(**reference)) "
-    "at the gait state of the step (left = arm_pitch[:, 0], right = arm_pitch[:, 1])"
+    "arm_pitch of the reference (reference_source) at the gait state of the step "
+    "(left = arm_pitch[:, 0], right = arm_pitch[:, 1])"
 )
 CLOCK_RULE = (
     "phase_time starts at 0 from standing; each control step phase_time += control_dt; when it "
@@ -73,13 +73,41 @@ def interface_of(env, cfg) -> PolicyInterface:
         reference={k: _plain(v) for k, v in dataclasses.asdict(env.cfg.reference).items()},
         terminations={"fall_height_m": e.fall_height_m, "max_tilt_rad": e.max_tilt_rad},
         action_offset=_action_offset(e),
+        reference_source=reference_source(e, env.consistency),
     )
+
+
+TERRAIN_INPUT = (
+    "the terrain under the robot as a height field (torchref.terrain.HeightField) and its foothold "
+    "polygons (torchref.terrain.index.FootholdIndex); in simulation both come from the scene's "
+    "own terrain description; a robot would build them from an elevation map of its camera "
+    "(heights, and planar patches for the footholds)"
+)
+REFERENCE_RULE = (
+    "ref = torchref.consistency.consistent_reference(command, gait, ReferenceConfig(**reference), "
+    "index, ConsistencyConfig(**consistency)) for kind 'terrain_consistent' (on the plane it "
+    "equals the flat reference), torchref.reference.flat_reference(command, gait, "
+    "ReferenceConfig(**reference)) for kind 'flat'"
+)
+
+
+def reference_source(e, consistency) -> dict:
+    """The sidecar's ``reference_source``: which reference the policy was trained on (its
+    feedforward, held arms and observations read it) and what it needs at run time."""
+    kind = "terrain_consistent" if e.consistent_reference else "flat"
+    out = {"kind": kind, "rule": REFERENCE_RULE}
+    if kind == "terrain_consistent":
+        out["consistency"] = {k: _plain(v) for k, v in dataclasses.asdict(consistency).items()}
+        out["terrain_input"] = TERRAIN_INPUT
+        out["trained_on"] = e.terrain.kind
+    return out
 
 
 FEEDFORWARD_RULE = (
     "leg hinges (torchref.robots.g1.JOINT_NAMES[:12]) at zero action: "
-    "torchref.feedforward.reference_leg_joints(G1Kinematics(float32), flat_reference(command, "
-    "gait), FeedforwardConfig(iterations)); driven target = that + action_scale * action"
+    "torchref.feedforward.reference_leg_joints(G1Kinematics(float32), ref, "
+    "FeedforwardConfig(iterations)) with ref the reference of reference_source; driven target = "
+    "that + action_scale * action"
 )
 
 

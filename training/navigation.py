@@ -42,7 +42,6 @@ from planners.obstacles import Ellipse, Obstacle
 from planners.simulation import SimConfig, SimResult, run_closed_loop
 from planners.tracking import TrackingConfig
 from torchref.exceptions import ConfigError
-from torchref.reference import flat_reference
 from torchref.robots import g1
 from training.backends.model import build_model
 from training.sim2sim import Deployment, load_interface, start_episodes
@@ -234,7 +233,7 @@ class PolicyWalker:
         if not torch.equal(cmd, self._command):
             # The reference (and the leg IK the actions are offset from) follows the command.
             self._command = cmd
-            self.ep.ref = flat_reference(cmd, self.ep.gait, self.dep.spec.reference)
+            self.ep.ref = self.dep.reference(cmd, self.ep.gait)
         obs = self.dep.obs(self.ep, cmd.numpy())
         action = self.dep.act(obs)
         self._physics(self.dep.targets(action, self.ep.ref)[0])

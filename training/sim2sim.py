@@ -25,8 +25,14 @@ One control step k (the training env's order):
 4. the reference at the new gait state; the observation ``o_{k+1}`` of the new state.
 
 Episodes start standing: the ``knees_bent`` keyframe with the hinges at the sidecar's
-``default_joint_pos`` (legs offset by U(+-0.02) rad per episode), a random heading, the soles on
-z = 0 and a standing gait state at phase 0.
+``default_joint_pos`` (legs offset by U(+-0.02) rad per episode), a random heading, the lowest
+sole on the ground (z = 0, or the terrain under it) and a standing gait state at phase 0.
+
+The reference is the one the sidecar's ``reference_source`` names: the flat LIP reference, or the
+terrain-consistent one (:func:`torchref.consistency.consistent_reference`, the function the
+training env calls) on the deployment's :class:`SceneTerrain`; a kind this runner cannot build
+is refused when the sidecar is parsed. The height scan is
+:func:`torchref.terrain.scan.height_scan` of the same terrain, the function the env's term calls.
 
 Where a deployment differs from the training env on purpose: the sole poses (stance switch,
 swing-foot error) come from forward kinematics of the state after the physics, whereas the env
@@ -52,12 +58,16 @@ import numpy as np
 import torch
 from mujoco import rollout
 
+from torchref.consistency import ConsistencyConfig, consistent_reference
 from torchref.exceptions import CheckpointError, ConfigError
 from torchref.feedforward import FeedforwardConfig, reference_leg_joints
 from torchref.gait import GaitState
 from torchref.kinematics import G1Kinematics
 from torchref.reference import Reference, ReferenceConfig, flat_reference
 from torchref.robots import g1
+from torchref.terrain.heightfield import HeightField
+from torchref.terrain.index import FootholdIndex
+from torchref.terrain.scan import HeightScanSpec, height_scan
 from training.backends.model import DEFAULT_KEY, build_model
 
 __all__ = [
@@ -119,6 +129,30 @@ class ObsTerm:
     """The frame the sidecar names (informational)."""
     formula: str = ""
     """The formula the sidecar states (informational)."""
+    params: dict = field(default_factory=dict)
+    """Parameters the deployment needs to compute the term (the height scan's grid)."""
+
+
+REFERENCE_KINDS = ("flat", "terrain_consistent")
+"""Reference kinds this deployment builds (the sidecar's ``reference_source.kind``)."""
+
+
+@dataclass(frozen=True)
+class SceneTerrain:
+    """What a deployment knows of the terrain: the heights under the robot (for the height scan,
+    falls and standing starts) and the foothold polygons (for a terrain-consistent reference).
+    In simulation both come from the scene's terrain description; on a robot, from its
+    elevation map."""
+
+    heightfield: HeightField
+    """The terrain heights (float32, CPU)."""
+    index: FootholdIndex | None = None
+    """Foothold index over ``heightfield`` (None: only flat-reference policies deploy)."""
+
+    def height_at(self, xy_w: np.ndarray) -> np.ndarray:
+        """Terrain height under world points. Shape: (..., 2) -> (...)."""
+        xy = torch.from_numpy(np.ascontiguousarray(xy_w, dtype=np.float32).reshape(-1, 2))
+        return self.heightfield.height_at(xy).numpy().astype(np.float64).reshape(xy_w.shape[:-1])
 
 
 @dataclass(frozen=True)
@@ -167,6 +201,10 @@ class PolicySpec:
     feedforward_iterations: int | None = None
     """LM iterations of the leg IK that gives the legs' zero-action targets (sidecar
     ``action_offset`` of kind ``"reference"``); None: the default pose."""
+    reference_kind: str = "flat"
+    """The reference the policy was trained on (:data:`REFERENCE_KINDS`)."""
+    consistency: ConsistencyConfig | None = None
+    """Its terrain-consistency settings (``"terrain_consistent"`` only)."""
 
     @property
     def num_actions(self) -> int:
@@ -231,11 +269,43 @@ def _reference_config(d: dict) -> ReferenceConfig:
     return ReferenceConfig(**ref)
 
 
+def _height_scan_spec(params: dict) -> HeightScanSpec:
+    try:
+        nx, ny = (int(v) for v in params["size"])
+        spec = HeightScanSpec((nx, ny), float(params["spacing_m"]), float(params["offset_m"]),
+                              float(params["clip_m"]))  # fmt: skip
+    except (KeyError, TypeError, ValueError) as err:
+        raise ConfigError(
+            f"sidecar height_scan needs size, spacing_m, offset_m, clip_m: {err}"
+        ) from err
+    return spec.validate()
+
+
+def _reference_source(d: dict) -> tuple[str, ConsistencyConfig | None]:
+    src = d.get("reference_source") or {"kind": "flat"}
+    kind = src.get("kind")
+    if kind not in REFERENCE_KINDS:
+        raise ConfigError(
+            f"sidecar reference_source.kind {kind!r}: this deployment builds {REFERENCE_KINDS}"
+        )
+    if kind == "flat":
+        return kind, None
+    fields = {f.name for f in dataclasses.fields(ConsistencyConfig)}
+    given = dict(src.get("consistency") or {})
+    unknown = sorted(set(given) - fields)
+    if unknown:
+        raise ConfigError(f"sidecar consistency has unknown fields {unknown}; known: {fields}")
+    return kind, ConsistencyConfig(**given)
+
+
 def _layout(d: dict, n_a: int) -> tuple[ObsTerm, ...]:
     sizes = _term_sizes(n_a)
     terms = []
     for e in d.get("observation_layout") or []:
         name, size = e.get("name"), int(e.get("size", -1))
+        params = dict(e.get("params") or {})
+        if name == "height_scan":
+            sizes[name] = _height_scan_spec(params).num_points
         if name not in sizes:
             raise ConfigError(
                 f"unknown observation term {name!r} in the sidecar; this runner knows "
@@ -244,7 +314,8 @@ def _layout(d: dict, n_a: int) -> tuple[ObsTerm, ...]:
         if size != sizes[name]:
             raise ConfigError(f"observation term {name!r} has size {size}, expected {sizes[name]}")
         scale = _floats(e.get("scale", 1.0), size, f"scale of {name!r}")
-        terms.append(ObsTerm(name, size, scale, str(e.get("frame", "")), str(e.get("formula", ""))))
+        terms.append(ObsTerm(name, size, scale, str(e.get("frame", "")), str(e.get("formula", "")),
+                             params))  # fmt: skip
     if not terms:
         raise ConfigError("the sidecar has no observation_layout")
     return tuple(terms)
@@ -289,6 +360,7 @@ def parse_interface(d: dict, onnx_path: str | os.PathLike | None = None) -> Poli
     arms = arms if set(arms) <= set(held) else ()
     gait = d.get("gait") or {}
     term = d.get("terminations") or {}
+    kind, consistency = _reference_source(d)
     return PolicySpec(
         onnx_path=None if onnx_path is None else Path(onnx_path),
         variant=str(d.get("variant", "")),
@@ -310,6 +382,8 @@ def parse_interface(d: dict, onnx_path: str | os.PathLike | None = None) -> Poli
         fall_height_m=float(term.get("fall_height_m", 0.5)),
         max_tilt_rad=float(term.get("max_tilt_rad", 0.8)),
         feedforward_iterations=_feedforward_iterations(d),
+        reference_kind=kind,
+        consistency=consistency,
     )
 
 
@@ -477,8 +551,24 @@ _TERMS: dict[str, Callable[[dict], np.ndarray]] = {
 }
 
 
+def _height_scan(i: dict, params: dict) -> np.ndarray:
+    """The height scan of the pelvis poses on the deployment's terrain (None: the plane)."""
+    q = i["qpos"]
+    terrain = i["terrain"]
+    pos = torch.from_numpy(q[:, 0:3].astype(np.float32))
+    yaw = torch.from_numpy(_yaw(q[:, 3:7]).astype(np.float32))
+    hf = terrain.heightfield if terrain is not None else None
+    return height_scan(hf, pos, yaw, _height_scan_spec(params)).numpy().astype(np.float64)
+
+
+def _term_value(term: ObsTerm, inputs: dict) -> np.ndarray:
+    if term.name == "height_scan":
+        return _height_scan(inputs, term.params)
+    return _TERMS[term.name](inputs)
+
+
 def _observe(spec: PolicySpec, idx: _Index, qpos, qvel, phase_time, stance_left, last_action,
-             command, base) -> np.ndarray:  # fmt: skip
+             command, base, terrain: SceneTerrain | None = None) -> np.ndarray:  # fmt: skip
     B = qpos.shape[0]
     inputs = {
         "qpos": qpos.astype(np.float64),
@@ -491,8 +581,9 @@ def _observe(spec: PolicySpec, idx: _Index, qpos, qvel, phase_time, stance_left,
         "last_action": np.broadcast_to(last_action, (B, spec.num_actions)),
         "command": np.broadcast_to(command, (B, 3)),
         "base": base,
+        "terrain": terrain,
     }
-    parts = [_TERMS[t.name](inputs) * t.scale for t in spec.observation_layout]
+    parts = [_term_value(t, inputs) * t.scale for t in spec.observation_layout]
     return np.concatenate(parts, axis=-1).astype(np.float32)
 
 
@@ -503,6 +594,7 @@ def observation(
     gait: GaitState,
     last_action,
     command,
+    terrain: SceneTerrain | None = None,
 ) -> np.ndarray:
     """The policy's ``proprio`` observation of B states, from the sidecar's layout alone.
 
@@ -514,6 +606,7 @@ def observation(
         gait: The gait state (``phase_time``, ``stance_left``) after this step's advance.
         last_action: The previous clipped policy output. Shape: (B, n_a).
         command: SE(2) command (v_x, v_y, omega_z). Shape: (B, 3) or (3,).
+        terrain: The scene's terrain (None: the plane z = 0).
 
     Returns:
         Shape: (B, n_prop), float32.
@@ -521,9 +614,35 @@ def observation(
     qpos, qvel = _state_arrays(model, data)
     idx = _index(spec, model)
     cmd = torch.from_numpy(np.broadcast_to(_np(command), (qpos.shape[0], 3)).astype(np.float32))
-    base = _base_targets(spec, idx, flat_reference(cmd, gait, spec.reference))
+    base = _base_targets(spec, idx, policy_reference(spec, cmd, gait, terrain))
     return _observe(spec, idx, qpos, qvel, _np(gait.phase_time), _np(gait.stance_left),
-                    _np(last_action), _np(command), base)  # fmt: skip
+                    _np(last_action), _np(command), base, terrain)  # fmt: skip
+
+
+def policy_reference(
+    spec: PolicySpec, command: torch.Tensor, gait: GaitState, terrain: SceneTerrain | None = None
+) -> Reference:
+    """The reference the policy was trained on (sidecar ``reference_source``) at ``gait``: the
+    flat LIP reference, or the terrain-consistent one on ``terrain``'s footholds (on the plane,
+    ``terrain=None``, the two are the same, as in the training env's flat setting).
+
+    Args:
+        spec: The interface.
+        command: SE(2) commands. Shape: (B, 3), float32.
+        gait: Gait state (float32).
+        terrain: The scene's terrain.
+
+    Raises:
+        ConfigError: A terrain-consistent policy on a terrain without a foothold index.
+    """
+    if spec.reference_kind == "flat" or terrain is None:
+        return flat_reference(command, gait, spec.reference)
+    if terrain.index is None:
+        raise ConfigError(
+            "this policy tracks the terrain-consistent reference: the scene's terrain needs a "
+            "foothold index (SceneTerrain.index)"
+        )
+    return consistent_reference(command, gait, spec.reference, terrain.index, spec.consistency)
 
 
 @functools.cache
@@ -742,10 +861,12 @@ class _Soles:
 
 
 def _start_states(spec: PolicySpec, model, idx: _Index, episodes: int, seed: int,
-                  start_pose: np.ndarray | None = None):  # fmt: skip
+                  start_pose: np.ndarray | None = None,
+                  terrain: SceneTerrain | None = None):  # fmt: skip
     """Standing starts: ``(states (E, nstate), yaw0 (E,))``; episode e draws from
     ``default_rng((seed, e))``, so it starts alike in every command set. ``start_pose``
-    ``(E, 3)`` (x, y, yaw) replaces the random heading and the origin."""
+    ``(E, 3)`` (x, y, yaw) replaces the random heading and the origin. The lowest sole stands
+    on the terrain under it (z = 0 without a terrain)."""
     d = mujoco.MjData(model)
     states = np.empty((episodes, mujoco.mj_stateSize(model, _FULL)))
     yaw0 = np.empty(episodes)
@@ -762,7 +883,9 @@ def _start_states(spec: PolicySpec, model, idx: _Index, episodes: int, seed: int
         d.qpos[3:7] = _yaw_quat(np.array(yaw0[e]))
         d.qvel[:] = 0.0
         mujoco.mj_kinematics(model, d)
-        d.qpos[2] = -min(d.site_xpos[s][2] for s in idx.soles)  # lowest sole on z = 0
+        soles = np.stack([d.site_xpos[s] for s in idx.soles])
+        ground = terrain.height_at(soles[:, :2]) if terrain is not None else np.zeros(2)
+        d.qpos[2] = float(np.max(ground - soles[:, 2]))  # the lowest sole on the ground
         mujoco.mj_getState(model, d, states[e], _FULL)
     return states, yaw0
 
@@ -798,10 +921,19 @@ class Deployment:
         nthread: Physics threads of :meth:`physics`.
         model: The scene (default: the flat plane of :func:`scene_model`); any model from
             :func:`~training.backends.model.build_model` with extra geoms (e.g. obstacles) works.
+        terrain: The scene's terrain as the deployment sees it (None: the plane z = 0): the
+            height scan, the terrain-consistent reference, standing starts and falls read it.
     """
 
-    def __init__(self, spec: PolicySpec, nthread: int = 1, model: mujoco.MjModel | None = None):
+    def __init__(self, spec: PolicySpec, nthread: int = 1, model: mujoco.MjModel | None = None,
+                 terrain: SceneTerrain | None = None):  # fmt: skip
         self.spec = spec
+        self.terrain = terrain
+        if terrain is not None and model is None:
+            raise ConfigError("a deployment on a terrain needs the scene model with that terrain")
+        consistent = spec.reference_kind == "terrain_consistent"
+        if consistent and terrain is not None and terrain.index is None:
+            raise ConfigError("a terrain-consistent policy needs the terrain's foothold index")
         self.model = scene_model(spec.physics_dt) if model is None else model
         self.idx = _index(spec, self.model)
         self.sess = _session(spec.onnx_path)
@@ -834,7 +966,17 @@ class Deployment:
         s = ep.state
         return _observe(self.spec, self.idx, self.qpos(s), self.qvel(s),
                         ep.gait.phase_time.numpy(), ep.gait.stance_left.numpy(),
-                        ep.last_action, command, self.base(ep.ref))  # fmt: skip
+                        ep.last_action, command, self.base(ep.ref), self.terrain)  # fmt: skip
+
+    def reference(self, command: torch.Tensor, gait: GaitState) -> Reference:
+        """:func:`policy_reference` on this deployment's terrain."""
+        return policy_reference(self.spec, command, gait, self.terrain)
+
+    def ground(self, xy_w: np.ndarray) -> np.ndarray:
+        """Terrain height under world points (0 on the plane). Shape: (..., 2) -> (...)."""
+        if self.terrain is None:
+            return np.zeros(xy_w.shape[:-1])
+        return self.terrain.height_at(xy_w)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         a = self.sess.run(["actions"], {"proprio": obs})[0]
@@ -843,9 +985,10 @@ class Deployment:
     def targets(self, action: np.ndarray, ref: Reference) -> np.ndarray:
         return _targets(self.spec, self.idx, action, self.base(ref))
 
-    def physics(self, ep: Episodes, ctrl: np.ndarray) -> None:
-        """``decimation`` steps of the live episodes; a fall at any physics step freezes it."""
-        live = np.flatnonzero(~ep.fallen)
+    def physics(self, ep: Episodes, ctrl: np.ndarray, frozen: np.ndarray | None = None) -> None:
+        """``decimation`` steps of the live episodes (not fallen, not ``frozen`` (E,)); a fall
+        at any physics step freezes it."""
+        live = np.flatnonzero(~ep.fallen if frozen is None else ~ep.fallen & ~frozen)
         if live.size == 0:
             return
         n = self.spec.decimation
@@ -855,7 +998,7 @@ class Deployment:
                           nstep=n, state=out, skip_checks=True)  # fmt: skip
         ep.state[live] = out[:, -1]
         qpos = out[:, :, 1 : 1 + self.nq]
-        low = qpos[:, :, 2] < self.spec.fall_height_m  # the ground is the plane z = 0
+        low = qpos[:, :, 2] - self.ground(qpos[:, :, :2]) < self.spec.fall_height_m
         tilted = _cos_tilt(qpos[:, :, 3:7]) < math.cos(self.spec.max_tilt_rad)
         bad = ~np.isfinite(out[:, -1]).all(axis=-1)
         ep.fallen[live] = (low | tilted).any(axis=1) | bad
@@ -876,7 +1019,7 @@ class Deployment:
             torch.from_numpy(sole_pos[ar, swing].astype(np.float32)),
             torch.from_numpy(sole_yaw[ar, swing].astype(np.float32)),
         )  # fmt: skip
-        ep.ref = flat_reference(command, ep.gait, spec.reference)
+        ep.ref = self.reference(command, ep.gait)
         ep.last_action = action
         return sole_pos[ar, ep.gait.stance_left.numpy().astype(np.int64)]
 
@@ -946,15 +1089,16 @@ def start_episodes(
         ``(episodes, initial yaw (E,))``.
     """
     spec, E = dep.spec, command.shape[0]
-    state, yaw0 = _start_states(spec, dep.model, dep.idx, E, seed, start_pose)
+    state, yaw0 = _start_states(spec, dep.model, dep.idx, E, seed, start_pose, dep.terrain)
     gait = GaitState.standing(
         E, spec.reference,
         base_xy_w=torch.from_numpy(state[:, 1:3].astype(np.float32)),
         base_yaw_w=torch.from_numpy(yaw0.astype(np.float32)),
+        ground_z_w=torch.from_numpy(dep.ground(state[:, 1:3]).astype(np.float32)),
         stance_left=torch.full((E,), spec.first_stance_left, dtype=torch.bool),
         phase_time=torch.zeros(E),
     )  # fmt: skip
-    ep = Episodes(state=state, gait=gait, ref=flat_reference(command, gait, spec.reference),
+    ep = Episodes(state=state, gait=gait, ref=dep.reference(command, gait),
                   last_action=np.zeros((E, spec.num_actions), np.float32),
                   fallen=np.zeros(E, bool), fall_step=np.full(E, n_steps),
                   sole_pos=np.empty((E, 2, 3)), sole_yaw=np.empty((E, 2)))  # fmt: skip

@@ -1,0 +1,125 @@
+"""The deployment on terrain: the sidecar's reference source, the height scan and the
+terrain-consistent reference rebuilt from the scene match the training env; the fixed-terrain
+evaluation runs from the sidecar alone."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from torchref.exceptions import ConfigError
+from training import sim2sim, terrain_eval
+from training.obs_terms import terrain_policy_terms
+
+FLAT_POLICY = Path(__file__).resolve().parents[1] / "policies" / "g1_flat_walk" / "policy.onnx"
+
+
+def _terrain_env():
+    from training.config import EnvConfig
+    from training.env import G1Env
+
+    cfg = EnvConfig(num_envs=2, device="cpu")
+    cfg.terrain.kind, cfg.terrain.num_levels = "stairs_down", 2
+    cfg.terrain.step_height_m = (0.15, 0.15)
+    cfg.observations.depth = False
+    cfg.observations.noise = False
+    cfg.observations.policy_terms = terrain_policy_terms()
+    cfg.randomization.enabled = False
+    cfg.init_on_reference = False
+    cfg.compile = False
+    cfg.actuated_joints, cfg.action_offset = "legs", "reference"
+    cfg.consistent_reference = True
+    return G1Env(cfg), cfg
+
+
+def _sidecar_of(env, cfg) -> dict:
+    from training.config import TrainConfig
+    from training.export_cli import interface_of
+
+    return dataclasses.asdict(interface_of(env, TrainConfig(env=cfg)))
+
+
+@pytest.fixture(scope="module")
+def terrain_env():
+    env, cfg = _terrain_env()
+    yield env, cfg
+    env.close()
+
+
+def test_sidecar_names_the_reference_and_the_scan(terrain_env):
+    env, cfg = terrain_env
+    side = _sidecar_of(env, cfg)
+    assert side["reference_source"]["kind"] == "terrain_consistent"
+    assert side["reference_source"]["consistency"]["com_line"] == "reachable"
+    scan = side["observation_layout"][-1]
+    assert scan["name"] == "height_scan" and scan["size"] == 187
+    assert scan["params"] == {"size": [17, 11], "spacing_m": 0.1, "offset_m": 0.75, "clip_m": 1.0}
+    spec = sim2sim.parse_interface(side)
+    assert spec.reference_kind == "terrain_consistent"
+    assert spec.consistency == env.consistency
+
+
+def test_unknown_reference_kinds_are_refused(terrain_env):
+    env, cfg = terrain_env
+    side = _sidecar_of(env, cfg)
+    with pytest.raises(ConfigError, match="reference_source"):
+        sim2sim.parse_interface({**side, "reference_source": {"kind": "learned"}})
+    bad = {"kind": "terrain_consistent", "consistency": {"swing_apex": 1.0}}
+    with pytest.raises(ConfigError, match="unknown fields"):
+        sim2sim.parse_interface({**side, "reference_source": bad})
+    scan = dict(side["observation_layout"][-1], params={"size": [17]})
+    with pytest.raises(ConfigError, match="height_scan"):
+        sim2sim.parse_interface({**side, "observation_layout": [*side["observation_layout"][:-1],
+                                                                scan]})  # fmt: skip
+    spec = sim2sim.parse_interface(side)
+    no_index = sim2sim.SceneTerrain(env.heightfield.to("cpu"))
+    with pytest.raises(ConfigError, match="foothold index"):
+        sim2sim.policy_reference(spec, env.command, env.gait, no_index)
+
+
+def test_observation_and_targets_match_the_env_on_stairs(terrain_env):
+    from training import step_graphs
+
+    env, cfg = terrain_env
+    spec = sim2sim.parse_interface(_sidecar_of(env, cfg))
+    terrain = sim2sim.SceneTerrain(env.heightfield, env.foothold_index)
+    model = sim2sim.scene_model(spec.physics_dt)  # joint addresses only
+    datas = [mujoco.MjData(model) for _ in range(env.num_envs)]
+    gen = torch.Generator().manual_seed(1)
+    for _ in range(6):
+        a = 0.3 * torch.randn(env.num_envs, env.num_actions, generator=gen)
+        base = env.base_targets
+        env.step(a)
+        # The reference the deployment rebuilds from the scene is the env's.
+        ref = sim2sim.policy_reference(spec, env.command, env.gait, terrain)
+        assert torch.allclose(ref.com_pos_w, env.ref.com_pos_w, atol=1e-6)
+        assert torch.allclose(ref.swing_pos_w, env.ref.swing_pos_w, atol=1e-6)
+        want_t = step_graphs.joint_targets(env.consts, base, env.actions).numpy()
+        assert want_t.shape == (env.num_envs, 29)
+        qpos, qvel = env.backend.qpos.numpy(), env.backend.qvel.numpy()
+        for d, q, v in zip(datas, qpos, qvel, strict=True):
+            d.qpos[:], d.qvel[:] = q, v
+        got = sim2sim.observation(spec, model, datas, env.gait, env.actions, env.command, terrain)
+        want = env.get_observations()["policy"].numpy()
+        np.testing.assert_allclose(got, want, atol=1e-5, rtol=0)
+    # The envs stand on the tile's flat platform, 0.9 m below the plane z = 0 (six 0.15 m
+    # risers): the scan reads the pelvis above that platform, not above z = 0.
+    assert np.abs(got[:, -187:]).max() < 0.2
+    assert float(env.heightfield.height_at(env.backend.qpos[:, :2].float()).max()) < -0.8
+
+
+def test_terrain_eval_runs_the_flat_policy_on_a_flight():
+    results = terrain_eval.evaluate_terrains(FLAT_POLICY, ["stairs_up_0.10"], episodes=2,
+                                             duration_s=2.0, nthread=1)  # fmt: skip
+    (r,) = results
+    assert r.terrain == "stairs_up_0.10" and r.episodes == 2
+    assert 0.0 <= r.fall_rate <= 1.0 and r.success_rate == 0.0  # 2 s cannot reach 4.8 m
+    assert np.isfinite(r.foot_err_m) or r.falls == 2
+    assert "stairs_up_0.10" in terrain_eval.table(results)
+    with pytest.raises(ConfigError, match="unknown terrains"):
+        terrain_eval.evaluate_terrains(FLAT_POLICY, ["moon"])

@@ -1,0 +1,372 @@
+"""Evaluation of an exported policy on fixed terrains it was not trained on, in plain MuJoCo.
+
+Each case is one 10 m tile of the terrain generator with fixed parameters (a flight of >= 8
+steps needs more than the 8 m training tiles): flat ground, 15 degree slopes up and down, rough
+ground, and flights of ten 0.10 m or 0.15 m risers on 0.30 m treads, up and down. The robot
+starts standing at the tile centre (the middle of the 3 m platform, 1.5 m from the first riser
+or the start of the slope), facing +x within +-0.1 rad, and is commanded a constant forward
+speed from 0.3 to 0.6 m/s (spread evenly over the episodes). The deployment is the sim-to-sim
+runner's (:class:`~training.sim2sim.Deployment`: the sidecar alone, full contacts), with the
+tile's terrain as its :class:`~training.sim2sim.SceneTerrain` (height scan, terrain-consistent
+reference, standing start and fall height all read it).
+
+Per case:
+
+* **falls**: pelvis lower than the sidecar's fall height above the terrain under it, or tilted
+  past its limit, at any physics step;
+* **success**: the pelvis passed the end of the flight or slope by 0.3 m (4.8 m from the centre
+  of a 10 m tile, on the top or bottom platform) before the end of the episode without falling;
+  an episode that succeeds is stopped there;
+* **foot / CoM error** (the paper's Table III metric): the mean over the control steps of the
+  episodes that did not fall (up to success) of ``||p_swing sole - p_swing reference||`` and
+  ``||p_pelvis - p_CoM reference||`` (the reference's CoM is the pelvis target of its leg IK),
+  against the policy's own reference (the one the sidecar names);
+* **edge contacts per step**: contact onsets (a robot geom that starts touching the terrain with
+  a contact normal more than 60 degrees from vertical, i.e. a riser or an edge, not a tread)
+  per gait step taken.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import torch
+
+from torchref.exceptions import ConfigError
+from torchref.terrain import generator as tgen
+from torchref.terrain.footholds import build_footholds
+from torchref.terrain.index import build_index
+from training.backends.model import build_model
+from training.sim2sim import (
+    Deployment,
+    Episodes,
+    SceneTerrain,
+    load_interface,
+    start_episodes,
+)
+
+GOAL_PAST_FLIGHT_M = 0.3
+"""Success: the pelvis this far past the end of the flight or slope (on the platform)."""
+EDGE_NORMAL_Z = 0.5
+"""A terrain contact whose normal has ``|n_z|`` below this (> 60 deg from vertical) is a riser
+or edge contact."""
+
+
+@dataclass(frozen=True)
+class TerrainCase:
+    """One fixed evaluation terrain."""
+
+    kind: str
+    """Generator tile type; a ``stairs_down`` tile's platform is its lowest level, so walking
+    out of it climbs (``stairs_up`` descends; the same for slopes)."""
+    step_height_m: float = 0.0
+    """Riser height (stairs)."""
+    slope: float = 0.0
+    """Rise over run (slopes)."""
+    rough_amplitude_m: float = 0.0
+    """Rough-ground half range."""
+    size_m: float = 10.0
+    """Tile side (m): 10 m holds ten 0.3 m treads between the 3 m platform and the 0.5 m ring."""
+
+    @property
+    def goal_m(self) -> float:
+        """Distance from the tile centre along +x that counts as success (past the flight's
+        last riser, which lies at the inner edge of the tile's 0.5 m flat ring)."""
+        return self.size_m / 2 - 0.5 + GOAL_PAST_FLIGHT_M
+
+
+TERRAIN_CASES: dict[str, TerrainCase] = {
+    "flat": TerrainCase("flat"),
+    "slope_up_15": TerrainCase("slope_down", slope=math.tan(math.radians(15.0))),
+    "slope_down_15": TerrainCase("slope_up", slope=math.tan(math.radians(15.0))),
+    "rough": TerrainCase("rough", rough_amplitude_m=0.05),
+    "stairs_up_0.10": TerrainCase("stairs_down", step_height_m=0.10),
+    "stairs_up_0.15": TerrainCase("stairs_down", step_height_m=0.15),
+    "stairs_down_0.10": TerrainCase("stairs_up", step_height_m=0.10),
+    "stairs_down_0.15": TerrainCase("stairs_up", step_height_m=0.15),
+}
+"""The evaluation terrains by name (climbing ``up``, descending ``down``)."""
+
+
+@dataclass
+class TerrainResult:
+    """Metrics of one terrain case over its episodes (module docstring)."""
+
+    terrain: str
+    """Case name."""
+    episodes: int
+    """Episodes run."""
+    falls: int
+    """Episodes that fell."""
+    fall_rate: float
+    """falls / episodes."""
+    success_rate: float
+    """Episodes that reached the goal without falling / episodes."""
+    foot_err_m: float
+    """Mean swing-sole position error against the policy's reference (m)."""
+    com_err_m: float
+    """Mean pelvis position error against the reference CoM (m)."""
+    edge_contacts_per_step: float
+    """Riser or edge contact onsets per gait step."""
+    mean_time_to_goal_s: float
+    """Mean time to the goal of the successful episodes (NaN without any)."""
+    commands_mps: tuple[float, float]
+    """Range of the forward speed commands."""
+    wall_s: float
+    """Wall-clock seconds of the case."""
+
+    def to_dict(self) -> dict:
+        """JSON-ready (NaN as None)."""
+        d = dataclasses.asdict(self)
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                for k, v in d.items()}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class MapError:
+    """How the deployment's terrain map differs from the terrain the physics collides with:
+    what a robot's elevation map would add (a height offset, per-sample noise)."""
+
+    offset_m: float = 0.0
+    """Constant height offset of the whole map (m)."""
+    noise_m: float = 0.0
+    """Half range of uniform noise on each height sample and on each foothold's height (m)."""
+    seed: int = 0
+    """Seed of the noise."""
+
+
+def perceived_terrain(grid, error: MapError) -> SceneTerrain:
+    """The deployment's :class:`~training.sim2sim.SceneTerrain` of a generated grid, its
+    heights and foothold heights perturbed by ``error`` (the physics keeps the true grid)."""
+    footholds = build_footholds(grid)
+    hf = grid.heightfield
+    if error.offset_m or error.noise_m:
+        g = torch.Generator().manual_seed(error.seed)
+        noise = (torch.rand(hf.heights.shape, generator=g) * 2 - 1) * error.noise_m
+        hf = dataclasses.replace(hf, heights=hf.heights + error.offset_m + noise)
+        dz = (torch.rand(footholds.num_polygons, generator=g) * 2 - 1) * error.noise_m
+        plane = footholds.plane.clone()
+        plane[:, 0] += error.offset_m + dz.to(plane.dtype)
+        footholds = dataclasses.replace(footholds, plane=plane)
+    index = build_index(footholds, hf)
+    return SceneTerrain(hf, index.to("cpu", torch.float32))
+
+
+def build_case(case: TerrainCase, physics_dt: float, seed: int = 0,
+               error: MapError | None = None):  # fmt: skip
+    """The scene of a case: ``(model, terrain as the deployment sees it, centre_xy (2,))``."""
+    kind = tgen.TerrainType[case.kind.upper()]
+    tc = tgen.single_config(
+        kind, num_levels=1, size_m=case.size_m, seed=seed,
+        step_height_m=(case.step_height_m,) * 2, slope=(case.slope,) * 2,
+        rough_amplitude_m=(case.rough_amplitude_m,) * 2,
+    )  # fmt: skip
+    grid = tgen.generate(tc)
+    model = build_model(grid.heightfield, timestep=physics_dt)
+    centre = np.asarray(grid.sub(0, 0).centre_xy_w, dtype=np.float64)
+    return model, perceived_terrain(grid, error or MapError()), centre
+
+
+class _EdgeContacts:
+    """Counts riser/edge contact onsets per robot geom from the state after each control step."""
+
+    def __init__(self, model: mujoco.MjModel, episodes: int) -> None:
+        self.model, self.data = model, mujoco.MjData(model)
+        self.terrain = model.geom("terrain").id
+        self.touching = np.zeros((episodes, model.ngeom), dtype=bool)
+        self.onsets = np.zeros(episodes, dtype=np.int64)
+
+    def __call__(self, state: np.ndarray, rows) -> None:
+        m, d = self.model, self.data
+        for b in rows:
+            mujoco.mj_setState(m, d, state[b], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+            mujoco.mj_forward(m, d)
+            now = np.zeros(m.ngeom, dtype=bool)
+            for c in d.contact[: d.ncon]:
+                if self.terrain in (c.geom1, c.geom2) and abs(c.frame[2]) < EDGE_NORMAL_Z:
+                    now[c.geom2 if c.geom1 == self.terrain else c.geom1] = True
+            self.onsets[b] += int((now & ~self.touching[b]).sum())
+            self.touching[b] = now
+
+
+@dataclass
+class ClimbRecording:
+    """Per-control-step arrays of episode 0 of a case (index 0: the start), for the side view."""
+
+    time: np.ndarray
+    """Shape: (N + 1,), seconds."""
+    pelvis_pos_w: np.ndarray
+    """Shape: (N + 1, 3)."""
+    sole_pos_w: np.ndarray
+    """Measured soles (left, right). Shape: (N + 1, 2, 3)."""
+    ref_com_pos_w: np.ndarray
+    """Reference CoM (the pelvis target). Shape: (N + 1, 3)."""
+    ref_swing_pos_w: np.ndarray
+    """Reference swing sole. Shape: (N + 1, 3)."""
+    stance_left: np.ndarray
+    """Shape: (N + 1,), bool."""
+    profile_x_w: np.ndarray
+    """x of the terrain profile under the start line. Shape: (P,)."""
+    profile_z_w: np.ndarray
+    """Terrain height along it. Shape: (P,)."""
+
+    def save_npz(self, path) -> None:
+        """Write the arrays to one ``.npz``."""
+        np.savez_compressed(path, **dataclasses.asdict(self))
+
+
+def _record_row(rows: dict, dep: Deployment, ep: Episodes, t: float) -> None:
+    rows["time"].append(t)
+    rows["pelvis_pos_w"].append(dep.qpos(ep.state)[0, :3].copy())
+    rows["sole_pos_w"].append(ep.sole_pos[0].copy())
+    rows["ref_com_pos_w"].append(ep.ref.com_pos_w[0].numpy().astype(np.float64))
+    rows["ref_swing_pos_w"].append(ep.ref.swing_pos_w[0].numpy().astype(np.float64))
+    rows["stance_left"].append(bool(ep.gait.stance_left[0]))
+
+
+def _recording(rows: dict, dep: Deployment, centre: np.ndarray, goal_m: float) -> ClimbRecording:
+    x = centre[0] + np.linspace(-1.0, goal_m + 0.5, 400)
+    z = dep.ground(np.stack([x, np.full_like(x, centre[1])], axis=-1))
+    return ClimbRecording(**{k: np.asarray(v) for k, v in rows.items()}, profile_x_w=x,
+                          profile_z_w=z)  # fmt: skip
+
+
+def run_case(
+    dep: Deployment, name: str, centre: np.ndarray, goal_m: float, episodes: int,
+    duration_s: float, seed: int, record: bool = False,
+) -> tuple[TerrainResult, ClimbRecording | None]:  # fmt: skip
+    """The episodes of one case on ``dep`` (its model and terrain are the case's scene);
+    with ``record``, episode 0's :class:`ClimbRecording` too."""
+    t0 = time.perf_counter()
+    spec = dep.spec
+    n_steps = int(round(duration_s / spec.control_dt))
+    rng = np.random.default_rng(seed)
+    vx = np.linspace(0.3, 0.6, episodes) if episodes > 1 else np.array([0.45])
+    start = np.stack([np.full(episodes, centre[0]), np.full(episodes, centre[1]),
+                      rng.uniform(-0.1, 0.1, episodes)], axis=-1)  # fmt: skip
+    command = torch.zeros(episodes, 3)
+    command[:, 0] = torch.from_numpy(vx.astype(np.float32))
+    ep, _ = start_episodes(dep, command, seed, n_steps, start_pose=start)
+    done = np.zeros(episodes, dtype=bool)
+    done_step = np.full(episodes, -1)
+    errs = np.full((n_steps, episodes, 2), np.nan)
+    edges = _EdgeContacts(dep.model, episodes)
+    steps_taken = np.zeros(episodes, dtype=np.int64)
+    trace = {k: [] for k in ("time", "pelvis_pos_w", "sole_pos_w", "ref_com_pos_w",
+                             "ref_swing_pos_w", "stance_left")} if record else None  # fmt: skip
+    if trace is not None:
+        _record_row(trace, dep, ep, 0.0)
+    obs = dep.obs(ep, command.numpy())
+    for k in range(n_steps):
+        a = dep.act(obs)
+        live = ~ep.fallen & ~done
+        if not live.any():
+            break
+        stance_before = ep.gait.stance_left.numpy().copy()
+        dep.physics(ep, dep.targets(a, ep.ref), frozen=done)
+        rows = np.flatnonzero(live)
+        swing = dep.advance(ep, command, a, rows)
+        steps_taken[rows] += ep.gait.stance_left.numpy()[rows] != stance_before[rows]
+        edges(ep.state, rows[~ep.fallen[rows]])
+        qpos = dep.qpos(ep.state)
+        errs[k, rows, 0] = np.linalg.norm(swing - ep.ref.swing_pos_w.numpy(), axis=-1)[rows]
+        errs[k, rows, 1] = np.linalg.norm(qpos[:, :3] - ep.ref.com_pos_w.numpy(), axis=-1)[rows]
+        reached = live & ~ep.fallen & (qpos[:, 0] - centre[0] >= goal_m)
+        done_step[reached] = k + 1
+        done |= reached
+        if trace is not None and live[0]:
+            _record_row(trace, dep, ep, (k + 1) * spec.control_dt)
+        obs = dep.obs(ep, command.numpy())
+    result = _result(name, ep, done, done_step, errs, edges, steps_taken, vx, spec.control_dt, t0)
+    return result, (_recording(trace, dep, centre, goal_m) if trace is not None else None)
+
+
+def _result(name, ep: Episodes, done, done_step, errs, edges, steps_taken, vx, dt, t0):
+    ok = ~ep.fallen
+    E = ok.size
+    return TerrainResult(
+        terrain=name,
+        episodes=E,
+        falls=int(ep.fallen.sum()),
+        fall_rate=float(ep.fallen.mean()),
+        success_rate=float((done & ok).mean()),
+        foot_err_m=float(np.nanmean(errs[:, ok, 0])) if ok.any() else math.nan,
+        com_err_m=float(np.nanmean(errs[:, ok, 1])) if ok.any() else math.nan,
+        edge_contacts_per_step=float(edges.onsets.sum() / max(int(steps_taken.sum()), 1)),
+        mean_time_to_goal_s=float(done_step[done].mean() * dt) if done.any() else math.nan,
+        commands_mps=(float(vx.min()), float(vx.max())),
+        wall_s=time.perf_counter() - t0,
+    )
+
+
+def evaluate_terrains(
+    onnx_path: str | os.PathLike,
+    names: list[str] | None = None,
+    episodes: int = 32,
+    duration_s: float = 25.0,
+    seed: int = 0,
+    nthread: int | None = None,
+    cases: dict[str, TerrainCase] | None = None,
+    map_error: MapError | None = None,
+    recordings: dict[str, ClimbRecording] | None = None,
+) -> list[TerrainResult]:
+    """Run the exported policy on each named case (default: all of ``cases``).
+
+    Args:
+        onnx_path: ``policy.onnx`` with its sidecar.
+        names: Case names to run.
+        episodes: Episodes per case (one batch; commands 0.3-0.6 m/s spread over them).
+        duration_s: Episode length (s).
+        seed: Seed of the start headings and leg offsets.
+        nthread: Physics threads.
+        cases: The cases (default :data:`TERRAIN_CASES`).
+        map_error: Error of the deployment's terrain map (default: exact).
+        recordings: Filled with episode 0's :class:`ClimbRecording` of every case when given.
+
+    Raises:
+        ConfigError: An unknown case name, or no episodes.
+    """
+    cases = TERRAIN_CASES if cases is None else cases
+    names = list(cases) if names is None else names
+    unknown = [n for n in names if n not in cases]
+    if unknown or episodes < 1 or not duration_s > 0:
+        raise ConfigError(
+            f"unknown terrains {unknown} (known: {list(cases)}) or episodes < 1 / "
+            f"duration <= 0 ({episodes}, {duration_s})"
+        )
+    spec = load_interface(onnx_path)
+    results = []
+    for name in names:
+        case = cases[name]
+        model, terrain, centre = build_case(case, spec.physics_dt, seed, map_error)
+        dep = Deployment(spec, min(nthread or os.cpu_count() or 1, episodes), model, terrain)
+        try:
+            with torch.inference_mode():
+                res, rec = run_case(dep, name, centre, case.goal_m, episodes, duration_s, seed,
+                                    record=recordings is not None)  # fmt: skip
+            results.append(res)
+            if rec is not None:
+                recordings[name] = rec
+        finally:
+            dep.close()
+    return results
+
+
+def table(results: list[TerrainResult]) -> str:
+    """Markdown table of the terrain results."""
+    head = ("| terrain | episodes | falls | success | foot err m | CoM err m "
+            "| edge contacts / step | time to goal s |")  # fmt: skip
+    rows = [head, "|" + "---|" * 8]
+    for r in results:
+        rows.append(
+            f"| {r.terrain} | {r.episodes} | {r.falls} | {r.success_rate:.2f} | "
+            f"{r.foot_err_m:.3f} | {r.com_err_m:.3f} | {r.edge_contacts_per_step:.3f} | "
+            f"{r.mean_time_to_goal_s:.1f} |"
+        )
+    return "\n".join(rows)
