@@ -1,6 +1,8 @@
 """Training throughput (env steps per second including the PPO update) of the CPU walking
 recipe against the paper's ``ours`` settings at the CPU scale used before it (64 envs, depth
-camera, paper-size networks), measured in the same run.
+camera, paper-size networks), and of the terrain recipe (``cpu_terrain``: the curriculum, the
+terrain-consistent reference and the height scan in the loop) against ``cpu_walk``, measured
+in the same run.
 
 Each case trains a few PPO iterations with :func:`training.train.train` (compiled env step,
 as ``torchref-train`` runs it) and reports the steady rate after the first iteration (which
@@ -17,7 +19,7 @@ import tempfile
 import torch
 from common import emit
 
-from training.config import cpu_walk, ours
+from training.config import cpu_terrain, cpu_walk, ours
 from training.train import train
 
 
@@ -41,6 +43,10 @@ def main() -> None:
     paper = steady_rate(base, args.iterations)
     emit("train_throughput_cpu_walk", walk, "env_steps/s", "ours_64envs_depth", paper,
          walk / paper, num_envs=cpu_walk().env.num_envs)  # fmt: skip
+    terrain = steady_rate(cpu_terrain(), args.iterations)
+    # The baseline is the flat recipe: the ratio (< 1) is what the terrain costs.
+    emit("train_throughput_cpu_terrain", terrain, "env_steps/s", "cpu_walk", walk,
+         terrain / walk, num_envs=cpu_terrain().env.num_envs)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -12,8 +12,8 @@ import time
 from pathlib import Path
 
 # Pipeline order: flat references -> terrain-consistent references -> G1 kinematics ->
-# depth camera -> MPC course -> browser dashboard -> the shipped policy walking -> the policy
-# driven through obstacles by the MPC in MuJoCo.
+# depth camera -> MPC course -> browser dashboard -> the shipped policy walking -> the terrain
+# policy on a flight of stairs -> the policy driven through obstacles by the MPC in MuJoCo.
 STAGES = (
     "viz.plots.reference",
     "viz.plots.terrain",
@@ -22,6 +22,7 @@ STAGES = (
     "viz.plots.navigation",
     "viz.plots.dashboard",
     "viz.plots.walk",
+    "viz.plots.stairs",
     "viz.plots.walk_navigation",
 )
 

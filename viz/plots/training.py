@@ -1,6 +1,7 @@
 """Training-curve figure of a run folder's tensorboard scalars: the CLF reward per episode, the
 same per control step (episode sum / episode length: whether tracking improves, not only
-survival) and the episode length.
+survival) and the episode length; for a terrain run, a fourth panel with the curriculum level
+(mean, and per terrain type where the run logged it).
 
     python -m viz.plots.training --run logs/ours --out docs/img/training_cpu_curve.png
 """
@@ -47,8 +48,9 @@ def summarize(scalars: dict, tenth: float = 0.1) -> dict:
 
 
 def plot(scalars: dict, title: str, out_path: Path, control_dt: float = 0.02) -> Path:
-    """Three panels over PPO iterations; writes ``out_path`` (PNG)."""
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.4))
+    """Three panels over PPO iterations (four with curriculum levels); writes ``out_path``."""
+    levels = sorted(t for t in scalars if t.startswith("/curriculum/level"))
+    fig, axes = plt.subplots(1, 3 + bool(levels), figsize=(13 + 4 * bool(levels), 3.4))
     for o in OBJECTIVES:
         axes[0].plot(*_series(scalars, f"/reward/clf_{o}"), label=o.replace("_", " "))
         axes[1].plot(*per_step(scalars, o), label=o.replace("_", " "))
@@ -57,6 +59,12 @@ def plot(scalars: dict, title: str, out_path: Path, control_dt: float = 0.02) ->
     it, steps = _series(scalars, "Train/mean_episode_length")
     axes[2].plot(it, steps * control_dt)
     axes[2].set_ylabel("mean episode length (s)")
+    for tag in levels:
+        name = tag.removeprefix("/curriculum/level").removeprefix("_") or "mean"
+        axes[3].plot(*_series(scalars, tag), label=name, lw=2.0 if name == "mean" else 0.8)
+    if levels:
+        axes[3].set_ylabel("curriculum level")
+        axes[3].legend(fontsize=7)
     for ax in axes:
         ax.set_xlabel("PPO iteration")
     axes[0].legend()
