@@ -6,6 +6,7 @@ import math
 
 import torch
 
+from torchref.terrain import scan as terrain_scan
 from training import commands as cmds
 from training import curriculum, observations, rewards, terminations
 from training.config import CommandConfig
@@ -138,7 +139,7 @@ def test_gravity_gait_phase_and_scan():
     # phi = 0.1 / 0.8 and (0.1 + 0.4) / 0.8 of a turn.
     a = torch.tensor([0.125, 0.625]) * 2 * math.pi
     assert torch.allclose(ph, torch.stack([a.sin(), a.cos()], -1), atol=1e-6)
-    pts = observations.height_scan_points_b((3, 1), 0.5, "cpu", torch.float32)
+    pts = terrain_scan.grid_points_b((3, 1), 0.5, "cpu", torch.float32)
     assert torch.allclose(pts, torch.tensor([[-0.5, 0.0], [0.0, 0.0], [0.5, 0.0]]))
-    scan = observations.height_scan(None, torch.tensor([[1.0, 2.0, 0.8]]), torch.zeros(1), pts)
+    scan = terrain_scan.heights_below(None, torch.tensor([[1.0, 2.0, 0.8]]), torch.zeros(1), pts)
     assert torch.allclose(scan, torch.full((1, 3), 0.8))

@@ -88,11 +88,11 @@ def test_each_kind(kind, x, want):
 
 
 def test_scan_flips_lateral_axis_of_env_grid():
-    # The env's scan grid (training.observations.height_scan_points_b): mirrored points are
-    # the (x, -y) images of the originals.
-    from training.observations import height_scan_points_b
+    # The env's scan grid (torchref.terrain.scan.grid_points_b): mirrored points are the
+    # (x, -y) images of the originals.
+    from torchref.terrain.scan import grid_points_b
 
-    pts = height_scan_points_b((11, 11), 0.1, "cpu", torch.float64)  # (121, 2)
+    pts = grid_points_b((11, 11), 0.1, "cpu", torch.float64)  # (121, 2)
     m = sym.LayoutMirror([{"name": "scan", "size": 121, "mirror": "scan:11,11"}])
     flipped = pts[m.perm]
     torch.testing.assert_close(flipped, pts * torch.tensor([1.0, -1.0], dtype=torch.float64))

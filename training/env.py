@@ -42,10 +42,11 @@ from torchref.kinematics import G1Kinematics
 from torchref.reference import Reference, flat_reference
 from torchref.robots import g1
 from torchref.terrain import generator as tgen
+from torchref.terrain import scan
 from torchref.terrain.footholds import build_footholds
 from torchref.terrain.index import build_index
 from training import commands as cmds
-from training import curriculum, obs_terms, observations, reward_terms
+from training import curriculum, obs_terms, reward_terms
 from training import randomization as dr
 from training import step_graphs as sg
 from training.backends.model import build_model, model_info, sensor_slices
@@ -110,7 +111,7 @@ class G1Env(VecEnv):
         self.joint_upper = torch.tensor(self.info.joint_range[:, 1], **f32)
         self.torque_limit = torch.tensor(self.info.torque_limit, **f32)
         oc = cfg.observations
-        self.scan_points_b = observations.height_scan_points_b(
+        self.scan_points_b = scan.grid_points_b(
             oc.height_scan_size, oc.height_scan_spacing, dev, torch.float32
         )
         # Buffers.

@@ -259,7 +259,7 @@ def stance_sole_yaw_frame(x: ObsInputs) -> torch.Tensor:
 
 
 def height_scan(x: ObsInputs) -> torch.Tensor:
-    return observations.height_scan(x.c.heightfield, x.out.base_pos_w, _yaw(x), x.c.scan_points_b)
+    return scan.heights_below(x.c.heightfield, x.out.base_pos_w, _yaw(x), x.c.scan_points_b)
 
 
 class HeightScan(NamedTuple):
@@ -334,7 +334,7 @@ def default_policy_terms() -> tuple[ObsTerm, ...]:
                 when=_uses_feedforward, frame="joint",
                 formula=f"q_ff[{ids}] - default_joint_pos[{ids}], q_ff = "
                 "torchref.feedforward.reference_leg_joints of the sidecar's reference (its kind: "
-                "reference.kind) "
+                "reference_source.kind) "
                 "(iterations in action_offset)"),
     )  # fmt: skip
 

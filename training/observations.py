@@ -84,40 +84,6 @@ def gait_phase(phase_time: torch.Tensor, stance_left: torch.Tensor, T: float) ->
     return torch.stack([a.sin(), a.cos()], dim=-1)
 
 
-def height_scan_points_b(size: tuple[int, int], spacing: float, device, dtype) -> torch.Tensor:
-    """Grid of scan points in the yaw-aligned base frame, centred on the base. Shape: (N, 2)."""
-    nx, ny = size
-    xs = (torch.arange(nx, device=device, dtype=dtype) - (nx - 1) / 2) * spacing
-    ys = (torch.arange(ny, device=device, dtype=dtype) - (ny - 1) / 2) * spacing
-    gx, gy = torch.meshgrid(xs, ys, indexing="ij")
-    return torch.stack([gx.reshape(-1), gy.reshape(-1)], dim=-1)
-
-
-def height_scan(
-    heightfield, base_pos_w: torch.Tensor, base_yaw_w: torch.Tensor, points_b: torch.Tensor
-) -> torch.Tensor:
-    """Ground-truth terrain heights around the base, relative to the base height.
-
-    Args:
-        heightfield: A :class:`~torchref.terrain.heightfield.HeightField` (or None: flat z = 0).
-        base_pos_w: Shape: (B, 3).
-        base_yaw_w: Shape: (B,).
-        points_b: Scan points in the yaw frame. Shape: (N, 2).
-
-    Returns:
-        ``base_z - terrain_z`` per point. Shape: (B, N).
-    """
-    B, N = base_pos_w.shape[0], points_b.shape[0]
-    c, s = base_yaw_w.cos()[:, None], base_yaw_w.sin()[:, None]
-    px, py = points_b[None, :, 0], points_b[None, :, 1]
-    xy = torch.stack([c * px - s * py, s * px + c * py], dim=-1) + base_pos_w[:, None, :2]
-    if heightfield is None:
-        h = torch.zeros(B, N, dtype=base_pos_w.dtype, device=base_pos_w.device)
-    else:
-        h = heightfield.height_at(xy.reshape(-1, 2)).reshape(B, N)
-    return base_pos_w[:, 2:3] - h
-
-
 def with_noise(x: torch.Tensor, half_range: float, u: torch.Tensor) -> torch.Tensor:
     """``x`` plus uniform noise in ``[-half_range, half_range]`` from pre-drawn ``u`` in [0, 1)
     of x's shape (pure, so the observation graph compiles)."""

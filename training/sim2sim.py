@@ -129,8 +129,8 @@ class ObsTerm:
     """The frame the sidecar names (informational)."""
     formula: str = ""
     """The formula the sidecar states (informational)."""
-    params: dict = field(default_factory=dict)
-    """Parameters the deployment needs to compute the term (the height scan's grid)."""
+    scan: HeightScanSpec | None = None
+    """The grid of a ``height_scan`` term (the sidecar entry's ``params``, parsed once)."""
 
 
 REFERENCE_KINDS = ("flat", "terrain_consistent")
@@ -303,9 +303,9 @@ def _layout(d: dict, n_a: int) -> tuple[ObsTerm, ...]:
     terms = []
     for e in d.get("observation_layout") or []:
         name, size = e.get("name"), int(e.get("size", -1))
-        params = dict(e.get("params") or {})
-        if name == "height_scan":
-            sizes[name] = _height_scan_spec(params).num_points
+        scan = _height_scan_spec(dict(e.get("params") or {})) if name == "height_scan" else None
+        if scan is not None:
+            sizes[name] = scan.num_points
         if name not in sizes:
             raise ConfigError(
                 f"unknown observation term {name!r} in the sidecar; this runner knows "
@@ -315,7 +315,7 @@ def _layout(d: dict, n_a: int) -> tuple[ObsTerm, ...]:
             raise ConfigError(f"observation term {name!r} has size {size}, expected {sizes[name]}")
         scale = _floats(e.get("scale", 1.0), size, f"scale of {name!r}")
         terms.append(ObsTerm(name, size, scale, str(e.get("frame", "")), str(e.get("formula", "")),
-                             params))  # fmt: skip
+                             scan))  # fmt: skip
     if not terms:
         raise ConfigError("the sidecar has no observation_layout")
     return tuple(terms)
@@ -551,19 +551,19 @@ _TERMS: dict[str, Callable[[dict], np.ndarray]] = {
 }
 
 
-def _height_scan(i: dict, params: dict) -> np.ndarray:
+def _height_scan(i: dict, spec: HeightScanSpec) -> np.ndarray:
     """The height scan of the pelvis poses on the deployment's terrain (None: the plane)."""
     q = i["qpos"]
     terrain = i["terrain"]
     pos = torch.from_numpy(q[:, 0:3].astype(np.float32))
     yaw = torch.from_numpy(_yaw(q[:, 3:7]).astype(np.float32))
     hf = terrain.heightfield if terrain is not None else None
-    return height_scan(hf, pos, yaw, _height_scan_spec(params)).numpy().astype(np.float64)
+    return height_scan(hf, pos, yaw, spec).numpy().astype(np.float64)
 
 
 def _term_value(term: ObsTerm, inputs: dict) -> np.ndarray:
     if term.name == "height_scan":
-        return _height_scan(inputs, term.params)
+        return _height_scan(inputs, term.scan)
     return _TERMS[term.name](inputs)
 
 

@@ -186,7 +186,7 @@ class _EdgeContacts:
         m, d = self.model, self.data
         for b in rows:
             mujoco.mj_setState(m, d, state[b], mujoco.mjtState.mjSTATE_FULLPHYSICS)
-            mujoco.mj_forward(m, d)
+            mujoco.mj_fwdPosition(m, d)  # kinematics and collision: the contacts, no dynamics
             now = np.zeros(m.ngeom, dtype=bool)
             for c in d.contact[: d.ncon]:
                 if self.terrain in (c.geom1, c.geom2) and abs(c.frame[2]) < EDGE_NORMAL_Z:
@@ -215,10 +215,6 @@ class ClimbRecording:
     """x of the terrain profile under the start line. Shape: (P,)."""
     profile_z_w: np.ndarray
     """Terrain height along it. Shape: (P,)."""
-
-    def save_npz(self, path) -> None:
-        """Write the arrays to one ``.npz``."""
-        np.savez_compressed(path, **dataclasses.asdict(self))
 
 
 def _record_row(rows: dict, dep: Deployment, ep: Episodes, t: float) -> None:

@@ -7,7 +7,9 @@ observation from its own scene (or, on a robot, from its elevation map). Value p
     clip(z_pelvis - h(p_pelvis,xy + Rz(yaw) (x_i, y_j)) - offset_m, -clip_m, clip_m)
     x_i = (i - (nx - 1) / 2) spacing_m,  y_j = (j - (ny - 1) / 2) spacing_m,  x-major order
 
-with ``h`` the terrain height under the point (bilinear on the height field).
+with ``h`` the terrain height under the point (bilinear on the height field). The raw heights
+below the pelvis (:func:`heights_below`, no offset and no clip) are the training critic's
+privileged scan on its own grid.
 """
 
 from __future__ import annotations
@@ -57,13 +59,48 @@ class HeightScanSpec(NamedTuple):
                 "offset_m": float(self.offset_m), "clip_m": float(self.clip_m)}  # fmt: skip
 
 
-def scan_points_b(spec: HeightScanSpec, device=None, dtype=torch.float32) -> torch.Tensor:
-    """The grid in the pelvis yaw frame, x-major. Shape: (nx * ny, 2)."""
-    nx, ny = spec.size
-    xs = (torch.arange(nx, device=device, dtype=dtype) - (nx - 1) / 2) * spec.spacing_m
-    ys = (torch.arange(ny, device=device, dtype=dtype) - (ny - 1) / 2) * spec.spacing_m
+def grid_points_b(size: tuple[int, int], spacing: float, device=None,
+                  dtype=torch.float32) -> torch.Tensor:  # fmt: skip
+    """A grid of ``size`` points at ``spacing`` in the pelvis yaw frame, centred on the pelvis,
+    x-major. Shape: (nx * ny, 2)."""
+    nx, ny = size
+    xs = (torch.arange(nx, device=device, dtype=dtype) - (nx - 1) / 2) * spacing
+    ys = (torch.arange(ny, device=device, dtype=dtype) - (ny - 1) / 2) * spacing
     gx, gy = torch.meshgrid(xs, ys, indexing="ij")
     return torch.stack([gx.reshape(-1), gy.reshape(-1)], dim=-1)
+
+
+def scan_points_b(spec: HeightScanSpec, device=None, dtype=torch.float32) -> torch.Tensor:
+    """The grid of ``spec`` (:func:`grid_points_b`). Shape: (nx * ny, 2)."""
+    return grid_points_b(spec.size, spec.spacing_m, device, dtype)
+
+
+def heights_below(
+    heightfield: HeightField | None,
+    base_pos_w: torch.Tensor,
+    base_yaw_w: torch.Tensor,
+    points_b: torch.Tensor,
+) -> torch.Tensor:
+    """``z_pelvis - h`` at yaw-frame points around B pelvis poses (no offset, no clip).
+
+    Args:
+        heightfield: The terrain (None: the plane z = 0).
+        base_pos_w: Pelvis positions. Shape: (B, 3).
+        base_yaw_w: Pelvis yaws (rad). Shape: (B,).
+        points_b: Points in the pelvis yaw frame. Shape: (N, 2).
+
+    Returns:
+        Shape: (B, N).
+    """
+    B, N = base_pos_w.shape[0], points_b.shape[0]
+    c, s = base_yaw_w.cos()[:, None], base_yaw_w.sin()[:, None]
+    px, py = points_b[None, :, 0], points_b[None, :, 1]
+    xy = torch.stack([c * px - s * py, s * px + c * py], dim=-1) + base_pos_w[:, None, :2]
+    if heightfield is None:
+        h = torch.zeros(B, N, dtype=base_pos_w.dtype, device=base_pos_w.device)
+    else:
+        h = heightfield.height_at(xy.reshape(-1, 2)).reshape(B, N)
+    return base_pos_w[:, 2:3] - h
 
 
 def height_scan(
@@ -83,13 +120,6 @@ def height_scan(
     Returns:
         Shape: (B, nx * ny).
     """
-    B = base_pos_w.shape[0]
     pts = scan_points_b(spec, base_pos_w.device, base_pos_w.dtype)
-    c, s = base_yaw_w.cos()[:, None], base_yaw_w.sin()[:, None]
-    px, py = pts[None, :, 0], pts[None, :, 1]
-    xy = torch.stack([c * px - s * py, s * px + c * py], dim=-1) + base_pos_w[:, None, :2]
-    if heightfield is None:
-        h = torch.zeros(B, pts.shape[0], dtype=base_pos_w.dtype, device=base_pos_w.device)
-    else:
-        h = heightfield.height_at(xy.reshape(-1, 2)).reshape(B, -1)
-    return (base_pos_w[:, 2:3] - h - spec.offset_m).clamp(-spec.clip_m, spec.clip_m)
+    below = heights_below(heightfield, base_pos_w, base_yaw_w, pts)
+    return (below - spec.offset_m).clamp(-spec.clip_m, spec.clip_m)
