@@ -8,8 +8,14 @@ import pytest
 import torch
 
 from torchref.ablation import random_step_starts
-from torchref.consistency import ConsistencyConfig, consistent_reference, make_consistent
+from torchref.consistency import (
+    ConsistencyConfig,
+    consistent_reference,
+    foot_consistency,
+    make_consistent,
+)
 from torchref.consistency_metrics import step_metrics
+from torchref.exceptions import ConfigError
 from torchref.gait import GaitState
 from torchref.reference import ReferenceConfig, flat_reference
 from torchref.terrain.footholds import build_footholds
@@ -183,3 +189,54 @@ def test_metric_goldens():
     # CoM 0.7 above the sole height: 0.6 / 0.77 above tread 1 -> errors 0.1 and 0.07
     err = com_height_error(ref, idx.heightfield)[:2]
     torch.testing.assert_close(err, torch.tensor([0.1, 0.07]))
+
+
+@pytest.mark.parametrize("kind", [TerrainType.STAIRS_UP, TerrainType.STAIRS_DOWN])
+def test_foot_model_keeps_heel_and_toe_on_the_tread_and_over_the_terrain(kind):
+    """With the G1's foot (toe 0.13 m, heel 0.05 m about the sole) the landed heel and toe
+    stand on the target's tread, and at every phase the swing's heel and toe (at the sole's
+    height) are above the terrain, up and down the flights, from every lift-off pose whose
+    foot stands on its tread (the random starts also put toes inside risers)."""
+    ccfg = foot_consistency()
+    grid = generate(single_config(kind, num_levels=2, edge_margin_m=ccfg.foothold_margin_m))
+    idx = build_index(build_footholds(grid), grid.heightfield)
+    cmd, gait, cfg = _random_starts(grid, idx, 4_000, seed=11)
+    hf = grid.heightfield
+    yaw_0 = gait.swing_start_yaw_w
+    fwd_0 = torch.stack([yaw_0.cos(), yaw_0.sin()], -1)
+    standing = torch.ones_like(yaw_0, dtype=torch.bool)
+    for reach in (ccfg.foot_toe_m, -ccfg.foot_heel_m):
+        under = hf.height_at(gait.swing_start_pos_w[:, :2] + reach * fwd_0)
+        standing &= (under - gait.swing_start_pos_w[:, 2]).abs() <= 1e-3
+    assert standing.float().mean() > 0.5
+    keep = standing.nonzero()[:, 0]
+    cmd = cmd[keep]
+    gait = GaitState(**{f.name: getattr(gait, f.name)[keep] for f in dataclasses.fields(gait)})
+    for phase in torch.linspace(0.0, 0.999 * cfg.T, 9):
+        gait = dataclasses.replace(gait, phase_time=torch.full_like(gait.phase_time, phase))
+        ref = consistent_reference(cmd, gait, cfg, idx, ccfg, check=True)
+        tgt, yaw_t = ref.step_target_pos_w, ref.step_target_yaw_w
+        fwd_t = torch.stack([yaw_t.cos(), yaw_t.sin()], -1)
+        for reach in (ccfg.foot_toe_m, -ccfg.foot_heel_m):
+            under = hf.height_at(tgt[:, :2] + reach * fwd_t)
+            assert (under - tgt[:, 2]).abs().max() <= 1e-3  # the whole foot on one tread
+        # The swing foot's x-y path from lift-off to touchdown, as the hull scans it
+        b = ref.bezier[:, None]
+        fwd_0 = torch.stack([ref.swing_start_yaw_w.cos(), ref.swing_start_yaw_w.sin()], -1)
+        sole_z = ref.swing_pos_w[:, 2] - ref.swing_lift
+        for reach in (ccfg.foot_toe_m, -ccfg.foot_heel_m):
+            p0 = ref.swing_start_pos_w[:, :2] + reach * fwd_0
+            p1 = tgt[:, :2] + reach * fwd_t
+            under = hf.height_at(p0 + b * (p1 - p0))
+            assert (under - sole_z).max() <= 1e-3  # hull >= terrain along the heel and toe
+
+
+def test_foot_model_defaults_to_the_paper_sole_point():
+    # Both lengths 0: the foot centre is the sole point, no extra hull paths (the paper).
+    assert ConsistencyConfig().foot_centre_m == 0.0
+    ccfg = foot_consistency()
+    # (0.13 - 0.05) / 2 = 0.04 ahead of the sole; margin 0.05 + 0.18 / 2 = 0.14
+    assert abs(ccfg.foot_centre_m - 0.04) <= 1e-12
+    assert abs(ccfg.foothold_margin_m - 0.14) <= 1e-12
+    with pytest.raises(ConfigError, match="foot_toe_m"):
+        ConsistencyConfig(foot_toe_m=-0.1)

@@ -125,6 +125,23 @@ def test_stance_kernels_golden():
     assert torch.allclose(rewards.stance_velocity(v, 0.2), torch.tensor([math.exp(-1.0)]))
 
 
+def test_swing_position_kernel_golden():
+    p, ref = torch.tensor([[0.1, 0.0, 0.3]]), torch.tensor([[0.0, 0.0, 0.2]])
+    # ||(0.1, 0, 0.1)||^2 = 0.02; exp(-0.02 / 0.1^2) = exp(-2) = 0.1353
+    assert torch.allclose(rewards.swing_position(p, ref, 0.1), torch.tensor([math.exp(-2.0)]))
+
+
+def test_swing_term_pays_one_where_the_sole_is_on_its_reference():
+    rewards_cfg = cpu_walk().env.rewards
+    rewards_cfg.swing_pos = 1.0
+    env = _legs_env(standing_start_fraction=1.0, rewards=rewards_cfg)
+    # At phase 0 of a standing start the reference's swing sole is the sole at lift-off.
+    env.step(torch.zeros(4, 12))
+    paid = env.episode_sums["swing_pos"] / env.cfg.control_dt
+    assert torch.all(paid > 0.9) and torch.all(paid <= 1.0)
+    env.close()
+
+
 def test_actuated_sets_and_validation():
     assert [len(ACTUATED_SETS[k]) for k in ("legs", "legs_waist", "all")] == [12, 15, 29]
     with pytest.raises(Exception, match="actuated_joints"):

@@ -6,9 +6,10 @@ import math
 
 import torch
 
+from torchref import proprio
 from torchref.terrain import scan as terrain_scan
 from training import commands as cmds
-from training import curriculum, observations, rewards, terminations
+from training import curriculum, rewards, terminations
 from training.config import CommandConfig
 
 
@@ -120,7 +121,7 @@ def test_commanded_displacement_is_the_rotated_command_integrated():
         want = torch.zeros(2, 2)
         for _ in range(10):
             env.step(torch.zeros(2, env.num_actions))
-            yaw = observations.base_yaw(env.backend.qpos[:, 3:7].float())
+            yaw = proprio.base_yaw(env.backend.qpos[:, 3:7].float())
             c, s = yaw.cos(), yaw.sin()
             vx, vy = env.command[:, 0], env.command[:, 1]
             want += torch.stack([c * vx - s * vy, s * vx + c * vy], -1) * cfg.control_dt
@@ -131,11 +132,11 @@ def test_commanded_displacement_is_the_rotated_command_integrated():
 
 def test_gravity_gait_phase_and_scan():
     q = torch.tensor([[1.0, 0.0, 0.0, 0.0], [math.cos(0.25), math.sin(0.25), 0.0, 0.0]])
-    g = observations.projected_gravity_b(q)
+    g = proprio.projected_gravity_b(q)
     # Rolled by 0.5 rad about x: gravity in the base frame is (0, -sin 0.5, -cos 0.5).
     expect = torch.tensor([[0.0, 0.0, -1.0], [0.0, -math.sin(0.5), -math.cos(0.5)]])
     assert torch.allclose(g, expect, atol=1e-6)
-    ph = observations.gait_phase(torch.tensor([0.1, 0.1]), torch.tensor([False, True]), 0.4)
+    ph = proprio.gait_phase(torch.tensor([0.1, 0.1]), torch.tensor([False, True]), 0.4)
     # phi = 0.1 / 0.8 and (0.1 + 0.4) / 0.8 of a turn.
     a = torch.tensor([0.125, 0.625]) * 2 * math.pi
     assert torch.allclose(ph, torch.stack([a.sin(), a.cos()], -1), atol=1e-6)

@@ -11,7 +11,12 @@ import pytest
 import torch
 
 from torchref.exceptions import ConfigError
-from torchref.feedforward import FeedforwardConfig, reference_leg_joints
+from torchref.feedforward import (
+    FeedforwardConfig,
+    driven_targets,
+    reference_leg_joints,
+    zero_action_targets,
+)
 from torchref.gait import GaitState
 from torchref.ik import reference_ik_target
 from torchref.kinematics import G1Kinematics
@@ -159,3 +164,32 @@ def test_unknown_action_offset_is_refused():
     with pytest.raises(ConfigError, match="action_offset"):
         EnvConfig(action_offset="ik")
     assert g1.JOINT_NAMES[0] == "left_hip_pitch_joint"  # the IK's output order
+
+
+def test_zero_action_targets_in_a_permuted_hinge_order(device):
+    """The targets of a zero action do not depend on the hinge order they are written in: a
+    deployment whose sidecar lists the hinges reversed gets the env's targets, reversed."""
+    ref = _walking_reference(8, device)
+    kin = G1Kinematics(dtype=torch.float32, device=device)
+    default = torch.linspace(-0.5, 0.5, g1.NU, device=device)
+    arms = torch.tensor([g1.JOINT_NAMES.index(n) for n in g1.SHOULDER_PITCH_JOINTS], device=device)
+    legs = torch.arange(12, device=device)
+    q = zero_action_targets(default, ref, kin, FeedforwardConfig(), arms, legs)
+    rev = torch.arange(g1.NU - 1, -1, -1, device=device)  # position i holds hinge NU-1-i
+    q_rev = zero_action_targets(default[rev], ref, kin, FeedforwardConfig(), rev[arms], rev[legs])
+    assert torch.allclose(q_rev, q[:, rev])
+    assert torch.allclose(q[:, :12], reference_leg_joints(kin, ref))
+    assert torch.allclose(q[:, arms], ref.arm_pitch)
+    others = torch.ones(g1.NU, dtype=torch.bool, device=device)
+    others[legs], others[arms] = False, False
+    assert torch.equal(q[:, others], default[others].expand(8, -1))
+    with pytest.raises(ConfigError, match="kinematics"):
+        zero_action_targets(default, ref, None, FeedforwardConfig(), arms, legs)
+
+
+def test_driven_targets_golden():
+    base = torch.zeros(1, 4)
+    a = torch.tensor([[1.0, -2.0]])
+    # driven hinges 1 and 3: 0 + 0.25 * 1 = 0.25 and 0 + 0.5 * (-2) = -1.0; 0 and 2 held at base
+    q = driven_targets(base, a, torch.tensor([1, 3]), torch.tensor([0.25, 0.5]))
+    assert torch.equal(q, torch.tensor([[0.0, 0.25, 0.0, -1.0]]))

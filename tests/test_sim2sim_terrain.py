@@ -19,7 +19,7 @@ from training.obs_terms import terrain_policy_terms
 FLAT_POLICY = Path(__file__).resolve().parents[1] / "policies" / "g1_flat_walk" / "policy.onnx"
 
 
-def _terrain_env():
+def _terrain_env(policy_reference: str = "reward"):
     from training.config import EnvConfig
     from training.env import G1Env
 
@@ -34,6 +34,7 @@ def _terrain_env():
     cfg.compile = False
     cfg.actuated_joints, cfg.action_offset = "legs", "reference"
     cfg.consistent_reference = True
+    cfg.policy_reference = policy_reference
     return G1Env(cfg), cfg
 
 
@@ -111,6 +112,48 @@ def test_observation_and_targets_match_the_env_on_stairs(terrain_env):
     # risers): the scan reads the pelvis above that platform, not above z = 0.
     assert np.abs(got[:, -187:]).max() < 0.2
     assert float(env.heightfield.height_at(env.backend.qpos[:, :2].float()).max()) < -0.8
+
+
+def test_reward_only_arm_deploys_on_the_flat_reference():
+    """Table III's third arm: the rewards track the terrain-consistent reference, the offset
+    and the observations read the flat one, and the sidecar names only the latter."""
+    from torchref.reference import flat_reference
+    from training import step_graphs
+
+    env, cfg = _terrain_env(policy_reference="flat")
+    spec = sim2sim.parse_interface(_sidecar_of(env, cfg))
+    assert spec.reference_kind == "flat"
+    model = sim2sim.scene_model(spec.physics_dt)
+    datas = [mujoco.MjData(model) for _ in range(env.num_envs)]
+    terrain = sim2sim.SceneTerrain(env.heightfield, env.foothold_index)
+    for _ in range(12):
+        env.step(torch.zeros(env.num_envs, env.num_actions))
+        flat = flat_reference(env.command, env.gait, env.cfg.reference)
+        want_base = step_graphs.base_targets(env.consts, flat)
+        assert torch.allclose(env.base_targets, want_base, atol=1e-6)
+        qpos, qvel = env.backend.qpos.numpy(), env.backend.qvel.numpy()
+        for d, q, v in zip(datas, qpos, qvel, strict=True):
+            d.qpos[:], d.qvel[:] = q, v
+        got = sim2sim.observation(spec, model, datas, env.gait, env.actions, env.command, terrain)
+        np.testing.assert_allclose(got, env.get_observations()["policy"].numpy(), atol=1e-5,
+                                   rtol=0)  # fmt: skip
+    # A stance foot 0.15 m before the first 0.15 m riser (1.7 m from the tile centre), walking
+    # at it: the reward's reference puts the step on the next tread, the policy's keeps it at
+    # the stance sole's height (the measured sole stands ~1 mm above the platform).
+    centre = env.consts.origins_w[env.levels, env.consts.cols]
+    stance = torch.cat(
+        [centre[:, :2] + torch.tensor([1.55, 0.0]), env.gait.stance_pos_w[:, 2:]], -1
+    )
+    gait = dataclasses.replace(env.gait, phase_time=torch.full((2,), 0.2), stance_pos_w=stance,
+                               stance_yaw_w=torch.zeros(2))  # fmt: skip
+    cmd = torch.tensor([[0.6, 0.0, 0.0]]).expand(2, -1)
+    ours = step_graphs.reference(env.consts, cmd, gait)
+    policy = step_graphs.policy_reference(env.consts, cmd, gait, ours)
+    rise = ours.step_target_pos_w[:, 2] - policy.step_target_pos_w[:, 2]
+    assert torch.allclose(rise, torch.full((2,), 0.15), atol=2e-3)
+    flat = flat_reference(cmd, gait, env.cfg.reference)
+    assert torch.equal(policy.step_target_pos_w, flat.step_target_pos_w)
+    env.close()
 
 
 def test_terrain_eval_runs_the_flat_policy_on_a_flight():

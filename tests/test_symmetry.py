@@ -239,7 +239,7 @@ def test_model_is_mirror_symmetric_where_actions_need_it(model):
 
 
 def test_phase_mirror_swaps_stance_side():
-    from training.observations import gait_phase
+    from torchref.proprio import gait_phase
 
     T = 0.4
     t = torch.linspace(0.0, T, 41, dtype=torch.float64)[:-1].repeat(2)

@@ -61,3 +61,23 @@ def test_warm_start_refuses_other_hidden_sizes(tmp_path):
     with pytest.raises(CheckpointError, match="warm start"):
         train(cfg, tmp_path / "t", init_from=flat["checkpoint"], quiet=True, progress=False)
     torch.manual_seed(0)
+
+
+def test_checkpoints_from_before_the_foot_model_keep_the_sole_point_reference():
+    """Checkpoints written before ``EnvConfig.consistency`` existed were trained on the
+    sole-point reference; today's ``cpu_terrain`` factory has the foot model, and loading them
+    must not hand it over."""
+    from pathlib import Path
+
+    from torchref.consistency import ConsistencyConfig, foot_consistency
+    from training.policy_io import config_from_checkpoint
+
+    path = Path(__file__).resolve().parents[1] / "policies" / "g1_terrain_scan" / "model.pt"
+    ckpt = checkpoint.load(path)
+    assert ckpt["variant"] == "cpu_terrain"
+    env = {k: v for k, v in ckpt["config"]["env"].items() if k != "consistency"}
+    old = {**ckpt, "config": {**ckpt["config"], "env": env}}
+    assert config_from_checkpoint(old).env.consistency == ConsistencyConfig()
+    new = {**ckpt, "config": {**ckpt["config"], "env": {**env,
+           "consistency": dataclasses.asdict(foot_consistency())}}}  # fmt: skip
+    assert config_from_checkpoint(new).env.consistency == foot_consistency()

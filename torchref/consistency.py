@@ -25,6 +25,15 @@ paper's line exactly; up a riser higher than ``m`` it lifts the body while the l
 stands on the upper tread, as people climb stairs. Each step ends where the next one starts
 (both are ``g`` of the same two heights), so the line is continuous at every stance switch, and
 it never rises more than ``m`` above the stance sole plus the nominal height.
+
+The paper's modifications treat the foot as its sole point. A foot has length: a sole placed
+0.05 m past a stair edge leaves the heel over the edge, and a swing path that clears the edge
+with its sole point drives the toe, 0.13 m ahead of it on the G1, into the riser. With
+``foot_toe_m`` and ``foot_heel_m`` set (:func:`foot_consistency`, the G1's foot), (a) projects
+the foot's *centre* onto polygons shrunk by ``foothold_margin_m`` (the bevel margin plus half
+the foot's length; the margin the foothold polygons are built with) and keeps the sole at its
+offset from it, and (b) lifts the swing over the hull of the toe's and the heel's paths as well
+as the sole's. With both lengths 0 (the default) it is the paper's sole-point reference.
 """
 
 from __future__ import annotations
@@ -38,6 +47,7 @@ from torchref.angles import rotate_xy
 from torchref.exceptions import ConfigError
 from torchref.gait import GaitState
 from torchref.reference import Reference, ReferenceConfig, flat_reference
+from torchref.robots import g1
 from torchref.terrain.hull import segment_hull_at
 from torchref.terrain.index import FootholdIndex, Projection, terrain_roll_pitch
 
@@ -62,14 +72,33 @@ class ConsistencyConfig:
     """Newton steps of the hull evaluation (3 converge for 99.9 % of curriculum queries, 5 on
     random point clouds; the returned value is an upper bound of the hull whatever the count,
     so fewer steps can only lift the swing foot)."""
+    foot_toe_m: float = 0.0
+    """Reach of the foot ahead of the sole point along the foot's x axis (m); 0 with
+    ``foot_heel_m`` 0: the sole point alone (the paper)."""
+    foot_heel_m: float = 0.0
+    """Reach of the foot behind the sole point (m)."""
+    foothold_margin_m: float = 0.05
+    """Inward shrink of the foothold polygons (m), given to the terrain generator
+    (``TerrainConfig.edge_margin_m``) wherever footholds are built for this reference: at least
+    the heightfield's bevel cell, plus half the foot's length where the foot has one."""
 
     def __post_init__(self) -> None:
         if not self.max_swing_length_m > 0 or self.hull_iters < 1:
             raise ConfigError("max_swing_length_m must be > 0 and hull_iters >= 1")
+        if not (self.foot_toe_m >= 0 and self.foot_heel_m >= 0 and self.foothold_margin_m > 0):
+            raise ConfigError(
+                "foot_toe_m and foot_heel_m must be >= 0 and foothold_margin_m > 0, got "
+                f"{self.foot_toe_m}, {self.foot_heel_m}, {self.foothold_margin_m}"
+            )
         if not self.max_com_rise_m >= 0:
             raise ConfigError(f"max_com_rise_m must be >= 0, got {self.max_com_rise_m}")
         if self.com_line not in ("phase", "reachable"):
             raise ConfigError(f"com_line must be 'phase' or 'reachable', got {self.com_line!r}")
+
+    @property
+    def foot_centre_m(self) -> float:
+        """Offset of the foot's centre ahead of the sole point (m)."""
+        return 0.5 * (self.foot_toe_m - self.foot_heel_m)
 
 
 @dataclass(frozen=True)
@@ -113,9 +142,9 @@ def make_consistent(
     st_xy, st_z = ref.stance_pos_w[:, :2], ref.stance_pos_w[:, 2]
     yaw_st = ref.stance_yaw_w
 
-    # (a) Project the world footstep G(u_d, x_st) and map it back to the stance frame.
-    proj = index.project(ref.step_target_pos_w[:, :2], ref.step_target_yaw_w)
-    target = proj.pos_w
+    # (a) Project the world footstep G(u_d, x_st) (its foot centre) and map it back to the
+    # stance frame.
+    proj, target = _project_foot(index, ref.step_target_pos_w[:, :2], ref.step_target_yaw_w, ccfg)
     step_b = rotate_xy(-yaw_st, target[:, :2] - st_xy)
 
     # (b) Swing: same Bezier to the projected pose; z lifted over the terrain's upper hull.
@@ -125,8 +154,8 @@ def make_consistent(
     n0 = hf.normal_at(start[:, :2])
     roll0, pitch0 = terrain_roll_pitch(n0, ref.swing_start_yaw_w)
     d_roll, d_pitch = proj.roll - roll0, proj.pitch - pitch0
-    H, dH, resid = segment_hull_at(
-        hf, start, target, b, max_length_m=ccfg.max_swing_length_m, iters=ccfg.hull_iters
+    H, dH, resid = _foot_hull_at(
+        hf, start, target, ref.swing_start_yaw_w, ref.step_target_yaw_w, b, ccfg
     )
     xy = start[:, :2] + b[:, None] * delta[:, :2]
     z = ref.swing_lift + H
@@ -153,6 +182,68 @@ def make_consistent(
         com_vel_w=com_vel,
     )
     return out, ConsistencyInfo(proj, H, dH, resid)
+
+
+def _forward(yaw: torch.Tensor, length: float) -> torch.Tensor:
+    """``length`` along the heading ``yaw`` in the world xy plane. Shape: (B,) -> (B, 2)."""
+    return length * torch.stack([yaw.cos(), yaw.sin()], dim=-1)
+
+
+def _project_foot(
+    index: FootholdIndex, sole_xy: torch.Tensor, yaw: torch.Tensor, ccfg: ConsistencyConfig
+) -> tuple[Projection, torch.Tensor]:
+    """Projection (a) of the foot centre, and the sole pose on the chosen foothold plane.
+
+    Args:
+        index: The foothold index. sole_xy: Flat footstep (sole point). Shape: (B, 2).
+        yaw: Footstep yaw. Shape: (B,). ccfg: The foot's lengths.
+
+    Returns:
+        ``(projection of the foot centre, sole position (B, 3))``; the sole lies at its
+        offset behind the projected centre, on the same plane.
+    """
+    c = ccfg.foot_centre_m
+    if c == 0.0:
+        proj = index.project(sole_xy, yaw)
+        return proj, proj.pos_w
+    offset = _forward(yaw, c)
+    proj = index.project(sole_xy + offset, yaw)
+    n = proj.normal_w
+    # On the plane through the projected centre: dz = -(n_x dx + n_y dy) / n_z for dxy = -offset.
+    dz = (n[:, :2] * offset).sum(-1) / n[:, 2]
+    sole = torch.cat([proj.pos_w[:, :2] - offset, (proj.pos_w[:, 2] + dz)[:, None]], dim=-1)
+    return proj, sole
+
+
+def _foot_hull_at(hf, start, target, start_yaw, target_yaw, b, ccfg: ConsistencyConfig):
+    """Hull (b) at ``b``: of the sole's path, and with a foot length the largest of the sole's,
+    the toe's and the heel's paths (each from its lift-off to its touchdown point, at the sole's
+    heights), with the slope and residual of the path that attains it."""
+
+    def hull(p0, p1):
+        return segment_hull_at(
+            hf, p0, p1, b, max_length_m=ccfg.max_swing_length_m, iters=ccfg.hull_iters
+        )
+
+    best = hull(start, target)
+    if ccfg.foot_toe_m == 0.0 and ccfg.foot_heel_m == 0.0:
+        return best
+    for length in (ccfg.foot_toe_m, -ccfg.foot_heel_m):
+        d0, d1 = _forward(start_yaw, length), _forward(target_yaw, length)
+        p0 = torch.cat([start[:, :2] + d0, start[:, 2:]], dim=-1)
+        p1 = torch.cat([target[:, :2] + d1, target[:, 2:]], dim=-1)
+        cand = hull(p0, p1)
+        higher = cand[0] > best[0]
+        best = tuple(torch.where(higher, c, o) for c, o in zip(cand, best, strict=True))
+    return best
+
+
+def foot_consistency(**overrides) -> ConsistencyConfig:
+    """The reference with the G1's foot (module docstring): toe 0.13 m and heel 0.05 m about the
+    sole point, footholds shrunk by 0.05 m (the bevel) plus half the 0.18 m foot."""
+    lengths = {"foot_toe_m": g1.FOOT_TOE_M, "foot_heel_m": g1.FOOT_HEEL_M}
+    margin = 0.05 + 0.5 * (g1.FOOT_TOE_M + g1.FOOT_HEEL_M)
+    return ConsistencyConfig(**{**lengths, "foothold_margin_m": margin, **overrides})
 
 
 def com_line(

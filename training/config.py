@@ -14,6 +14,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from torchref.clf import CLFConfig, scaled_clf_config
+from torchref.consistency import ConsistencyConfig, foot_consistency
 from torchref.exceptions import ConfigError
 from torchref.feedforward import FeedforwardConfig
 from torchref.reference import ReferenceConfig
@@ -213,6 +214,12 @@ class RewardConfig:
     """Scale of the yaw-rate kernel (rad/s): the instantaneous pelvis yaw rate of a stepping
     robot swings by about 1 rad/s within a step, so a kernel much sharper than that pays
     nothing and gives no gradient."""
+    swing_pos: float = 0.0
+    """Weight of ``exp(-||p_swing - p_swing^ref||^2 / swing_pos_sigma_m^2)``: the swing sole
+    follows the reference's swing path (on terrain: the swing hull over the next edge), a dense
+    signal where the swing-foot CLF's r_V, scaled by its stiffest direction, is ~0."""
+    swing_pos_sigma_m: float = 0.1
+    """Length scale of the swing-position kernel (m)."""
     contact_schedule: float = 0.0
     """Weight of the gait's contact schedule: half for the stance sole touching the ground,
     half for the swing sole off it in the middle of the step (``swing_clear_window``)."""
@@ -294,6 +301,15 @@ class EnvConfig:
     """Actions are clipped to +/- this before scaling."""
     consistent_reference: bool = True
     """Terrain-consistent references (ours) or the flat reference (unMod-Ref)."""
+    consistency: ConsistencyConfig = field(default_factory=ConsistencyConfig)
+    """Sizes of the terrain-consistent reference (its ``modify`` follows
+    ``consistent_reference``); the footholds the env builds are shrunk by its
+    ``foothold_margin_m``."""
+    policy_reference: str = "reward"
+    """The reference the leg-IK action offset and the observations read: ``"reward"`` (the
+    one the rewards track, terrain-consistent where ``consistent_reference``) or ``"flat"``
+    (the flat LIP reference whatever the rewards track: Table III's third arm, which separates
+    the reward's effect from the feedforward's)."""
     init_on_reference: bool = True
     """Start episodes on the reference: IK of the reference at a random phase (from a bank of
     IK solutions computed once at construction and moved rigidly to each spawn pose)."""
@@ -362,6 +378,10 @@ class EnvConfig:
             )
         if not 0.0 <= self.standing_start_fraction <= 1.0:
             raise ConfigError("standing_start_fraction must lie in [0, 1]")
+        if self.policy_reference not in ("reward", "flat"):
+            raise ConfigError(
+                f"policy_reference must be 'reward' or 'flat', got {self.policy_reference!r}"
+            )
 
 
 @dataclass
@@ -578,14 +598,44 @@ def cpu_terrain() -> TrainConfig:
     t.step_height_m, t.slope, t.rough_amplitude_m = (0.04, 0.18), (0.0, 0.35), (0.02, 0.08)
     e.sim.contacts = "feet_shins"
     e.observations.policy_terms = obs_terms.terrain_policy_terms()
-    # Stairs are climbed forward: fewer backward and sideways commands than on flat ground.
-    e.commands.vx, e.commands.vy, e.commands.wz = (-0.3, 0.7), (-0.2, 0.2), (-0.5, 0.5)
+    # Stairs are climbed forward. The second run (docs/training.md) walked backwards on 30 % of
+    # its commands and turned along the flights; its curriculum stalled at 0.04-0.06 m risers.
+    e.commands.vx, e.commands.vy, e.commands.wz = (0.0, 0.7), (-0.15, 0.15), (-0.4, 0.4)
+    # The second run lifted its soles 0.3-0.4 m (the reference's apex is 0.10 m) and still hit
+    # the risers: the swing-foot CLF's r_V paid ~0 all run (V 50-90 against its sigma_1^2 of
+    # 0.38). A kernel on the swing path pays at 0.1-0.2 m errors, where the run was.
+    e.rewards.swing_pos, e.rewards.swing_pos_sigma_m = 4.0, 0.15
+    # The third run (swing kernel, iteration 500) climbed no flight: a sole placed 0.05 m past
+    # an edge leaves the heel over it, and a path that clears the edge with the sole drives
+    # the toe into the riser (0.41 edge contacts per step). The G1's foot in the reference.
+    e.consistency = foot_consistency()
+    return cfg
+
+
+def cpu_terrain_unmod() -> TrainConfig:
+    """Table III's unMod-Ref arm of :func:`cpu_terrain`: the flat reference in the reward, the
+    leg-IK action offset and the observation; everything else (start, seed, budget, commands,
+    randomisation, networks, height scan) the same."""
+    cfg = cpu_terrain()
+    cfg.variant = "cpu_terrain_unmod"
+    cfg.env.consistent_reference = False
+    return cfg
+
+
+def cpu_terrain_reward_only() -> TrainConfig:
+    """Table III's third arm of :func:`cpu_terrain`: the terrain-consistent reference in the
+    reward only (the paper's Ours, whose actions carry no reference offset), the flat one in
+    the leg-IK action offset and the observation."""
+    cfg = cpu_terrain()
+    cfg.variant = "cpu_terrain_reward_only"
+    cfg.env.policy_reference = "flat"
     return cfg
 
 
 VARIANTS = {
     "ours": ours, "unmod_ref": unmod_ref, "ours_attn": ours_attn, "cpu_walk": cpu_walk,
-    "cpu_terrain": cpu_terrain,
+    "cpu_terrain": cpu_terrain, "cpu_terrain_unmod": cpu_terrain_unmod,
+    "cpu_terrain_reward_only": cpu_terrain_reward_only,
 }  # fmt: skip
 """Variant factories by name."""
 

@@ -34,7 +34,6 @@ from tensordict import TensorDict
 
 from torchref.clf import G1CLFReward
 from torchref.compiling import compiled
-from torchref.consistency import ConsistencyConfig
 from torchref.g1_outputs import g1_objective_outputs
 from torchref.gait import GaitState
 from torchref.ik import reference_state
@@ -191,11 +190,12 @@ class G1Env(VecEnv):
         """Left/right mirror of every observation group and the actions (rsl-rl's symmetry
         augmentation reads it as ``env.symmetry``)."""
         graphs = (
-            sg.post_physics, sg.reset_state, sg.outputs_and_reference, sg.observe, sg.base_targets
+            sg.post_physics, sg.reset_state, sg.outputs_and_reference, sg.observe, sg.base_targets,
+            sg.policy_reference,
         )  # fmt: skip
         (
             self._post_physics, self._reset_state, self._outputs_and_reference, self._observe,
-            self._base_targets,
+            self._base_targets, self._policy_reference,
         ) = (compiled(fn, device=dev, batch=B, enabled=cfg.compile) for fn in graphs)  # fmt: skip
         self.base_targets: torch.Tensor | None = None
         """Joint targets at a zero action for the current reference (B, 29)."""
@@ -206,12 +206,14 @@ class G1Env(VecEnv):
     def _build_terrain(self) -> None:
         t = self.cfg.terrain
         self.foothold_index = None
-        self.consistency = ConsistencyConfig(modify=self.cfg.consistent_reference)
+        self.consistency = dataclasses.replace(
+            self.cfg.consistency, modify=self.cfg.consistent_reference
+        )
         if t.kind == "flat":
             # On the plane the terrain-consistent reference equals the flat one.
             self.grid, self.num_cols, self.heightfield = None, 1, None
             return
-        kw = t.generator_kwargs()
+        kw = {**t.generator_kwargs(), "edge_margin_m": self.consistency.foothold_margin_m}
         if t.kind == "curriculum" and t.columns:
             cols = tuple(tgen.TerrainType[c.upper()] for c in t.columns)
             tc = tgen.TerrainConfig(columns=cols, num_levels=t.num_levels, seed=t.seed, **kw)
@@ -438,6 +440,7 @@ class G1Env(VecEnv):
     def _observations(self, out: SimOutputs, ref: Reference) -> TensorDict:
         u = self._uniforms(sum(obs_terms.noise_sizes(self.cfg, self.num_actions)))
         # Every change of the reference passes here, so the next step's targets follow it.
+        ref = self._policy_reference(self.consts, self.command, self.gait, ref)
         self.base_targets = self._base_targets(self.consts, ref)
         groups = self._observe(
             self.consts, out, ref, self.gait, self.actions, self.command, self.joint_offset, u,

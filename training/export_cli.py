@@ -93,8 +93,10 @@ REFERENCE_RULE = (
 
 def reference_source(e, consistency) -> dict:
     """The sidecar's ``reference_source``: which reference the policy was trained on (its
-    feedforward, held arms and observations read it) and what it needs at run time."""
-    kind = "terrain_consistent" if e.consistent_reference else "flat"
+    feedforward, held arms and observations read it; the reward's may differ,
+    ``EnvConfig.policy_reference``) and what it needs at run time."""
+    consistent = e.consistent_reference and e.policy_reference == "reward"
+    kind = "terrain_consistent" if consistent else "flat"
     out = {"kind": kind, "rule": REFERENCE_RULE}
     if kind == "terrain_consistent":
         out["consistency"] = {k: _plain(v) for k, v in dataclasses.asdict(consistency).items()}

@@ -17,11 +17,11 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import torch
 
+from torchref import proprio
 from torchref.angles import wrap_to_pi
 from torchref.robots import g1
 from torchref.terrain import scan
 from torchref.terrain.scan import HeightScanSpec
-from training import observations
 
 if TYPE_CHECKING:  # annotations only: config.py imports this module
     from torchref.gait import GaitState
@@ -153,7 +153,7 @@ def policy_and_critic(
             if t.noise is not None:
                 if t.encoder_offset:
                     v = v + joint_offset[:, x.c.actuated_ids]
-                v = observations.with_noise(v, term_noise(t, oc), next(draws))
+                v = proprio.with_noise(v, term_noise(t, oc), next(draws))
             noisy.append(v * term_scale(t, oc))
     privileged = [t.func(x) * term_scale(t, oc) for t in active(oc.critic_terms, cfg)]
     return {"policy": torch.cat(noisy, -1), "critic": torch.cat(clean + privileged, -1)}
@@ -163,11 +163,11 @@ def policy_and_critic(
 
 
 def _yaw(x: ObsInputs) -> torch.Tensor:
-    return observations.base_yaw(x.out.base_quat_w)
+    return proprio.base_yaw(x.out.base_quat_w)
 
 
 def _yaw_frame(x: ObsInputs, p_w: torch.Tensor) -> torch.Tensor:
-    return observations.to_yaw_frame(p_w, x.out.base_pos_w, _yaw(x))
+    return proprio.to_yaw_frame(p_w, x.out.base_pos_w, _yaw(x))
 
 
 def _uses_feedforward(cfg: EnvConfig) -> bool:
@@ -182,7 +182,7 @@ def base_ang_vel_b(x: ObsInputs) -> torch.Tensor:
 
 
 def projected_gravity_b(x: ObsInputs) -> torch.Tensor:
-    return observations.projected_gravity_b(x.out.base_quat_w)
+    return proprio.projected_gravity_b(x.out.base_quat_w)
 
 
 def joint_pos_minus_default(x: ObsInputs) -> torch.Tensor:
@@ -202,9 +202,7 @@ def command(x: ObsInputs) -> torch.Tensor:
 
 
 def gait_phase_sin_cos(x: ObsInputs) -> torch.Tensor:
-    return observations.gait_phase(
-        x.gait.phase_time, x.gait.stance_left, float(x.c.cfg.reference.T)
-    )
+    return proprio.gait_phase(x.gait.phase_time, x.gait.stance_left, float(x.c.cfg.reference.T))
 
 
 def feedforward_minus_default(x: ObsInputs) -> torch.Tensor:
@@ -212,13 +210,12 @@ def feedforward_minus_default(x: ObsInputs) -> torch.Tensor:
 
 
 def base_lin_vel_b(x: ObsInputs) -> torch.Tensor:
-    return observations.base_lin_vel_b(x.out.base_quat_w, x.out.base_lin_vel_w)
+    return proprio.base_lin_vel_b(x.out.base_quat_w, x.out.base_lin_vel_w)
 
 
 def base_height(x: ObsInputs) -> torch.Tensor:
     return (
-        x.out.base_pos_w[:, 2]
-        - observations.ground_height(x.c.heightfield, x.out.base_pos_w[:, :2])
+        x.out.base_pos_w[:, 2] - proprio.ground_height(x.c.heightfield, x.out.base_pos_w[:, :2])
     )[:, None]
 
 

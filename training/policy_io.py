@@ -7,6 +7,7 @@ import os
 
 from rsl_rl.utils import resolve_class
 
+from torchref.consistency import ConsistencyConfig
 from training import checkpoint
 from training.config import TrainConfig, rsl_rl_train_cfg, variant
 from training.env import G1Env
@@ -17,7 +18,23 @@ def config_from_checkpoint(ckpt: dict) -> TrainConfig:
     cfg = variant(ckpt.get("variant", "ours"))
     stored = ckpt.get("config") or {}
     _update(cfg, stored)
+    _migrate(cfg, stored)
     return cfg
+
+
+LEGACY_DEFAULTS = {("env", "consistency"): ConsistencyConfig}
+"""Fields added after checkpoints were written whose variant default changed what the policy
+was trained on: a stored config without them takes the value every run had before the field
+existed (here: the paper's sole-point reference), not today's factory value."""
+
+
+def _migrate(cfg, stored: dict) -> None:
+    for path, legacy in LEGACY_DEFAULTS.items():
+        node, d = cfg, stored
+        for name in path[:-1]:
+            node, d = getattr(node, name), d.get(name, {})
+        if path[-1] not in d:
+            setattr(node, path[-1], legacy())
 
 
 def _update(obj, d: dict) -> None:
@@ -26,7 +43,12 @@ def _update(obj, d: dict) -> None:
             continue
         cur, new = getattr(obj, f.name), d[f.name]
         if dataclasses.is_dataclass(cur) and isinstance(new, dict):
-            _update(cur, new)
+            if cur.__dataclass_params__.frozen:
+                known = {k: tuple(v) if isinstance(v, list) else v for k, v in new.items()
+                         if k in {g.name for g in dataclasses.fields(cur)}}  # fmt: skip
+                setattr(obj, f.name, dataclasses.replace(cur, **known))
+            else:
+                _update(cur, new)
         elif _is_term_list(cur) and isinstance(new, list | tuple):
             # asdict turned the reward / observation terms into dicts (their functions pickled
             # by reference): rebuild them as the typed terms of the defaults.

@@ -21,8 +21,9 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from torchref import proprio
 from torchref.angles import wrap_to_pi
-from training import observations, rewards
+from training import rewards
 
 if TYPE_CHECKING:  # annotations only: config.py imports this module
     from torchref.clf import CLFTerms
@@ -123,9 +124,7 @@ def weighted_terms(x: RewardInputs) -> dict[str, torch.Tensor]:
 
 
 def _velocity(out: SimOutputs) -> tuple[torch.Tensor, torch.Tensor]:
-    return observations.command_frame_velocity(
-        out.base_quat_w, out.base_lin_vel_w, out.base_ang_vel_b
-    )
+    return proprio.command_frame_velocity(out.base_quat_w, out.base_lin_vel_w, out.base_ang_vel_b)
 
 
 def action_rate(x: RewardInputs) -> torch.Tensor:
@@ -168,6 +167,12 @@ def stance_vel(x: RewardInputs) -> torch.Tensor:
     )
 
 
+def swing_pos(x: RewardInputs) -> torch.Tensor:
+    """The swing sole follows the reference's swing path (the swing hull on terrain)."""
+    p = x.gait.swing_of(x.out.sole_pos_w)
+    return rewards.swing_position(p, x.ref.swing_pos_w, x.c.cfg.rewards.swing_pos_sigma_m)
+
+
 def contact_schedule(x: RewardInputs) -> torch.Tensor:
     """Contacts that follow the gait clock."""
     frac = x.gait.phase_time / float(x.c.cfg.reference.T)
@@ -190,7 +195,7 @@ def track_yaw_rate(x: RewardInputs) -> torch.Tensor:
 def track_heading(x: RewardInputs) -> torch.Tensor:
     """Kernel of the yaw error against the integrated yaw-rate command: drift shows here even
     where the stepping wobble hides it in the instantaneous yaw rate."""
-    err = wrap_to_pi(observations.base_yaw(x.out.base_quat_w) - x.heading_w)[:, None]
+    err = wrap_to_pi(proprio.base_yaw(x.out.base_quat_w) - x.heading_w)[:, None]
     return rewards.kernel(err, x.c.cfg.rewards.track_heading_sigma)
 
 
@@ -204,7 +209,10 @@ def default_terms() -> tuple[RewardTerm, ...]:
     same name (the CLF's from ``clf_scale``): regularisers, the paper's CLF rewards, the dense
     stance and tracking kernels (off by default), the fall penalty."""
     per_second = (action_rate, torques, joint_limits, self_collision)
-    dense = (stance_pos, stance_vel, contact_schedule, track_lin_vel, track_yaw_rate, track_heading)
+    dense = (
+        stance_pos, stance_vel, swing_pos, contact_schedule, track_lin_vel, track_yaw_rate,
+        track_heading,
+    )  # fmt: skip
     return (
         *(RewardTerm(f.__name__, f, f.__name__, optional=False) for f in per_second),
         RewardTerm("clf", clf, "clf_scale", optional=False, per_clf_objective=True),

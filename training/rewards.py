@@ -91,6 +91,22 @@ def stance_position(
     return kernel(stance_sole_w - landed_sole_w, sigma_m)
 
 
+def swing_position(
+    swing_sole_w: torch.Tensor, reference_swing_w: torch.Tensor, sigma_m: float
+) -> torch.Tensor:
+    """The swing sole follows its reference: ``exp(-||p - p_ref||^2 / sigma^2)``.
+
+    Args:
+        swing_sole_w: Measured swing sole. Shape: (B, 3).
+        reference_swing_w: The reference's swing sole at the same phase. Shape: (B, 3).
+        sigma_m: Length scale (m).
+
+    Returns:
+        Shape: (B,).
+    """
+    return kernel(swing_sole_w - reference_swing_w, sigma_m)
+
+
 def stance_velocity(stance_sole_vel_w: torch.Tensor, sigma: float) -> torch.Tensor:
     """The stance sole does not slip: ``exp(-||v||^2 / sigma^2)``. Shape: (B, 3) -> (B,)."""
     return kernel(stance_sole_vel_w, sigma)

@@ -8,15 +8,19 @@ deployment in plain MuJoCo: it builds the G1 scene with full contacts
 observations from the sidecar's layout, runs onnxruntime at ``1 / control_dt`` with physics at
 ``1 / physics_dt`` and measures, per command set, the fall rate, the achieved velocities and the
 tracking errors against the torchref reference. It deliberately imports nothing of the training
-env (``env.py``, ``step_graphs.py``, ``observations.py``, ``config.py``), so it checks the
-exported interface rather than repeating the env's code.
+env (``env.py``, ``step_graphs.py``, ``obs_terms.py``, ``config.py``): it builds every
+observation term by the name the sidecar gives it, so it checks the exported interface. What
+both compute, they compute with the same torchref functions: the reference
+(:mod:`torchref.reference`, :mod:`torchref.consistency`), the zero-action and joint targets
+(:func:`torchref.feedforward.zero_action_targets`, :func:`~torchref.feedforward.driven_targets`),
+the proprioceptive terms (:mod:`torchref.proprio`) and the height scan.
 
 One control step k (the training env's order):
 
 1. ``a_k = clip(onnx(o_k), +-action_clip)``; zero-action targets ``q_0``: the default pose (the
    shoulder pitch joints, when held, at the reference's ``arm_pitch`` of the current gait state;
    with the sidecar's ``action_offset`` of kind ``"reference"`` the leg hinges at the leg IK of
-   the reference, :func:`torchref.feedforward.reference_leg_joints`); held joints at ``q_0``,
+   the reference, :func:`torchref.feedforward.zero_action_targets`); held joints at ``q_0``,
    driven joints at ``q_0 + action_scale * a_k``;
 2. ``decimation`` physics steps with the targets held (``mujoco.rollout``, fallen episodes are
    frozen and no longer stepped);
@@ -58,9 +62,10 @@ import numpy as np
 import torch
 from mujoco import rollout
 
+from torchref import proprio
 from torchref.consistency import ConsistencyConfig, consistent_reference
 from torchref.exceptions import CheckpointError, ConfigError
-from torchref.feedforward import FeedforwardConfig, reference_leg_joints
+from torchref.feedforward import FeedforwardConfig, driven_targets, zero_action_targets
 from torchref.gait import GaitState
 from torchref.kinematics import G1Kinematics
 from torchref.reference import Reference, ReferenceConfig, flat_reference
@@ -521,44 +526,31 @@ def _state_arrays(model: mujoco.MjModel, data) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([d.qpos for d in data]), np.stack([d.qvel for d in data])
 
 
-def _gravity_b(quat_wxyz: np.ndarray) -> np.ndarray:
-    """``R(q)^T (0, 0, -1)``: the unit-quaternion rotation written as the env writes it
-    (``v - w t + u x t`` with ``t = 2 u x v``). Shape: (B, 4) -> (B, 3)."""
-    w, u = quat_wxyz[:, :1], quat_wxyz[:, 1:]
-    v = np.zeros_like(u)
-    v[:, 2] = -1.0
-    t = 2.0 * np.cross(u, v)
-    return v - w * t + np.cross(u, t)
+def _t(x: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float64))
 
 
-def _phase(phase_time: np.ndarray, stance_left: np.ndarray, T: float) -> np.ndarray:
-    """``(sin a, cos a)``, ``a = 2 pi (phase_time + T stance_left) / (2 T)``. Shape: (B, 2)."""
-    a = 2.0 * math.pi * (phase_time + T * stance_left.astype(np.float64)) / (2.0 * T)
-    return np.stack([np.sin(a), np.cos(a)], axis=-1)
-
-
-# Each term maps the inputs of :func:`_observe` (qpos, qvel, idx, default, phase_time,
-# stance_left, T, last_action, command, base) to its unscaled value (B, size).
-_TERMS: dict[str, Callable[[dict], np.ndarray]] = {
+# Each term maps the inputs of :func:`_observe` (float64 tensors qpos, qvel, default,
+# phase_time, last_action, command, base; bool stance_left; the index; T; the terrain) to its
+# unscaled value (B, size), with the functions the training env's terms call.
+_TERMS: dict[str, Callable[[dict], torch.Tensor]] = {
     "base_ang_vel_b": lambda i: i["qvel"][:, 3:6],  # MuJoCo: free-joint angular rate, body frame
-    "projected_gravity_b": lambda i: _gravity_b(i["qpos"][:, 3:7]),
+    "projected_gravity_b": lambda i: proprio.projected_gravity_b(i["qpos"][:, 3:7]),
     "joint_pos_minus_default": lambda i: i["qpos"][:, i["idx"].qadr] - i["default"],
     "joint_vel": lambda i: i["qvel"][:, i["idx"].dadr],
     "last_action": lambda i: i["last_action"],
     "command_vx_vy_wz": lambda i: i["command"],
-    "gait_phase_sin_cos": lambda i: _phase(i["phase_time"], i["stance_left"], i["T"]),
+    "gait_phase_sin_cos": lambda i: proprio.gait_phase(i["phase_time"], i["stance_left"], i["T"]),
     "feedforward_minus_default": lambda i: i["base"][:, i["idx"].driven] - i["default"],
 }
 
 
-def _height_scan(i: dict, spec: HeightScanSpec) -> np.ndarray:
+def _height_scan(i: dict, spec: HeightScanSpec) -> torch.Tensor:
     """The height scan of the pelvis poses on the deployment's terrain (None: the plane)."""
-    q = i["qpos"]
+    q = i["qpos"].to(torch.float32)
     terrain = i["terrain"]
-    pos = torch.from_numpy(q[:, 0:3].astype(np.float32))
-    yaw = torch.from_numpy(_yaw(q[:, 3:7]).astype(np.float32))
     hf = terrain.heightfield if terrain is not None else None
-    return height_scan(hf, pos, yaw, spec).numpy().astype(np.float64)
+    return height_scan(hf, q[:, 0:3], proprio.base_yaw(q[:, 3:7]), spec).to(torch.float64)
 
 
 def _term_value(term: ObsTerm, inputs: dict) -> np.ndarray:
@@ -571,20 +563,20 @@ def _observe(spec: PolicySpec, idx: _Index, qpos, qvel, phase_time, stance_left,
              command, base, terrain: SceneTerrain | None = None) -> np.ndarray:  # fmt: skip
     B = qpos.shape[0]
     inputs = {
-        "qpos": qpos.astype(np.float64),
-        "qvel": qvel.astype(np.float64),
+        "qpos": _t(qpos),
+        "qvel": _t(qvel),
         "idx": idx,
-        "default": spec.default_joint_pos[idx.driven],
-        "phase_time": phase_time.astype(np.float64),
-        "stance_left": stance_left.astype(bool),
+        "default": _t(spec.default_joint_pos[idx.driven]),
+        "phase_time": _t(phase_time),
+        "stance_left": torch.from_numpy(np.asarray(stance_left, dtype=bool)),
         "T": float(spec.reference.T),
-        "last_action": np.broadcast_to(last_action, (B, spec.num_actions)),
-        "command": np.broadcast_to(command, (B, 3)),
-        "base": base,
+        "last_action": _t(np.broadcast_to(last_action, (B, spec.num_actions))),
+        "command": _t(np.broadcast_to(command, (B, 3))),
+        "base": _t(base),
         "terrain": terrain,
     }
-    parts = [_term_value(t, inputs) * t.scale for t in spec.observation_layout]
-    return np.concatenate(parts, axis=-1).astype(np.float32)
+    parts = [_term_value(t, inputs) * torch.as_tensor(t.scale) for t in spec.observation_layout]
+    return torch.cat(parts, dim=-1).numpy().astype(np.float32)
 
 
 def observation(
@@ -652,18 +644,21 @@ def _kinematics() -> G1Kinematics:
 
 def _base_targets(spec: PolicySpec, idx: _Index, ref: Reference) -> np.ndarray:
     """Zero-action hinge targets in ``all_joint_names`` order (rad). Shape: (B, 29)."""
-    q = np.tile(spec.default_joint_pos, (ref.com_pos_w.shape[0], 1))
-    if idx.arms.size:
-        q[:, idx.arms] = _np(ref.arm_pitch)
-    if spec.feedforward_iterations is not None:
-        ff = FeedforwardConfig(iterations=spec.feedforward_iterations)
-        q[:, idx.ik_legs] = _np(reference_leg_joints(_kinematics(), ref, ff))
-    return q
+    it = spec.feedforward_iterations
+    q = zero_action_targets(
+        torch.as_tensor(spec.default_joint_pos, dtype=torch.float32),
+        ref,
+        _kinematics(),
+        None if it is None else FeedforwardConfig(iterations=it),
+        torch.from_numpy(idx.arms) if idx.arms.size else None,
+        torch.from_numpy(idx.ik_legs),
+    )
+    return q.numpy().astype(np.float64)
 
 
 def _targets(spec: PolicySpec, idx: _Index, action: np.ndarray, base: np.ndarray) -> np.ndarray:
-    q = base.copy()
-    q[:, idx.driven] = base[:, idx.driven] + spec.action_scale * _np(action)
+    scale = torch.as_tensor(spec.action_scale, dtype=torch.float64)
+    q = driven_targets(_t(base), _t(_np(action)), torch.from_numpy(idx.driven), scale).numpy()
     ctrl = np.empty_like(q)
     ctrl[:, idx.ctrl] = q
     return ctrl

@@ -27,15 +27,16 @@ from collections.abc import Callable
 
 import torch
 
+from torchref import proprio
 from torchref.angles import rotate_xy, wrap_to_pi
 from torchref.consistency import make_consistent
-from torchref.feedforward import reference_leg_joints
+from torchref.feedforward import driven_targets, zero_action_targets
 from torchref.g1_outputs import g1_objective_outputs
 from torchref.gait import GaitState
 from torchref.reference import Reference, flat_reference
 from torchref.robots import g1
 from training import commands as cmds
-from training import obs_terms, observations, reward_terms, step_logs, terminations
+from training import obs_terms, reward_terms, step_logs, terminations
 from training.resets import start_pose
 from training.step_types import (
     PostPhysics,
@@ -63,6 +64,16 @@ def reference(c: StepConstants, command: torch.Tensor, gait: GaitState) -> Refer
     return ref
 
 
+def policy_reference(
+    c: StepConstants, command: torch.Tensor, gait: GaitState, ref: Reference
+) -> Reference:
+    """The reference the action offset and the observations read: the reward's ``ref``, or
+    the flat reference where ``policy_reference`` is ``"flat"`` (``EnvConfig``)."""
+    if c.cfg.policy_reference == "flat" and c.index is not None:
+        return flat_reference(command, gait, c.cfg.reference)
+    return ref
+
+
 def outputs_and_reference(
     c: StepConstants, qpos, qvel, sensordata, command: torch.Tensor, gait: GaitState
 ) -> tuple[SimOutputs, Reference]:
@@ -74,8 +85,8 @@ def _advance(c: StepConstants, s: StepState, out: SimOutputs, u_cmd: torch.Tenso
     """Gait (a stance switch lands the swing foot where it actually is) and commands."""
     cfg = c.cfg
     swing_pos = s.gait.swing_of(out.sole_pos_w)
-    swing_yaw = observations.base_yaw(s.gait.swing_of(out.sole_quat_w))
-    yaw = observations.base_yaw(out.base_quat_w)
+    swing_yaw = proprio.base_yaw(s.gait.swing_of(out.sole_quat_w))
+    yaw = proprio.base_yaw(out.base_quat_w)
     switched = s.gait.phase_time + cfg.control_dt >= cfg.reference.T
     gait = s.gait.advance(cfg.control_dt, cfg.reference, swing_pos, swing_yaw)
     cstate, command = cmds.updated(
@@ -99,8 +110,8 @@ def _heading_target(c: StepConstants, heading_w, command, yaw) -> torch.Tensor:
 
 def _terminations(c: StepConstants, out: SimOutputs, diverged, episode_length):
     cfg = c.cfg
-    ground = observations.ground_height(c.heightfield, out.base_pos_w[:, :2])
-    grav_b = observations.projected_gravity_b(out.base_quat_w)
+    ground = proprio.ground_height(c.heightfield, out.base_pos_w[:, :2])
+    grav_b = proprio.projected_gravity_b(out.base_quat_w)
     bad = diverged | terminations.non_finite(out.base_pos_w, out.joint_vel)
     failed = (
         terminations.fell(out.base_pos_w[:, 2] - ground, cfg.fall_height_m)
@@ -122,13 +133,11 @@ def base_targets(c: StepConstants, ref: Reference) -> torch.Tensor:
     Returns:
         Shape: (B, 29).
     """
-    base = c.default_joint_pos.expand(ref.com_pos_w.shape[0], -1)
-    if c.held_shoulder_ids is not None:
-        base = base.index_copy(1, c.held_shoulder_ids, ref.arm_pitch)
-    if c.feedforward is not None:
-        legs = reference_leg_joints(c.kin, ref, c.feedforward)
-        base = torch.cat([legs, base[:, g1.LEGS_SLICE.stop :]], dim=1)
-    return base
+    legs = g1.LEGS_SLICE
+    return zero_action_targets(
+        c.default_joint_pos, ref, c.kin, c.feedforward, c.held_shoulder_ids,
+        torch.arange(legs.start, legs.stop, device=c.default_joint_pos.device),
+    )  # fmt: skip
 
 
 def joint_targets(c: StepConstants, base: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -143,8 +152,7 @@ def joint_targets(c: StepConstants, base: torch.Tensor, actions: torch.Tensor) -
     Returns:
         Shape: (B, 29).
     """
-    driven = base[:, c.actuated_ids] + c.action_scale * actions
-    return base.index_copy(1, c.actuated_ids, driven)
+    return driven_targets(base, actions, c.actuated_ids, c.action_scale)
 
 
 def rewards_and_clf(c: StepConstants, s: StepState, x: dict, qpos, qvel, has_prev: torch.Tensor):
@@ -303,7 +311,7 @@ def reset_state(
         origin_xy = torch.zeros(B, 2, dtype=u.dtype, device=u.device)
     xy = origin_xy + (2.0 * u_xy - 1.0) * 0.5
     yaw = (2.0 * u_yaw[:, 0] - 1.0) * math.pi
-    ground = observations.ground_height(c.heightfield, xy)
+    ground = proprio.ground_height(c.heightfield, xy)
     qpos, qvel, phase, side, bank_cmd, on_bank = start_pose(
         c, xy, yaw, ground, u_bank[:, 0], u_phase[:, 0] * (0.999 * cfg.reference.T),
         u_side[:, 0] < 0.5, u_stand[:, 0],
@@ -331,7 +339,7 @@ def reset_state(
         command_state=cstate,
         command=command,
         commanded_xy_w=torch.where(mask[:, None], 0.0, s.commanded_xy_w),
-        heading_w=torch.where(mask, observations.base_yaw(qpos[:, 3:7]), s.heading_w),
+        heading_w=torch.where(mask, proprio.base_yaw(qpos[:, 3:7]), s.heading_w),
         episode_length=torch.where(mask, 0, s.episode_length),
         V_prev=s.V_prev,
         has_prev=s.has_prev & ~mask,

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import torch
 
+from torchref import proprio
 from torchref.gait import GaitState
 from torchref.reference import Reference
-from training import observations
 from training.step_types import SimOutputs
 
 
@@ -24,7 +24,7 @@ def tracking_errors(out: SimOutputs, ref: Reference, gait: GaitState) -> torch.T
 def velocity_errors(out: SimOutputs, command: torch.Tensor):
     """``||v_xy - cmd_xy||`` in the yaw frame (m/s) and ``|omega_z - cmd|`` (rad/s), (B,) each:
     instantaneous, so the LIP's lateral sway is part of them."""
-    v_yaw, wz = observations.command_frame_velocity(
+    v_yaw, wz = proprio.command_frame_velocity(
         out.base_quat_w, out.base_lin_vel_w, out.base_ang_vel_b
     )
     return (v_yaw - command[:, :2]).norm(dim=-1), (wz - command[:, 2]).abs()

@@ -38,6 +38,7 @@ import mujoco
 import numpy as np
 import torch
 
+from torchref.consistency import ConsistencyConfig
 from torchref.exceptions import ConfigError
 from torchref.terrain import generator as tgen
 from torchref.terrain.footholds import build_footholds
@@ -159,13 +160,14 @@ def perceived_terrain(grid, error: MapError) -> SceneTerrain:
 
 
 def build_case(case: TerrainCase, physics_dt: float, seed: int = 0,
-               error: MapError | None = None):  # fmt: skip
-    """The scene of a case: ``(model, terrain as the deployment sees it, centre_xy (2,))``."""
+               error: MapError | None = None, foothold_margin_m: float = 0.05):  # fmt: skip
+    """The scene of a case: ``(model, terrain as the deployment sees it, centre_xy (2,))``;
+    the footholds shrunk by the policy's ``foothold_margin_m`` (its sidecar's consistency)."""
     kind = tgen.TerrainType[case.kind.upper()]
     tc = tgen.single_config(
         kind, num_levels=1, size_m=case.size_m, seed=seed,
         step_height_m=(case.step_height_m,) * 2, slope=(case.slope,) * 2,
-        rough_amplitude_m=(case.rough_amplitude_m,) * 2,
+        rough_amplitude_m=(case.rough_amplitude_m,) * 2, edge_margin_m=foothold_margin_m,
     )  # fmt: skip
     grid = tgen.generate(tc)
     model = build_model(grid.heightfield, timestep=physics_dt)
@@ -340,7 +342,8 @@ def evaluate_terrains(
     results = []
     for name in names:
         case = cases[name]
-        model, terrain, centre = build_case(case, spec.physics_dt, seed, map_error)
+        margin = (spec.consistency or ConsistencyConfig()).foothold_margin_m
+        model, terrain, centre = build_case(case, spec.physics_dt, seed, map_error, margin)
         dep = Deployment(spec, min(nthread or os.cpu_count() or 1, episodes), model, terrain)
         try:
             with torch.inference_mode():

@@ -104,6 +104,13 @@ SOLE_OFFSET_B = (0.0, 0.0, -0.035)
 """Sole point in the ankle-roll link frame (m): the four contact spheres have centres at z = -0.03
 and radius 0.005, so their lowest points lie 0.035 m below the ankle-roll origin."""
 
+FOOT_TOE_M = 0.13
+"""How far the foot reaches ahead of the sole point along the foot's x axis (m): the G1's foot
+collision box (half length 0.09 m) is centred 0.04 m ahead of the sole."""
+
+FOOT_HEEL_M = 0.05
+"""How far the foot reaches behind the sole point (m), from the same box."""
+
 NAV_RADIUS_M = 0.45
 """Radius of the disk around the pelvis axis that holds every collision geom of the walking G1
 (m), the inflation of obstacles for the navigation planner's point model: the hands reach

@@ -1,4 +1,10 @@
-"""Observation terms: free functions of the simulated state (world frame unless ``_b``)."""
+"""What a policy observes of its own body: free functions of a measured state (world frame
+unless ``_b``).
+
+The training env's observation and reward terms (:mod:`training.obs_terms`,
+:mod:`training.reward_terms`) and a deployment that rebuilds the observation from its own
+robot state (:mod:`training.sim2sim`) call these same functions, so the two cannot drift.
+"""
 
 from __future__ import annotations
 
