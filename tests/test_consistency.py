@@ -240,3 +240,40 @@ def test_foot_model_defaults_to_the_paper_sole_point():
     assert abs(ccfg.foothold_margin_m - 0.14) <= 1e-12
     with pytest.raises(ConfigError, match="foot_toe_m"):
         ConsistencyConfig(foot_toe_m=-0.1)
+
+
+def _walk(ccfg: ConsistencyConfig, kind, speeds, seconds: float = 8.0):
+    """Stance-sole rise and advance after walking the reference with perfect tracking (every
+    swing foot lands on its target) from 0.3 m before a flight of ten 0.10 m risers, along +x."""
+    tc = single_config(kind, size_m=10.0, step_height_m=(0.1, 0.1),
+                       edge_margin_m=ccfg.foothold_margin_m)  # fmt: skip
+    grid = generate(tc)
+    idx = build_index(build_footholds(grid), grid.heightfield)
+    cx, cy = grid.sub(0, 0).centre_xy_w
+    n, cfg = len(speeds), ReferenceConfig()
+    xy = torch.tensor([[cx + 1.2, cy]]).expand(n, 2)
+    gait = GaitState.standing(n, cfg, base_xy_w=xy, base_yaw_w=torch.zeros(n),
+                              ground_z_w=grid.heightfield.height_at(xy))  # fmt: skip
+    cmd = torch.zeros(n, 3)
+    cmd[:, 0] = torch.tensor(speeds)
+    start = gait.stance_pos_w.clone()
+    for _ in range(int(round(seconds / 0.02))):
+        ref = consistent_reference(cmd, gait, cfg, idx, ccfg)
+        gait = gait.advance(0.02, cfg, ref.step_target_pos_w, ref.step_target_yaw_w)
+    return gait.stance_pos_w[:, 2] - start[:, 2], gait.stance_pos_w[:, 0] - start[:, 0]
+
+
+@pytest.mark.parametrize(
+    "kind, sign", [(TerrainType.STAIRS_DOWN, 1.0), (TerrainType.STAIRS_UP, -1.0)]
+)
+def test_the_foot_reference_climbs_at_slow_commands_where_the_nearest_foothold_stalls(kind, sign):
+    speeds = [0.2, 0.3, 0.5]
+    # The foot centre's window on a 0.3 m tread is 0.02 m wide: at 0.2-0.3 m/s the flat step
+    # (0.08-0.12 m) rounds to the stance foot's tread and the nearest rule steps in place.
+    rise, advance = _walk(foot_consistency(step_progress_m=0.0), kind, speeds)
+    assert torch.all(rise[:2] == 0.0) and torch.all(advance[:2] < 0.2)
+    # With the look-ahead it climbs step-to: in 8 s (20 steps) nine risers at every speed
+    # (0.3 m before the flight: 9 treads x 0.3 m + 0.3 m = 3.0 m of which the stance foot
+    # covers 2.8 m).
+    rise, advance = _walk(foot_consistency(), kind, speeds)
+    assert torch.all(sign * rise >= 0.9 - 1e-4) and torch.all(advance > 2.7)

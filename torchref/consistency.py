@@ -34,6 +34,15 @@ the foot's *centre* onto polygons shrunk by ``foothold_margin_m`` (the bevel mar
 the foot's length; the margin the foothold polygons are built with) and keeps the sole at its
 offset from it, and (b) lifts the swing over the hull of the toe's and the heel's paths as well
 as the sole's. With both lengths 0 (the default) it is the paper's sole-point reference.
+
+A foot that nearly fills a tread leaves the foot centre a window of a few centimetres per tread,
+and the nearest-foothold rule of (a) then steps in place on stairs at slow commands: the flat
+step ``v T`` ahead of the stance foot (0.12 m at 0.3 m/s) rounds to the stance foot's own tread,
+the swing foot lands where it lifted off, and the next step starts from the same place. With
+``step_progress_m`` set, a footstep that the projection moved back to within 5 cm of its
+lift-off point although the flat step moves it by more than 2 cm is projected from that much
+further along the flat step instead: a slow command climbs step-to (one foot to the next tread,
+the other joins it), a faster one step-over-step, and open ground (no projection) is unchanged.
 """
 
 from __future__ import annotations
@@ -81,10 +90,16 @@ class ConsistencyConfig:
     """Inward shrink of the foothold polygons (m), given to the terrain generator
     (``TerrainConfig.edge_margin_m``) wherever footholds are built for this reference: at least
     the heightfield's bevel cell, plus half the foot's length where the foot has one."""
+    step_progress_m: float = 0.0
+    """Look-ahead (m) of the footstep choice: where the nearest foothold would put the swing foot
+    back where it lifted off although the flat step moves it, the footstep is projected from
+    this much further along the flat step (0: the nearest foothold, the paper)."""
 
     def __post_init__(self) -> None:
         if not self.max_swing_length_m > 0 or self.hull_iters < 1:
             raise ConfigError("max_swing_length_m must be > 0 and hull_iters >= 1")
+        if not self.step_progress_m >= 0:
+            raise ConfigError(f"step_progress_m must be >= 0, got {self.step_progress_m}")
         if not (self.foot_toe_m >= 0 and self.foot_heel_m >= 0 and self.foothold_margin_m > 0):
             raise ConfigError(
                 "foot_toe_m and foot_heel_m must be >= 0 and foothold_margin_m > 0, got "
@@ -144,7 +159,9 @@ def make_consistent(
 
     # (a) Project the world footstep G(u_d, x_st) (its foot centre) and map it back to the
     # stance frame.
-    proj, target = _project_foot(index, ref.step_target_pos_w[:, :2], ref.step_target_yaw_w, ccfg)
+    proj, target = _choose_foothold(
+        index, ref.step_target_pos_w[:, :2], ref.step_target_yaw_w, ref.swing_start_pos_w, ccfg
+    )
     step_b = rotate_xy(-yaw_st, target[:, :2] - st_xy)
 
     # (b) Swing: same Bezier to the projected pose; z lifted over the terrain's upper hull.
@@ -215,6 +232,50 @@ def _project_foot(
     return proj, sole
 
 
+STALL_M = 0.05
+"""A projected footstep this close to the swing foot's lift-off point (m) leaves it in place."""
+MIN_STEP_M = 0.02
+"""A flat footstep this far from the lift-off point (m) asks the swing foot to move."""
+
+
+def _choose_foothold(
+    index: FootholdIndex,
+    sole_xy: torch.Tensor,
+    yaw: torch.Tensor,
+    start_w: torch.Tensor,
+    ccfg: ConsistencyConfig,
+) -> tuple[Projection, torch.Tensor]:
+    """The footstep (a): the nearest foothold of the flat footstep, or with ``step_progress_m``
+    the one that far further along the flat step where the nearest would move the projected
+    foot back to its lift-off point although the flat step moves it (module docstring).
+
+    Args:
+        index: The foothold index. sole_xy: Flat footstep. Shape: (B, 2). yaw: Its yaw. Shape:
+            (B,). start_w: Swing sole at lift-off. Shape: (B, 3). ccfg: The settings.
+
+    Returns:
+        ``(projection, sole position (B, 3))``.
+    """
+    proj, sole = _project_foot(index, sole_xy, yaw, ccfg)
+    if ccfg.step_progress_m == 0.0:
+        return proj, sole
+    step = sole_xy - start_w[:, :2]
+    length = step.norm(dim=-1)
+    stalled = (
+        (proj.distance > 1e-3)  # moved by the projection: never on open ground
+        & ((sole[:, :2] - start_w[:, :2]).norm(dim=-1) < STALL_M)
+        & (length > MIN_STEP_M)
+    )
+    ahead = sole_xy + ccfg.step_progress_m * step / length.clamp(min=MIN_STEP_M)[:, None]
+    proj_ahead, sole_ahead = _project_foot(index, ahead, yaw, ccfg)
+    pick = dataclasses.replace(proj, **{
+        f.name: torch.where(stalled.view(-1, *[1] * (getattr(proj, f.name).dim() - 1)),
+                            getattr(proj_ahead, f.name), getattr(proj, f.name))
+        for f in dataclasses.fields(proj)
+    })  # fmt: skip
+    return pick, torch.where(stalled[:, None], sole_ahead, sole)
+
+
 def _foot_hull_at(hf, start, target, start_yaw, target_yaw, b, ccfg: ConsistencyConfig):
     """Hull (b) at ``b``: of the sole's path, and with a foot length the largest of the sole's,
     the toe's and the heel's paths (each from its lift-off to its touchdown point, at the sole's
@@ -240,10 +301,12 @@ def _foot_hull_at(hf, start, target, start_yaw, target_yaw, b, ccfg: Consistency
 
 def foot_consistency(**overrides) -> ConsistencyConfig:
     """The reference with the G1's foot (module docstring): toe 0.13 m and heel 0.05 m about the
-    sole point, footholds shrunk by 0.05 m (the bevel) plus half the 0.18 m foot."""
+    sole point, footholds shrunk by 0.05 m (the bevel) plus half the 0.18 m foot, and a footstep
+    look-ahead of half a 0.3 m tread."""
     lengths = {"foot_toe_m": g1.FOOT_TOE_M, "foot_heel_m": g1.FOOT_HEEL_M}
     margin = 0.05 + 0.5 * (g1.FOOT_TOE_M + g1.FOOT_HEEL_M)
-    return ConsistencyConfig(**{**lengths, "foothold_margin_m": margin, **overrides})
+    base = {**lengths, "foothold_margin_m": margin, "step_progress_m": 0.15}
+    return ConsistencyConfig(**{**base, **overrides})
 
 
 def com_line(

@@ -79,7 +79,8 @@ def interface_of(env, cfg) -> PolicyInterface:
 
 TERRAIN_INPUT = (
     "the terrain under the robot as a height field (torchref.terrain.HeightField) and its foothold "
-    "polygons (torchref.terrain.index.FootholdIndex); in simulation both come from the scene's "
+    "polygons, shrunk inward by consistency.foothold_margin_m (torchref.terrain.index."
+    "FootholdIndex; the generator's edge_margin_m); in simulation both come from the scene's "
     "own terrain description; a robot would build them from an elevation map of its camera "
     "(heights, and planar patches for the footholds)"
 )
