@@ -19,7 +19,7 @@ from common import median_seconds  # noqa: E402
 
 from torchref.angles import rotate_xy
 from torchref.compiling import compiled
-from torchref.consistency import ConsistencyConfig, make_consistent
+from torchref.consistency import ConsistencyConfig, foot_consistency, make_consistent
 from torchref.gait import GaitState
 from torchref.reference import ReferenceConfig, flat_reference
 from torchref.terrain.footholds import build_footholds
@@ -126,6 +126,16 @@ def main() -> None:
             flat_ms,
         )
     torch.set_num_threads(int(os.environ.get("BENCH_THREADS", 2)))
+    # The G1's foot (docs/terrain.md): a second projection for the look-ahead and two more
+    # hull paths (toe, heel), against the paper's sole point in the same run.
+    foot = foot_consistency()
+
+    def foot_step():
+        return make_consistent(flat_reference(cmd, gait, cfg), idx, cfg.T, foot)[0]
+
+    sole_ms = _median_ms(consistent_step, reps=30)
+    _emit("reference_consistent_foot_B4096", _median_ms(foot_step, reps=30), "ms",
+          "reference_consistent_B4096 (sole point)", sole_ms)  # fmt: skip
     project = compiled(idx.project, device="cpu", batch=B)
     _emit("projection_B4096_compiled", _median_ms(lambda: project(xy, yaw), reps=30), "ms",
           "shapely_strtree_loop", base_ms)  # fmt: skip
