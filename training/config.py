@@ -609,6 +609,10 @@ def cpu_terrain() -> TrainConfig:
     # an edge leaves the heel over it, and a path that clears the edge with the sole drives
     # the toe into the riser (0.41 edge contacts per step). The G1's foot in the reference.
     e.consistency = foot_consistency()
+    # Run 5 learnt to stop in front of terrain (the reference follows the feet, so stepping in
+    # place lost only the velocity kernel); tripled, the same start climbed every lagging
+    # column of the curriculum (run 6, docs/training.md).
+    e.rewards.track_lin_vel = 15.0
     return cfg
 
 
