@@ -22,10 +22,11 @@ pytestmark = pytest.mark.skipif(not POLICY.is_file(), reason="no shipped terrain
 
 
 # Strict: the day the shipped policy climbs, this xfail turns into a failure that asks for the
-# marker to go (issue 24's goal; the shipped run is at iteration 1000 of its budget).
-@pytest.mark.xfail(strict=True, reason="issue 24 is open: the shipped policy is the stairs "
-                   "run at iteration 1000 and falls on stairs up (policies/g1_terrain_scan/"
-                   "README.md); the test guards the goal for the resumed run")  # fmt: skip
+# marker to go (issue 24's goal; the shipped checkpoint is run 6 at iteration 800).
+@pytest.mark.xfail(strict=True, reason="issue 24 is open: the shipped checkpoint (run 6, "
+                   "iteration 800) climbs no flight, 24 of 32 fall at 0.10 m up (policies/"
+                   "g1_terrain_scan/eval.md); the test guards the goal for the resumed "
+                   "run")  # fmt: skip
 def test_shipped_policy_climbs_a_four_step_flight():
     (r,) = evaluate_terrains(POLICY, episodes=2, duration_s=15.0, cases=SHORT_FLIGHT, nthread=1)
     assert r.falls == 0, r

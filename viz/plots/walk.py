@@ -7,7 +7,6 @@ velocity against the command.
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import matplotlib
@@ -15,6 +14,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from viz.plots.policy_cli import run_render  # noqa: E402
 
 SHIPPED_POLICY = Path(__file__).resolve().parents[2] / "policies" / "g1_flat_walk" / "policy.onnx"
 """The policy ``make demo`` plays."""
@@ -86,12 +87,7 @@ def render(out: Path, policy: Path = SHIPPED_POLICY, duration_s: float = 10.0) -
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=Path("out"))
-    ap.add_argument("--policy", type=Path, default=SHIPPED_POLICY)
-    args = ap.parse_args()
-    for p in render(args.out, args.policy):
-        print(p)
+    run_render(__doc__, render, SHIPPED_POLICY)
 
 
 if __name__ == "__main__":
