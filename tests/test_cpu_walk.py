@@ -131,6 +131,14 @@ def test_swing_position_kernel_golden():
     assert torch.allclose(rewards.swing_position(p, ref, 0.1), torch.tensor([math.exp(-2.0)]))
 
 
+def test_landing_kernel_golden_pays_only_late_in_the_step():
+    p, ref = torch.tensor([[0.05, 0.0, 0.2]] * 3), torch.tensor([[0.0, 0.0, 0.2]] * 3)
+    frac = torch.tensor([0.5, 0.7, 0.95])
+    # ||(0.05, 0, 0)||^2 / 0.05^2 = 1: exp(-1) once the phase fraction reaches 0.7, 0 before.
+    r = rewards.landing_position(p, ref, frac, 0.7, 0.05)
+    assert torch.allclose(r, torch.tensor([0.0, math.exp(-1.0), math.exp(-1.0)]))
+
+
 def test_swing_term_pays_one_where_the_sole_is_on_its_reference():
     rewards_cfg = cpu_walk().env.rewards
     rewards_cfg.swing_pos = 1.0

@@ -81,3 +81,33 @@ def test_checkpoints_from_before_the_foot_model_keep_the_sole_point_reference():
     new = {**ckpt, "config": {**ckpt["config"], "env": {**env,
            "consistency": dataclasses.asdict(foot_consistency())}}}  # fmt: skip
     assert config_from_checkpoint(new).env.consistency == foot_consistency()
+
+
+def test_reward_terms_newer_than_a_checkpoint_join_its_term_list():
+    """A stored term list replaces the defaults; a built-in term whose weight field the
+    checkpoint predates must still be there (at weight 0 unless set), after its default
+    predecessor, or setting its weight on that config would silently compute nothing."""
+    from pathlib import Path
+
+    from training.policy_io import config_from_checkpoint
+
+    path = Path(__file__).resolve().parents[1] / "policies" / "g1_terrain_scan" / "model.pt"
+    ckpt = checkpoint.load(path)
+    rewards = dict(ckpt["config"]["env"]["rewards"])
+    rewards.pop("swing_land", None)
+    rewards["terms"] = [t for t in rewards["terms"] if _term_name(t) != "swing_land"]
+    env = {**ckpt["config"]["env"], "rewards": rewards}
+    old = {**ckpt, "config": {**ckpt["config"], "env": env}}
+    rc = config_from_checkpoint(old).env.rewards
+    names = [t.name for t in rc.terms]
+    assert names.index("swing_land") == names.index("swing_pos") + 1
+    assert rc.swing_land == 0.0 and names.count("swing_land") == 1
+    # A stored config that has the field keeps its own list, as trained.
+    rewards["swing_land"] = 0.0
+    kept = config_from_checkpoint({**old, "config": {**old["config"], "env": {**env,
+                                   "rewards": rewards}}}).env.rewards  # fmt: skip
+    assert "swing_land" not in [t.name for t in kept.terms]
+
+
+def _term_name(term) -> str:
+    return term["name"] if isinstance(term, dict) else term.name

@@ -220,6 +220,14 @@ class RewardConfig:
     signal where the swing-foot CLF's r_V, scaled by its stiffest direction, is ~0."""
     swing_pos_sigma_m: float = 0.1
     """Length scale of the swing-position kernel (m)."""
+    swing_land: float = 0.0
+    """Weight of the landing kernel: the swing-position kernel at ``swing_land_sigma_m`` from
+    phase fraction ``swing_land_from`` on (:func:`training.rewards.landing_position`). A stairs
+    tread leaves the G1's foot ~0.02 m of room; the swing kernel's 0.15 m pays 0.64 at 0.1 m."""
+    swing_land_sigma_m: float = 0.05
+    """Length scale of the landing kernel (m)."""
+    swing_land_from: float = 0.7
+    """Phase fraction of the step from which the landing kernel pays."""
     contact_schedule: float = 0.0
     """Weight of the gait's contact schedule: half for the stance sole touching the ground,
     half for the swing sole off it in the middle of the step (``swing_clear_window``)."""

@@ -8,7 +8,7 @@ import os
 from rsl_rl.utils import resolve_class
 
 from torchref.consistency import ConsistencyConfig
-from training import checkpoint
+from training import checkpoint, reward_terms
 from training.config import TrainConfig, rsl_rl_train_cfg, variant
 from training.env import G1Env
 
@@ -35,6 +35,31 @@ def _migrate(cfg, stored: dict) -> None:
             node, d = getattr(node, name), d.get(name, {})
         if path[-1] not in d:
             setattr(node, path[-1], legacy())
+    _add_newer_reward_terms(cfg, stored.get("env", {}).get("rewards", {}))
+
+
+def _add_newer_reward_terms(cfg, stored_rewards: dict) -> None:
+    """Built-in reward terms whose weight field postdates the checkpoint join its stored term
+    list, at their default position: a stored list replaces the defaults, so without this a
+    resume that sets a new term's weight (``--set env.rewards.swing_land=3``) would silently
+    not compute it. They are optional terms at weight 0 unless set, so a plain load is as
+    trained."""
+    if not stored_rewards.get("terms"):
+        return
+    rc = cfg.env.rewards
+    names = {t.name for t in rc.terms}
+    newer = [
+        t for t in reward_terms.default_terms()
+        if isinstance(t.weight, str) and t.weight not in stored_rewards and t.name not in names
+    ]  # fmt: skip
+    terms = list(rc.terms)
+    defaults = [t.name for t in reward_terms.default_terms()]
+    for term in newer:
+        # After the last stored term that precedes it in the default order (else first).
+        before = set(defaults[: defaults.index(term.name)])
+        at = max((i + 1 for i, t in enumerate(terms) if t.name in before), default=0)
+        terms.insert(at, term)
+    rc.terms = tuple(terms)
 
 
 def _update(obj, d: dict) -> None:

@@ -173,6 +173,16 @@ def swing_pos(x: RewardInputs) -> torch.Tensor:
     return rewards.swing_position(p, x.ref.swing_pos_w, x.c.cfg.rewards.swing_pos_sigma_m)
 
 
+def swing_land(x: RewardInputs) -> torch.Tensor:
+    """The swing sole is on the reference's path, to a few centimetres, where it lands."""
+    rc = x.c.cfg.rewards
+    p = x.gait.swing_of(x.out.sole_pos_w)
+    frac = x.gait.phase_time / float(x.c.cfg.reference.T)
+    return rewards.landing_position(
+        p, x.ref.swing_pos_w, frac, rc.swing_land_from, rc.swing_land_sigma_m
+    )
+
+
 def contact_schedule(x: RewardInputs) -> torch.Tensor:
     """Contacts that follow the gait clock."""
     frac = x.gait.phase_time / float(x.c.cfg.reference.T)
@@ -210,8 +220,8 @@ def default_terms() -> tuple[RewardTerm, ...]:
     stance and tracking kernels (off by default), the fall penalty."""
     per_second = (action_rate, torques, joint_limits, self_collision)
     dense = (
-        stance_pos, stance_vel, swing_pos, contact_schedule, track_lin_vel, track_yaw_rate,
-        track_heading,
+        stance_pos, stance_vel, swing_pos, swing_land, contact_schedule, track_lin_vel,
+        track_yaw_rate, track_heading,
     )  # fmt: skip
     return (
         *(RewardTerm(f.__name__, f, f.__name__, optional=False) for f in per_second),

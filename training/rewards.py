@@ -107,6 +107,30 @@ def swing_position(
     return kernel(swing_sole_w - reference_swing_w, sigma_m)
 
 
+def landing_position(
+    swing_sole_w: torch.Tensor,
+    reference_swing_w: torch.Tensor,
+    phase_fraction: torch.Tensor,
+    start: float,
+    sigma_m: float,
+) -> torch.Tensor:
+    """The swing sole follows its reference in the last part of the step, where it lands:
+    ``exp(-||p - p_ref||^2 / sigma^2)`` once ``phase_fraction >= start``, else 0.
+
+    Args:
+        swing_sole_w: Measured swing sole. Shape: (B, 3).
+        reference_swing_w: The reference's swing sole at the same phase. Shape: (B, 3).
+        phase_fraction: Time since the stance switch over the step period. Shape: (B,).
+        start: Phase fraction from which the kernel pays.
+        sigma_m: Length scale (m); a few centimetres, the room a tread leaves the foot.
+
+    Returns:
+        Shape: (B,).
+    """
+    late = (phase_fraction >= start).to(swing_sole_w.dtype)
+    return late * kernel(swing_sole_w - reference_swing_w, sigma_m)
+
+
 def stance_velocity(stance_sole_vel_w: torch.Tensor, sigma: float) -> torch.Tensor:
     """The stance sole does not slip: ``exp(-||v||^2 / sigma^2)``. Shape: (B, 3) -> (B,)."""
     return kernel(stance_sole_vel_w, sigma)
