@@ -41,8 +41,8 @@ def _migrate(cfg, stored: dict) -> None:
 def _add_newer_reward_terms(cfg, stored_rewards: dict) -> None:
     """Built-in reward terms whose weight field postdates the checkpoint join its stored term
     list, at their default position: a stored list replaces the defaults, so without this a
-    resume that sets a new term's weight (``--set env.rewards.swing_land=3``) would silently
-    not compute it. They are optional terms at weight 0 unless set, so a plain load is as
+    loaded config that sets a new term's weight (``cfg.env.rewards.swing_land = 3``) would
+    silently not compute it. They are optional terms at weight 0 unless set, so a plain load is as
     trained."""
     if not stored_rewards.get("terms"):
         return
