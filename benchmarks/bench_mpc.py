@@ -63,6 +63,7 @@ _PROFILED = (
     ("osqp_solve", "osqp", "OSQP.solve"),
     ("osqp_warm_start", "osqp", "OSQP.warm_start"),
     ("active_set", "planners.active_set", "ActiveSetSolver.solve_unchecked"),
+    ("daqp_fallback", "planners.qp_backends", "DaqpBackend.solve"),
     ("linearise", "planners.problem", "NavProblem.linearise"),
     ("hessian", "planners.problem", "NavProblem.hessian"),
     ("hessian", "planners.problem", "NavProblem.hessian_matvec"),
@@ -120,8 +121,8 @@ def profile(scenes: int, scene_time: float, sqp: OsqpSqpSettings) -> None:
     typical = [r for r in rows if abs(r["total"] - med) < 0.25 * med and "osqp_setup" not in r]
     keys = {k for r in rows for k in r}
     mean = {k: 1e3 * float(np.mean([r.get(k, 0.0) for r in typical])) for k in keys}
-    inner = ("osqp_update", "osqp_solve", "osqp_warm_start", "active_set", "linearise", "hessian",
-             "line_search")  # fmt: skip
+    inner = ("osqp_update", "osqp_solve", "osqp_warm_start", "active_set", "daqp_fallback",
+             "linearise", "hessian", "line_search")  # fmt: skip
     mean["sqp_other"] = mean["sqp"] - sum(mean.get(k, 0.0) for k in inner)
     mean["navmpc_other"] = mean["total"] - mean["sqp"] - mean.get("safety", 0.0)
     its = float(np.median(iters))
@@ -129,8 +130,19 @@ def profile(scenes: int, scene_time: float, sqp: OsqpSqpSettings) -> None:
         _line(f"mpc_profile_{key}", round(mean.get(key, 0.0), 4), "ms per typical re-plan", "",
               None, None, solves=len(typical), sqp_iterations_median=its)  # fmt: skip
     setups = [1e3 * r["osqp_setup"] for r in rows if "osqp_setup" in r]
-    _line("mpc_profile_osqp_setup_cold", round(float(np.median(setups)), 4),
-          "ms (first solve of a planner only)", "", None, None)  # fmt: skip
+    if setups:  # only with an OSQP back end
+        _line("mpc_profile_osqp_setup_cold", round(float(np.median(setups)), 4),
+              "ms (first solve of a planner only)", "", None, None)  # fmt: skip
+    fallback = [1e3 * r.get("daqp_fallback", 0.0) for r in rows]
+    _line(
+        "mpc_profile_daqp_fallback_share",
+        round(float(np.mean([f > 0 for f in fallback])), 4),
+        "fraction of re-plans with a DAQP fallback QP",
+        "",
+        None,
+        None,
+        mean_ms_when_used=round(float(np.mean([f for f in fallback if f > 0] or [0.0])), 4),
+    )
 
 
 def main() -> None:

@@ -1,7 +1,8 @@
 """Navigation planners: CBF-MPC (paper Sec. IV-D) with OSQP-SQP and CasADi+IPOPT solvers,
 the 10 Hz tracking controller (Sec. V-B) and a closed-loop SE(2) navigation simulation.
 
-Imports numpy, scipy and osqp only (casadi lazily for ``solver="ipopt"``); never torch.
+Imports numpy, scipy and osqp only (casadi lazily for ``solver="ipopt"``, daqp and proxsuite
+for those QP back ends); never torch.
 """
 
 from .course import Course, default_course, random_scene
@@ -17,6 +18,7 @@ from .obstacles import (
 )
 from .osqp_sqp import OsqpSqpSettings
 from .problem import NavConfig, NavProblem, dynamics, rollout, wrap_angle
+from .qp_backends import QP_BACKENDS, QPBackend
 from .safety import SafetyReport, SafetySettings, verify_plan
 from .simulation import (
     CommandSmoothness,
@@ -28,6 +30,7 @@ from .simulation import (
     command_smoothness,
     run_closed_loop,
 )
+from .solvers import PlanSolver, make_plan_solver, plan_solver_names, register_plan_solver
 from .tracking import PlanTrajectory, Tracker, TrackingConfig, tracking_command
 
 __all__ = [
@@ -40,6 +43,9 @@ __all__ = [
     "IpoptSettings",
     "NavConfig",
     "NavMPC",
+    "PlanSolver",
+    "QPBackend",
+    "QP_BACKENDS",
     "NavProblem",
     "Obstacle",
     "OsqpSqpSettings",
@@ -60,6 +66,9 @@ __all__ = [
     "fit_ellipse",
     "fit_half_plane",
     "initial_guess",
+    "make_plan_solver",
+    "plan_solver_names",
+    "register_plan_solver",
     "obstacles_from_points",
     "random_scene",
     "rollout",

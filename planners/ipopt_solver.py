@@ -187,6 +187,14 @@ class IpoptSolver:
             iterations=iters,
         )
 
+    def reset(self) -> None:
+        """Nothing to forget: CasADi's functions keep no state between calls (and their
+        build is slow, so they are kept)."""
+
+    def shift_multipliers(self, y, x_dual, shift: int, slot_map: np.ndarray):
+        """:class:`planners.solvers.PlanSolver`'s shift (see :meth:`shift_duals`)."""
+        return self.shift_duals(y, x_dual, shift, slot_map)
+
     def shift_duals(self, y, x_dual, shift: int, slot_map: np.ndarray):
         """Shift both multiplier vectors by ``shift`` steps; re-slot the DCBF multipliers."""
         pb = self.problem

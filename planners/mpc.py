@@ -50,7 +50,7 @@ from numba import njit
 from torchref.exceptions import ConfigError, NonFiniteError, ShapeError
 
 from .obstacles import Ellipse, HalfPlane, Obstacle
-from .osqp_sqp import OsqpSqpSettings, OsqpSqpSolver
+from .osqp_sqp import OsqpSqpSettings
 from .problem import (
     UNUSED_SLOT_C0,
     NavConfig,
@@ -70,6 +70,7 @@ from .safety import (
     follow_path,
     segment_safe,
 )
+from .solvers import PlanSolver, make_plan_solver, plan_solver_names, settings_type
 
 __all__ = ["GO_STATUSES", "STOP_STATUSES", "NavMPC", "Plan", "initial_guess"]
 
@@ -149,7 +150,8 @@ class NavMPC:
         horizon, dt, q_xy, q_theta, r, alpha, delta, v_min, v_max, r_consistency: See
             :class:`NavConfig` (``r_consistency`` weighs each input's change from the previous
             plan shifted to the new start; zero, the paper's cost, by default).
-        solver: ``"osqp"`` (SQP on OSQP) or ``"ipopt"`` (CasADi + IPOPT).
+        solver: A registered solver (:mod:`planners.solvers`): ``"osqp"`` (the SQP; its QP
+            step set by :attr:`OsqpSqpSettings.qp_backend`) or ``"ipopt"`` (CasADi + IPOPT).
         slack_weight: L1 penalty on DCBF slack; ``None`` for hard DCBFs.
         max_obstacles: Obstacle slots per solve; the nearest ones to the guessed path are
             used. ``None`` uses every obstacle (one slot each).
@@ -157,6 +159,8 @@ class NavMPC:
         ipopt: Settings of the IPOPT solver (:class:`planners.ipopt_solver.IpoptSettings`).
         safety: Verification, repair, far-goal and stop settings
             (:class:`planners.safety.SafetySettings`).
+        solver_settings: Settings of the chosen solver, of its registered type (else the
+            one of ``sqp`` / ``ipopt`` of that type, else its defaults).
 
     Example:
         >>> mpc = NavMPC([Ellipse((2.0, 0.1), (0.5, 0.4))], solver="osqp")
@@ -185,9 +189,11 @@ class NavMPC:
         ipopt=None,
         safety: SafetySettings | None = None,
         r_consistency: Sequence[float] = (0.0, 0.0, 0.0),
+        solver_settings=None,
     ) -> None:
-        if solver not in ("osqp", "ipopt"):
-            raise ConfigError(f"solver must be 'osqp' or 'ipopt', got {solver!r}")
+        if solver not in plan_solver_names():
+            names = sorted(plan_solver_names())
+            raise ConfigError(f"solver must be one of {names}, got {solver!r}")
         if max_obstacles is not None and (int(max_obstacles) != max_obstacles or max_obstacles < 1):
             raise ConfigError(f"max_obstacles must be an integer >= 1 or None, got {max_obstacles}")
         self.config = NavConfig(
@@ -205,8 +211,7 @@ class NavMPC:
         )
         self.solver_name = solver
         self.max_obstacles = max_obstacles
-        self._sqp_settings = sqp
-        self._ipopt_settings = ipopt
+        self._solver_settings = _pick_settings(solver, solver_settings, sqp, ipopt)
         self.safety = safety or SafetySettings()
         self._problem: NavProblem | None = None
         self._solver = None
@@ -264,8 +269,8 @@ class NavMPC:
         """Forget the previous plan (the next solve is a cold start, bit-identical to the
         first solve: the OSQP solver, with its adapted step size, is rebuilt too; IPOPT's
         CasADi functions keep no state between calls and are kept, their build is slow)."""
-        if self.solver_name == "osqp":
-            self._solver = None
+        if self._solver is not None:
+            self._solver.reset()
         self._prev: Plan | None = None
         self._v_ref: np.ndarray | None = None
         self._prev_y: np.ndarray | None = None
@@ -273,14 +278,9 @@ class NavMPC:
         self._prev_goal: np.ndarray | None = None
         self._slot_ids = [-1] * self._problem.num_slots
 
-    def _get_solver(self):
+    def _get_solver(self) -> PlanSolver:
         if self._solver is None:
-            if self.solver_name == "osqp":
-                self._solver = OsqpSqpSolver(self._problem, self._sqp_settings)
-            else:
-                from .ipopt_solver import IpoptSolver
-
-                self._solver = IpoptSolver(self._problem, self._ipopt_settings)
+            self._solver = make_plan_solver(self.solver_name, self._problem, self._solver_settings)
         return self._solver
 
     def _select(self, path_w: np.ndarray) -> tuple[list[Obstacle | None], np.ndarray]:
@@ -446,12 +446,9 @@ class NavMPC:
         quad = self._quad(tight)
         y_guess = xd_guess = None
         if shift is not None and self._prev_y is not None:
-            if self.solver_name == "osqp":
-                y_guess = self._solver.shift_duals(self._prev_y, shift, slot_map)
-            else:
-                y_guess, xd_guess = self._solver.shift_duals(
-                    self._prev_y, self._prev_xd, shift, slot_map
-                )
+            y_guess, xd_guess = self._solver.shift_multipliers(
+                self._prev_y, self._prev_xd, shift, slot_map
+            )
         # Solve in a frame translated to the start: OSQP's tolerances are relative to the
         # magnitudes of A x, and world coordinates tens of metres out would loosen them.
         origin = np.array([z0[0], z0[1], 0.0])
@@ -664,3 +661,12 @@ def _distance_bounds(path, ell_c, ell_r, ell_idx, hp_n, hp_b, hp_idx, out):
         for t in range(path.shape[0]):
             best = min(best, hp_n[j, 0] * path[t, 0] + hp_n[j, 1] * path[t, 1] - hp_b[j])
         out[hp_idx[j]] = best
+
+
+def _pick_settings(name: str, settings, sqp, ipopt):
+    """The settings for solver ``name``: ``settings``, else whichever of the per-solver
+    keywords has its type (``sqp=`` / ``ipopt=`` predate the registry), else None."""
+    if settings is not None:
+        return settings
+    kind = settings_type(name)
+    return next((s for s in (sqp, ipopt) if kind is not None and isinstance(s, kind)), None)

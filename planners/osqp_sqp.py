@@ -1,13 +1,13 @@
-"""SQP for the navigation OCP on OSQP: one sparse QP per iteration, values updated in place.
+"""SQP for the navigation OCP: one QP of a fixed sparsity pattern per iteration.
 
 Each iteration linearises the dynamics and DCBFs around the current iterate
 (:meth:`NavProblem.linearise`), solves the QP slack-free (elastic only when the linearisation
 is infeasible, see :meth:`OsqpSqpSolver.solve`) and line-searches an exact L1 merit, accepting
-full steps near convergence. Each QP is first tried by warm active-set steps from the
-previous duals (:mod:`planners.active_set`: exact when they converge, on about two thirds of
-the QPs); otherwise the new values go into the QP whose pattern OSQP already factorised
-(``OSQP.update``: no re-setup), warm started with the previous primal and dual values and
-polished. Default policy: iterate until the convergence test passes,
+full steps near convergence. The QP step is a back end of :mod:`planners.qp_backends`
+(:attr:`OsqpSqpSettings.qp_backend`): by default warm active-set steps from the previous
+duals (:mod:`planners.active_set`: exact when they converge, on three in five QPs), and
+DAQP on the condensed QP where they do not (OSQP, updated in place and polished, before
+the replay table said otherwise). Default policy: iterate until the convergence test passes,
 capped at ``max_iter`` (see :class:`OsqpSqpSettings` for why not one iteration per re-plan).
 
 Why our own SQP and not a general NLP solver: the problem has one fixed structure, so a QP
@@ -18,17 +18,17 @@ CasADi's per-call overhead (see ``benchmarks/bench_mpc.py``).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import osqp
 import scipy.sparse as sp
 from numba import njit
 
 from torchref.exceptions import ConfigError
 
-from .active_set import ActiveSetSettings, ActiveSetSolver
 from .problem import NavProblem, rollout
+from .qp_backends import QPInstance, QPSolution, make_backend
 
 __all__ = ["OsqpSqpSettings", "OsqpSqpSolver", "SolveResult"]
 
@@ -110,6 +110,15 @@ class OsqpSqpSettings:
     :mod:`planners.active_set`). Their solution is the exact QP solution, verified by the
     QP's optimality conditions; a guess that does not converge in this many steps costs
     ~0.1 ms per step and falls back to OSQP, warm started as before."""
+    qp_backend: str = "active_set_daqp"
+    """The QP step (:data:`planners.qp_backends.QP_BACKENDS`): ``"active_set_daqp"`` (ours,
+    then DAQP on the condensed QP where it does not converge), ``"active_set"`` (ours, then
+    OSQP: the former default), ``"osqp"``, ``"daqp"`` or ``"proxqp"``. Replayed on 1,802
+    closed-loop QPs (docs/planners.md, "The QP step"): the same median as ours alone
+    (0.12-0.13 ms), p99 4.0 ms against 9.5 and every solution exact, where OSQP's fallback
+    left 9 at ADMM accuracy; DAQP alone 1.5 ms at the median (condensing, dense setup)."""
+    active_dual_tol: float = 1e-9
+    """A warm dual beyond this marks its row active in a working-set warm start (DAQP)."""
     elastic_weight: float = 1e4
     """With hard DCBFs (``slack_weight=None``) each QP still gets the per-step slack, at this
     L1 weight (elastic mode, > 0): the linearisation around a guess through an obstacle is
@@ -128,6 +137,11 @@ class OsqpSqpSettings:
             raise ConfigError(f"deadline_s must be > 0 or None, got {self.deadline_s}")
         if self.active_set_max_steps < 0:
             raise ConfigError(f"active_set_max_steps must be >= 0, got {self.active_set_max_steps}")
+        from .qp_backends import QP_BACKENDS
+
+        if self.qp_backend not in QP_BACKENDS:
+            names = sorted(QP_BACKENDS)
+            raise ConfigError(f"qp_backend must be one of {names}, got {self.qp_backend!r}")
         if not 0.0 < self.elastic_weight < float("inf"):
             raise ConfigError(f"elastic_weight must be finite and > 0, got {self.elastic_weight}")
 
@@ -166,7 +180,6 @@ class OsqpSqpSolver:
     def __init__(self, problem: NavProblem, settings: OsqpSqpSettings | None = None) -> None:
         self.problem = problem
         self.settings = settings or OsqpSqpSettings()
-        self._solver: osqp.OSQP | None = None
         self._elastic = False
         st = self.settings
         # Proximal term 1/2 mu |x - x_bar|^2 on headings and inputs: a constant addition to P
@@ -191,45 +204,15 @@ class OsqpSqpSolver:
         # First rows of the blocks, in this order, for the kernels below.
         blocks = ("init", "dynamics", "dcbf", "input", "slack", "heading")
         self._row_starts = np.array([problem.rows[b].start for b in blocks], np.int64)
-        self._active = (
-            ActiveSetSolver(
-                problem.H_pattern,
-                problem.A_pattern,
-                ActiveSetSettings(max_steps=self.settings.active_set_max_steps),
-            )
-            if self.settings.active_set_max_steps > 0
-            else None
-        )
+        self._backend = make_backend(st.qp_backend, problem, st)
+        self.recorder: Callable[[QPInstance, QPSolution], None] | None = None
+        """Called with every QP and its solution (``planners.qp_record``), None: off."""
 
-    def _set_admm_limit(self, limit: int | None) -> None:
-        """OSQP's ADMM iteration cap (None: ``osqp_max_iter``), changed only when it differs."""
-        limit = self.settings.osqp_max_iter if limit is None else limit
-        if limit != self._admm_limit:
-            self._solver.update_settings(max_iter=limit)
-            self._admm_limit = limit
-
-    def _setup(self, data, q, h_data) -> None:
-        pb, st = self.problem, self.settings
-        self._solver = osqp.OSQP()
-        P = sp.csc_matrix((h_data, self._P.indices, self._P.indptr), shape=self._P.shape)
-        self._solver.setup(
-            P,
-            q,
-            pb.A_matrix(data),
-            data.l,
-            data.u,
-            verbose=False,
-            eps_abs=st.eps_abs,
-            eps_rel=st.eps_rel,
-            max_iter=st.osqp_max_iter,
-            polishing=st.polishing,
-            warm_starting=True,
-            check_dualgap=False,  # measured: doubles the p95 here and adds nothing for SQP
-            check_termination=st.check_termination,
-            rho=st.admm_rho,
-            adaptive_rho_interval=st.adaptive_rho_interval,
-        )
-        self._admm_limit = st.osqp_max_iter
+    def reset(self) -> None:
+        """Forget state kept between solves (the QP back end's factorisation and adapted
+        step size, the elastic mode): the next solve is bit-identical to a first one."""
+        self._backend.reset()
+        self._elastic = False
 
     def solve(
         self,
@@ -281,8 +264,8 @@ class OsqpSqpSolver:
         y = y_guess
         # Only duals from a previous solve guess an active set (a cold start has none).
         warm_duals = y_guess is not None and y_guess.shape == (pb.m,)
-        self.admm_iterations: list[int] = []  # per QP of the last solve (diagnostics)
-        self.active_set_steps: list[int] = []  # per QP: KKT solves, 0 when not tried
+        self.qp_iterations: list[int] = []  # per QP of the last solve: the back end's count
+        self.qp_paths: list[str] = []  # per QP: what solved it ("active_set", OSQP's status)
         converged = inaccurate = failed = False
         it = 0
         for it in range(1, iteration_limit + 1):  # noqa: B007 (it is reported)
@@ -315,17 +298,11 @@ class OsqpSqpSolver:
             status, x_qp, y_qp, polished = self._solve_qp(data, q, h_data, x_bar, y, warm_duals)
             if not self._elastic and status != "solved":
                 # No slack-free solution (a linearisation through an obstacle, or a start
-                # inside one) or ADMM stalled on it: the elastic QP instead.
+                # inside one) or the QP step stalled on it: the elastic QP instead.
                 self._elastic = True
                 data.u[pb.rows["slack"]] = np.inf
                 q[pb.n_z + pb.n_v :] = st.elastic_weight if hard else cfg.slack_weight
-                self._solver.update(q=q, l=data.l, u=data.u)
-                self._set_admm_limit(None)
-                self._solver.warm_start(x=x_bar, y=y)
-                res = self._solver.solve(raise_error=False)
-                self.admm_iterations.append(int(res.info.iter))
-                status, x_qp, y_qp = res.info.status, res.x, res.y
-                polished = res.info.status_polish == 1
+                status, x_qp, y_qp, polished = self._solve_qp(data, q, h_data, x_bar, y, warm_duals)
             if self._elastic and status == "solved":
                 # Back to slack-free QPs once the elastic step needs no slack (usually one
                 # step after a guess through an obstacle).
@@ -333,8 +310,7 @@ class OsqpSqpSolver:
             warm_duals = True
             # An ADMM iterate stopped at its cap is still a usable direction: the merit line
             # search below rejects it if it does not descend.
-            usable = status in ("solved", "solved inaccurate", "maximum iterations reached")
-            if not usable or not np.isfinite(x_qp).all():
+            if status in ("failed", "infeasible") or not np.isfinite(x_qp).all():
                 failed = it == 1
                 break
             inaccurate = status != "solved"
@@ -411,32 +387,21 @@ class OsqpSqpSolver:
         )
 
     def _solve_qp(self, data, q, h_data, x_bar, y, warm_duals):
-        """One QP: warm active-set steps first (when the duals guess an active set and the
-        QP is slack-free), OSQP when they do not converge.
+        """One QP through the back end (:mod:`planners.qp_backends`).
 
         Returns:
-            ``(status, x, y, polished)``: OSQP's status string ("solved" for an active-set
-            solution, which is exact), the primal and dual solution, and whether the step
-            is exact (an active-set solution or a polished OSQP one).
+            ``(status, x, y, exact)``: ``"solved"``, ``"inaccurate"`` (a usable iterate at
+            reduced accuracy), ``"infeasible"`` or ``"failed"``; the primal and dual solution;
+            whether the step is exact (an active-set solution or a polished one).
         """
-        st = self.settings
-        if self._active is not None and warm_duals and not self._elastic:
-            # Arrays of the problem's own pattern, built here: no argument checks needed.
-            res = self._active.solve_unchecked(h_data, q, data.A_data, data.l, data.u, y)
-            self.active_set_steps.append(res.steps)
-            if res.solved:
-                return "solved", res.x, res.y, True
-        else:
-            self.active_set_steps.append(0)
-        if self._solver is None:
-            self._setup(data, q, h_data)
-        else:
-            self._solver.update(q=q, l=data.l, u=data.u, Ax=data.A_data, Px=h_data)
-        self._set_admm_limit(st.slack_free_admm_max_iter if not self._elastic else None)
-        self._solver.warm_start(x=x_bar, y=y)
-        res = self._solver.solve(raise_error=False)
-        self.admm_iterations.append(int(res.info.iter))
-        return res.info.status, res.x, res.y, res.info.status_polish == 1
+        qp = QPInstance(h_data, q, data.A_data, data.l, data.u, x_bar, y, warm_duals,
+                        self._elastic)  # fmt: skip
+        sol = self._backend.solve(qp)
+        self.qp_iterations.append(sol.iterations)
+        self.qp_paths.append(sol.detail)
+        if self.recorder is not None:
+            self.recorder(qp, sol)
+        return sol.status, sol.x, sol.y, sol.exact
 
     def cost_and_violation(self, z, v, goal, quad, v_ref=None) -> tuple[float, np.ndarray]:
         """``J(z, v)`` and the per-step worst DCBF violation ``(N,)`` (>= 0) of a plan."""
@@ -446,6 +411,10 @@ class OsqpSqpSolver:
         """Exact L1 merit: cost plus ``rho`` times the per-step worst DCBF violation."""
         J, V = self.cost_and_violation(z, v, goal, quad)
         return J + rho * float(np.sum(V))
+
+    def shift_multipliers(self, y, x_dual, shift: int, slot_map: np.ndarray):
+        """:class:`planners.solvers.PlanSolver`'s shift: the duals (no bound duals here)."""
+        return self.shift_duals(y, shift, slot_map), None
 
     def shift_duals(self, y: np.ndarray, shift: int, slot_map: np.ndarray) -> np.ndarray:
         """Shift constraint duals by ``shift`` steps and re-slot the DCBF duals.

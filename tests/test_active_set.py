@@ -139,8 +139,9 @@ def test_planner_with_active_set_steps_matches_osqp_only():
 
             def counted(*a, _solve=solve, _mpc=mpc, _counts=counts, **k):
                 plan = _solve(*a, **k)
-                _counts["qp"] += len(_mpc._solver.active_set_steps)
-                _counts["osqp"] += len(_mpc._solver.admm_iterations)
+                paths = _mpc._solver.qp_paths
+                _counts["qp"] += len(paths)
+                _counts["osqp"] += sum(p != "active_set" for p in paths)
                 return plan
 
             mpc.solve = counted

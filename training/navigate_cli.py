@@ -22,6 +22,7 @@ from pathlib import Path
 
 from planners.course import load_course
 from planners.simulation import SimConfig
+from planners.solvers import plan_solver_names
 from torchref.cli import run_cli
 from torchref.exceptions import ConfigError
 from training.navigation import (
@@ -44,7 +45,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", help="write the metrics (a list for several courses) as JSON")
     p.add_argument("--table", action="store_true", help="print a markdown table at the end")
     p.add_argument("--write-course", help="write the course as JSON and exit")
-    p.add_argument("--solver", default="osqp", choices=("osqp", "ipopt"))
+    p.add_argument("--solver", default="osqp", choices=plan_solver_names())
     p.add_argument("--max-time-s", type=float, default=400.0, help="time limit per run")
     p.add_argument("--seed", type=int, default=0, help="seed of the start's leg offsets")
     p.add_argument(
