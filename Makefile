@@ -27,12 +27,17 @@ browser:
 	  echo "installing Debian's chromium (dashboard tests and demo screenshots)"; \
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -q chromium >/dev/null; }
 
+# pip at -qq: errors still print, but not the machine's index warnings nor setuptools' build
+# notes (screens of them at -q); the echo lines say what is being installed.
 $(STAMP): pyproject.toml
-	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q "$(TORCH)"
-	$(PY) -m pip install -q -e ".[dev]"
-	touch $(STAMP)
+	@test -x $(PY) || { echo "make: creating $(VENV) with $(PYTHON)"; $(PYTHON) -m venv $(VENV); }
+	@echo "make: installing pip and $(TORCH) (CPU build)"
+	@$(PY) -m pip install -qq --upgrade pip
+	@$(PY) -m pip install -qq "$(TORCH)"
+	@echo "make: installing torchref with its dev extras (minutes on a fresh machine)"
+	@$(PY) -m pip install -qq -e ".[dev]"
+	@touch $(STAMP)
+	@echo "make: $(VENV) ready"
 
 demo: browser $(STAMP)
 	$(PY) -m viz.demo --out $(OUT)

@@ -24,8 +24,8 @@ from training.config import (
 )
 from training.export import onnx_actions
 from training.export_cli import export_checkpoint
-from training.gpu_run import export_scalars
 from training.policy_io import load_actor
+from training.run_scalars import export_scalars
 from training.train import TrainArgs, configure, train
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from torchref.clf import CLFConfig
 from training.config import TrainConfig
-from training.gpu_run import export_scalars
+from training.run_scalars import export_scalars
 
 
 def paper_rewards(cfg: TrainConfig) -> None:

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import torch
 
+from training.run_scalars import export_scalars
+
 
 @dataclass
 class GpuRunArgs:
@@ -41,19 +43,6 @@ class GpuRunArgs:
     compile: bool = False
     """Compile the env's step graphs (Triton on CUDA). Off by default in this unattended run:
     the compiled step is verified on the CPU only; no GPU has run it yet."""
-
-
-def export_scalars(run_dir: Path) -> dict:
-    """Every scalar of the tensorboard events in ``run_dir`` as ``{tag: [[step, value]]}``."""
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    out: dict[str, list] = {}
-    for ev in sorted(run_dir.glob("events.out.tfevents.*")):
-        acc = EventAccumulator(str(ev), size_guidance={"scalars": 0})
-        acc.Reload()
-        for tag in acc.Tags()["scalars"]:
-            out.setdefault(tag, []).extend([e.step, e.value] for e in acc.Scalars(tag))
-    return out
 
 
 def run(args: GpuRunArgs) -> dict:

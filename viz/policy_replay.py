@@ -43,10 +43,9 @@ from torchref.exceptions import CheckpointError, ConfigError
 from training.backends.model import build_model
 from training.sim2sim import Recording
 from viz.dashboard_robot import RobotView
-from viz.dashboard_rollout import polyline_segments
+from viz.dashboard_rollout import footprint_segments, polyline_segments
 from viz.dashboard_server import guarded, serve_dashboard, server_url, start_server, stop_server
 from viz.playback import Playback
-from viz.reference_dashboard import footprint_segments
 
 __all__ = [
     "RECORDING_FIELDS",

@@ -45,6 +45,7 @@ from viz.dashboard_rollout import (
     ReferenceMode,
     ReferenceRollout,
     RolloutConfig,
+    footprint_segments,
     polyline_segments,
     roll_out,
     sanitize_command,
@@ -62,9 +63,6 @@ from viz.playback import Playback
 
 ROOT = "/reference"
 """Scene path of everything this dashboard draws."""
-
-FOOT_SIZE_M = (0.22, 0.09)
-"""Drawn footprint (length, width) of a G1 sole, metres."""
 
 COLORS = {
     "com_nominal": (120, 120, 120),
@@ -136,27 +134,6 @@ def _clamp(value: object, lo: float, hi: float, default: float) -> float:
     except (TypeError, ValueError):
         return default
     return default if not math.isfinite(v) else min(hi, max(lo, v))
-
-
-def footprint_segments(pos_w: np.ndarray, yaw: np.ndarray, lift: float = 0.01) -> np.ndarray:
-    """Outlines of sole rectangles at footstep positions.
-
-    Args:
-        pos_w: Footstep centres. Shape: (K, 3).
-        yaw: Footstep headings. Shape: (K,).
-        lift: Height above the footstep at which the outline is drawn, metres.
-
-    Returns:
-        Four segments per footstep. Shape: (4K, 2, 3).
-    """
-    hl, hw = 0.5 * FOOT_SIZE_M[0], 0.5 * FOOT_SIZE_M[1]
-    corners = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])  # (4, 2)
-    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-    x = pos_w[:, None, 0] + c * corners[None, :, 0] - s * corners[None, :, 1]
-    y = pos_w[:, None, 1] + s * corners[None, :, 0] + c * corners[None, :, 1]
-    z = np.broadcast_to(pos_w[:, None, 2] + lift, x.shape)
-    p = np.stack([x, y, z], axis=-1)  # (K, 4, 3)
-    return np.stack([p, np.roll(p, -1, axis=1)], axis=2).reshape(-1, 2, 3)
 
 
 @dataclass(frozen=True)

@@ -77,7 +77,7 @@ def plot(scalars: dict, title: str, out_path: Path, control_dt: float = 0.02) ->
 
 
 def main() -> None:
-    from training.gpu_run import export_scalars
+    from training.run_scalars import export_scalars
 
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--run", required=True, help="run folder with tensorboard events")
