@@ -11,7 +11,7 @@ import math
 import pytest
 import torch
 
-from torchref.exceptions import CheckpointError
+from torchref.exceptions import CheckpointError, ConfigError
 from training import checkpoint, terrain_eval
 from training.config import cpu_terrain, cpu_walk
 from training.export_cli import export_checkpoint
@@ -111,3 +111,27 @@ def test_reward_terms_newer_than_a_checkpoint_join_its_term_list():
 
 def _term_name(term) -> str:
     return term["name"] if isinstance(term, dict) else term.name
+
+
+def test_a_spawn_across_a_riser_stands_on_the_upper_tread():
+    """With a spawn clearance the start height is the highest terrain around the spawn point,
+    so an env spawned on a flight does not start with a foot inside a step."""
+    from torchref.terrain.generator import TerrainType, generate, single_config
+    from training.config import CurriculumConfig
+    from training.step_graphs import _spawn_height
+
+    grid = generate(single_config(TerrainType.STAIRS_UP, size_m=10.0, step_height_m=(0.1, 0.1)))
+    hf = grid.heightfield
+    cx, cy = grid.sub(0, 0).centre_xy_w
+    # A stairs_up tile descends from its platform: 0.1 m lower per 0.3 m tread outward. A point
+    # 0.1 m outside a riser (on the lower tread) with a 0.25 m clearance reaches the upper one.
+    x_riser = cx + 1.5 + 0.3 * 2  # two treads out from the 3 m platform's edge (cells of 5 cm)
+    xy = torch.tensor([[x_riser + 0.1, cy], [cx, cy]])
+    under = _spawn_height(hf, xy, 0.0)
+    high = _spawn_height(hf, xy, 0.25)
+    assert torch.allclose(high[0] - under[0], torch.tensor(0.1), atol=1e-5), (under, high)
+    assert torch.allclose(high[1], under[1])  # the flat platform: unchanged
+    with pytest.raises(ConfigError, match="spawn_half_range_m"):
+        CurriculumConfig(spawn_half_range_m=0.0)
+    with pytest.raises(ConfigError, match="spawn_clearance_m"):
+        CurriculumConfig(spawn_clearance_m=-0.1)

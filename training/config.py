@@ -274,6 +274,20 @@ class CurriculumConfig:
     """Level up when the robot walked farther than this fraction of a sub-terrain side."""
     demote_fraction: float = 0.5
     """Level down when it walked less than this fraction of the commanded distance."""
+    spawn_half_range_m: float = 0.5
+    """Envs spawn uniformly in the square of this half side around their tile's centre (m);
+    beyond the 1.7 m platform of a stairs tile they start on the flight itself."""
+    spawn_clearance_m: float = 0.0
+    """The spawn height is the highest terrain within this distance of the spawn point along
+    x and y (m; 0: the height under it), so a start across a riser stands on the upper tread
+    and drops onto the lower one instead of starting with a foot inside the step."""
+
+    def __post_init__(self) -> None:
+        if not (self.spawn_half_range_m > 0 and self.spawn_clearance_m >= 0):
+            raise ConfigError(
+                "spawn_half_range_m must be > 0 and spawn_clearance_m >= 0, got "
+                f"{self.spawn_half_range_m}, {self.spawn_clearance_m}"
+            )
 
 
 @dataclass

@@ -277,6 +277,17 @@ def observe(
     return obs_terms.policy_and_critic(x, joint_offset, u_noise)
 
 
+def _spawn_height(heightfield, xy: torch.Tensor, clearance_m: float) -> torch.Tensor:
+    """Highest terrain on a 3 x 3 stencil of half side ``clearance_m`` around each spawn point
+    (the height under it when 0). Shape: (B, 2) -> (B,)."""
+    if clearance_m == 0.0 or heightfield is None:
+        return proprio.ground_height(heightfield, xy)
+    d = torch.tensor([-clearance_m, 0.0, clearance_m], dtype=xy.dtype, device=xy.device)
+    offsets = torch.stack(torch.meshgrid(d, d, indexing="ij"), dim=-1).reshape(-1, 2)
+    pts = (xy[:, None, :] + offsets[None]).reshape(-1, 2)
+    return proprio.ground_height(heightfield, pts).view(xy.shape[0], -1).amax(dim=-1)
+
+
 def reset_state(
     c: StepConstants,
     s: StepState,
@@ -309,9 +320,10 @@ def reset_state(
         origin_xy = c.origins_w[levels, c.cols][:, :2]
     else:
         origin_xy = torch.zeros(B, 2, dtype=u.dtype, device=u.device)
-    xy = origin_xy + (2.0 * u_xy - 1.0) * 0.5
+    spawn = cfg.curriculum
+    xy = origin_xy + (2.0 * u_xy - 1.0) * spawn.spawn_half_range_m
     yaw = (2.0 * u_yaw[:, 0] - 1.0) * math.pi
-    ground = proprio.ground_height(c.heightfield, xy)
+    ground = _spawn_height(c.heightfield, xy, spawn.spawn_clearance_m)
     qpos, qvel, phase, side, bank_cmd, on_bank = start_pose(
         c, xy, yaw, ground, u_bank[:, 0], u_phase[:, 0] * (0.999 * cfg.reference.T),
         u_side[:, 0] < 0.5, u_stand[:, 0],
