@@ -327,52 +327,94 @@ def _one_blas_thread():
 _BLAS = None
 
 
-class DaqpBackend:
+@dataclass
+class DenseQP:
+    """The condensed QP a dense back end solves:
+    ``min 1/2 w^T H w + f^T w  s.t.  lower <= [w; C w] <= upper`` (bounds first), with the
+    warm start in the same order."""
+
+    H: np.ndarray
+    """Hessian. Shape: ``(n_w, n_w)``."""
+    f: np.ndarray
+    """Linear cost. Shape: ``(n_w,)``."""
+    C: np.ndarray
+    """General rows (DCBF, heading). Shape: ``(n_g, n_w)``."""
+    lower: np.ndarray
+    """Lower bounds of ``[w; C w]`` (finite: +-``INF``). Shape: ``(n_w + n_g,)``."""
+    upper: np.ndarray
+    """Upper bounds of ``[w; C w]``. Shape: ``(n_w + n_g,)``."""
+    w_warm: np.ndarray
+    """Primal warm start. Shape: ``(n_w,)``."""
+    lam_warm: np.ndarray | None
+    """Dual warm start of ``[w; C w]`` (None: none). Shape: ``(n_w + n_g,)``."""
+
+
+class _CondensedBackend:
+    """A dense solver on the condensed QP: condense, :meth:`_solve_dense`, expand, on one BLAS
+    thread. Subclasses return ``(status, w, lam, iterations, detail)`` from ``_solve_dense``
+    (``lam`` in the order of :class:`DenseQP`'s rows)."""
+
+    name = ""
+    exact = False
+    """The solver's solutions are exact (an active set), not to an iterative tolerance."""
+
+    def __init__(self, problem: NavProblem, settings: OsqpSqpSettings) -> None:
+        self._condenser = Condenser(problem)
+        self.settings = settings
+
+    def reset(self) -> None:
+        pass
+
+    def solve(self, qp: QPInstance) -> QPSolution:
+        with _one_blas_thread():
+            cd = self._condenser
+            H, f, lo_b, hi_b, C, lo_g, hi_g, maps = cd.condense(qp)
+            dense = DenseQP(
+                H, f, C, np.maximum(np.r_[lo_b, lo_g], -INF), np.minimum(np.r_[hi_b, hi_g], INF),
+                qp.x_warm[cd.n_z :], qp.y_warm[cd.ineq] if qp.warm_duals else None,
+            )  # fmt: skip
+            status, w, lam, iterations, detail = self._solve_dense(dense)
+            if status != "solved" or not np.isfinite(w).all():
+                status = status if status != "solved" else "failed"
+                return QPSolution(status, np.full(len(qp.q), np.nan), qp.y_warm, False,
+                                  iterations, detail)  # fmt: skip
+            n_w = len(lo_b)
+            x, y = cd.expand(np.asarray(w), lam[:n_w], lam[n_w:], maps, qp.q)
+            return QPSolution("solved", x, y, self.exact, iterations, detail)
+
+    def _solve_dense(self, qp: DenseQP):
+        raise NotImplementedError
+
+
+class DaqpBackend(_CondensedBackend):
     """DAQP (dual active set, dense) on the condensed QP, warm started with the previous
     working set: the rows whose warm dual is nonzero, through DAQP's ``sense`` flags."""
 
     name = "daqp"
+    exact = True
 
     def __init__(self, problem: NavProblem, settings: OsqpSqpSettings) -> None:
         try:
             import daqp  # noqa: F401
         except ImportError as err:  # pragma: no cover - a dependency of the project
             raise ConfigError("qp_backend='daqp' needs daqp: pip install daqp") from err
-        self._condenser = Condenser(problem)
-        self._tol = settings.active_dual_tol
+        super().__init__(problem, settings)
 
-    def reset(self) -> None:
-        pass
-
-    def solve(self, qp: QPInstance) -> QPSolution:
+    def _solve_dense(self, qp: DenseQP):
         import daqp
 
-        with _one_blas_thread():
-            return self._solve(qp, daqp)
-
-    def _solve(self, qp: QPInstance, daqp) -> QPSolution:
-        cd = self._condenser
-        H, f, lo_b, hi_b, C, lo_g, hi_g, maps = cd.condense(qp)
-        n_w = len(lo_b)
-        y_in = qp.y_warm[cd.ineq]
-        sense = np.zeros(len(y_in), dtype=np.int32)
-        if qp.warm_duals:
+        sense = np.zeros(len(qp.lower), dtype=np.int32)
+        if qp.lam_warm is not None:
             # DAQP's flags: 1 active, 2 at the lower bound (bounds first, as its rows).
-            sense[y_in > self._tol] = 1
-            sense[y_in < -self._tol] = 3
-        upper = np.minimum(np.r_[hi_b, hi_g], INF)
-        lower = np.maximum(np.r_[lo_b, lo_g], -INF)
-        w, _, flag, info = daqp.solve(H, f, C, upper, lower, sense)
-        if flag < 1 or not np.isfinite(w).all():
-            status = "infeasible" if flag == DAQP_INFEASIBLE else "failed"
-            return QPSolution(status, np.full(len(qp.q), np.nan), qp.y_warm, False,
-                              int(info["iterations"]), f"exitflag {flag}")  # fmt: skip
-        lam = np.asarray(info["lam"])
-        x, y = cd.expand(np.asarray(w), lam[:n_w], lam[n_w:], maps, qp.q)
-        return QPSolution("solved", x, y, True, int(info["iterations"]), "daqp")
+            tol = self.settings.active_dual_tol
+            sense[qp.lam_warm > tol] = 1
+            sense[qp.lam_warm < -tol] = 3
+        w, _, flag, info = daqp.solve(qp.H, qp.f, qp.C, qp.upper, qp.lower, sense)
+        status = "solved" if flag >= 1 else "infeasible" if flag == DAQP_INFEASIBLE else "failed"
+        return status, w, np.asarray(info["lam"]), int(info["iterations"]), f"daqp {flag}"
 
 
-class ProxQPBackend:
+class ProxQPBackend(_CondensedBackend):
     """ProxSuite's dense ProxQP on the condensed QP, warm started with the previous QP's
     primal and dual values (``WARM_START`` with the SQP's iterate and duals)."""
 
@@ -383,48 +425,37 @@ class ProxQPBackend:
             import proxsuite  # noqa: F401
         except ImportError as err:  # pragma: no cover - a dependency of the project
             raise ConfigError("qp_backend='proxqp' needs proxsuite: pip install proxsuite") from err
-        self._condenser = Condenser(problem)
+        super().__init__(problem, settings)
         self._qp = None
 
     def reset(self) -> None:
         self._qp = None
 
-    def solve(self, qp: QPInstance) -> QPSolution:
+    def _solve_dense(self, qp: DenseQP):
         from proxsuite import proxqp
 
-        with _one_blas_thread():
-            return self._solve(qp, proxqp)
-
-    def _solve(self, qp: QPInstance, proxqp) -> QPSolution:
-        cd = self._condenser
-        H, f, lo_b, hi_b, C_g, lo_g, hi_g, maps = cd.condense(qp)
-        n_w = len(lo_b)
-        C = np.r_[np.eye(n_w), C_g]
-        lo, hi = np.maximum(np.r_[lo_b, lo_g], -INF), np.minimum(np.r_[hi_b, hi_g], INF)
+        n_w = qp.H.shape[0]
+        C = np.r_[np.eye(n_w), qp.C]
         if self._qp is None:
-            self._qp = proxqp.dense.QP(H.shape[0], 0, C.shape[0])
+            self._qp = proxqp.dense.QP(n_w, 0, C.shape[0])
             st = self._qp.settings
             st.eps_abs, st.eps_rel, st.verbose = PROXQP_EPS_ABS, 0.0, False
             st.initial_guess = proxqp.InitialGuess.WARM_START
             # Its default caps (10,000 outer x 1,500 inner) let one QP of the replay run for
             # minutes.
             st.max_iter, st.max_iter_in = PROXQP_MAX_ITER, PROXQP_MAX_ITER_IN
-            self._qp.init(H, f, None, None, C, lo, hi)
+            self._qp.init(qp.H, qp.f, None, None, C, qp.lower, qp.upper)
         else:
-            self._qp.update(H, f, None, None, C, lo, hi)
-        w0 = qp.x_warm[cd.n_z :]
-        z0 = qp.y_warm[cd.ineq] if qp.warm_duals else np.zeros(C.shape[0])
-        self._qp.solve(w0, None, z0)
+            self._qp.update(qp.H, qp.f, None, None, C, qp.lower, qp.upper)
+        z0 = qp.lam_warm if qp.lam_warm is not None else np.zeros(C.shape[0])
+        self._qp.solve(qp.w_warm, None, z0)
         r = self._qp.results
-        w = np.asarray(r.x)
-        if r.info.status != proxqp.QPSolverOutput.PROXQP_SOLVED or not np.isfinite(w).all():
-            out = proxqp.QPSolverOutput
-            status = "infeasible" if r.info.status == out.PROXQP_PRIMAL_INFEASIBLE else "failed"
-            return QPSolution(status, np.full(len(qp.q), np.nan), qp.y_warm, False,
-                              int(r.info.iter), str(r.info.status))  # fmt: skip
-        z = np.asarray(r.z)
-        x, y = cd.expand(w, z[:n_w], z[n_w:], maps, qp.q)
-        return QPSolution("solved", x, y, False, int(r.info.iter), "proxqp")
+        out = proxqp.QPSolverOutput
+        status = (
+            "solved" if r.info.status == out.PROXQP_SOLVED
+            else "infeasible" if r.info.status == out.PROXQP_PRIMAL_INFEASIBLE else "failed"
+        )  # fmt: skip
+        return status, np.asarray(r.x), np.asarray(r.z), int(r.info.iter), str(r.info.status)
 
 
 # --- registry and checks ------------------------------------------------------------------
