@@ -28,7 +28,7 @@ from numba import njit
 from torchref.exceptions import ConfigError
 
 from .problem import NavProblem, rollout
-from .qp_backends import QPInstance, QPSolution, make_backend
+from .qp_backends import QP_BACKENDS, QPInstance, QPSolution, make_backend
 
 __all__ = ["OsqpSqpSettings", "OsqpSqpSolver", "SolveResult"]
 
@@ -137,8 +137,6 @@ class OsqpSqpSettings:
             raise ConfigError(f"deadline_s must be > 0 or None, got {self.deadline_s}")
         if self.active_set_max_steps < 0:
             raise ConfigError(f"active_set_max_steps must be >= 0, got {self.active_set_max_steps}")
-        from .qp_backends import QP_BACKENDS
-
         if self.qp_backend not in QP_BACKENDS:
             names = sorted(QP_BACKENDS)
             raise ConfigError(f"qp_backend must be one of {names}, got {self.qp_backend!r}")

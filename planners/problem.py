@@ -633,8 +633,9 @@ class NavProblem:
         except TypeError:
             return _k.hessian_matvec(_f64(d), _f64(blocks), _f64(x), self._h_idx)
 
-    def A_matrix(self, data: QPData) -> sp.csc_matrix:
-        """The constraint matrix with ``data``'s values (explicit zeros kept)."""
+    def A_matrix(self, data) -> sp.csc_matrix:
+        """The constraint matrix with ``data.A_data``'s values (explicit zeros kept; ``data``:
+        a :class:`QPData` or a :class:`~planners.qp_backends.QPInstance`)."""
         return sp.csc_matrix(
             (data.A_data, self.A_pattern.indices, self.A_pattern.indptr), shape=(self.m, self.n)
         )

@@ -24,6 +24,7 @@ lower bound, and ``P x + q + A^T y = 0`` at the solution.
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -40,6 +41,11 @@ if TYPE_CHECKING:
     from .osqp_sqp import OsqpSqpSettings
     from .problem import NavProblem
 
+__all__ = [
+    "QP_BACKENDS", "Condenser", "QPBackend", "QPInstance", "QPSolution", "kkt_residuals",
+    "make_backend", "sparse_matrices",
+]  # fmt: skip
+
 PROXQP_EPS_ABS = 1e-6
 """ProxQP's absolute tolerance: OSQP's 1e-4 is followed by polishing (exact steps), so the
 interior-point-like ProxQP gets a tolerance that makes its steps comparable."""
@@ -51,10 +57,6 @@ PROXQP_MAX_ITER = 1000
 PROXQP_MAX_ITER_IN = 100
 """ProxQP inner (semi-smooth Newton) iteration cap per outer iteration."""
 
-__all__ = [
-    "QP_BACKENDS", "Condenser", "QPBackend", "QPInstance", "QPSolution", "kkt_residuals",
-    "make_backend",
-]  # fmt: skip
 
 INF = 1e20
 """Bounds beyond this are infinite (OSQP's own threshold is 1e30; DAQP and ProxQP want a
@@ -140,10 +142,7 @@ class OsqpBackend:
     def _setup(self, qp: QPInstance) -> None:
         pb, st = self.problem, self.settings
         self._solver = osqp.OSQP()
-        P = sp.csc_matrix((qp.P_data, pb.H_pattern.indices, pb.H_pattern.indptr),
-                          shape=pb.H_pattern.shape)  # fmt: skip
-        A = sp.csc_matrix((qp.A_data, pb.A_pattern.indices, pb.A_pattern.indptr),
-                          shape=pb.A_pattern.shape)  # fmt: skip
+        P, A = sparse_matrices(pb, qp)
         self._solver.setup(
             P, qp.q, A, qp.l, qp.u, verbose=False, eps_abs=st.eps_abs, eps_rel=st.eps_rel,
             max_iter=st.osqp_max_iter, polishing=st.polishing, warm_starting=True,
@@ -251,10 +250,11 @@ class Condenser:
         # Each bound row's single entry: its column in w and where its value sits in A_data.
         rows, cols = self._a_ij
         order = np.argsort(rows, kind="stable")
-        pos = {int(r): int(k) for r, k in zip(rows[order], order, strict=True)
-               if r in set(self.bound.tolist())}  # fmt: skip
-        self._bound_entry = np.array([pos[int(r)] for r in self.bound])
-        if not np.array_equal(cols[self._bound_entry] - self.n_z, np.arange(n_w)):
+        self._bound_entry = order[np.searchsorted(rows[order], self.bound)]
+        one_entry = np.bincount(rows, minlength=problem.m)[self.bound] == 1
+        if not one_entry.all() or not np.array_equal(
+            cols[self._bound_entry] - self.n_z, np.arange(n_w)
+        ):
             raise ConfigError("the input and slack rows must bound w = (v, s) in order")
 
     def matrices(self, qp: QPInstance) -> tuple[np.ndarray, np.ndarray]:
@@ -316,15 +316,15 @@ def _one_blas_thread():
     """A context that runs numpy's and scipy's BLAS on one thread: on the condensed QP's
     ~100 x 100 products two OpenBLAS threads were 2-10x slower than one on this 2-core
     machine (measured: condensing 0.39 ms on one thread, 0.8-10.7 ms on two)."""
+    return _blas_controller().limit(limits=1, user_api="blas")
+
+
+@functools.cache
+def _blas_controller():
+    """One controller per process (it inspects the loaded libraries when built)."""
     from threadpoolctl import ThreadpoolController
 
-    global _BLAS
-    if _BLAS is None:
-        _BLAS = ThreadpoolController()
-    return _BLAS.limit(limits=1, user_api="blas")
-
-
-_BLAS = None
+    return ThreadpoolController()
 
 
 @dataclass
@@ -478,13 +478,17 @@ def make_backend(name: str, problem: NavProblem, settings: OsqpSqpSettings) -> Q
     return QP_BACKENDS[name](problem, settings)
 
 
+def sparse_matrices(problem: NavProblem, qp: QPInstance) -> tuple[sp.csc_matrix, sp.csc_matrix]:
+    """``(P upper triangle, A)`` of ``qp`` as sparse matrices of the problem's patterns."""
+    H = problem.H_pattern
+    return sp.csc_matrix((qp.P_data, H.indices, H.indptr), shape=H.shape), problem.A_matrix(qp)
+
+
 def kkt_residuals(problem: NavProblem, qp: QPInstance, x: np.ndarray, y: np.ndarray):
     """``(primal, dual, complementarity)`` infinity norms of the QP's optimality conditions
     at ``(x, y)``: bound violation of ``A x``, ``||P x + q + A^T y||``, and the multipliers
     of rows away from the bound they claim (``|y_i| * gap_i``)."""
-    H, Ap = problem.H_pattern, problem.A_pattern
-    U = sp.csc_matrix((qp.P_data, H.indices, H.indptr), shape=H.shape)
-    A = sp.csc_matrix((qp.A_data, Ap.indices, Ap.indptr), shape=Ap.shape)
+    U, A = sparse_matrices(problem, qp)
     Ax = A @ x
     primal = float(np.max(np.maximum(qp.l - Ax, 0.0) + np.maximum(Ax - qp.u, 0.0), initial=0.0))
     Px = U @ x + U.T @ x - U.diagonal() * x

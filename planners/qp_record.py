@@ -14,6 +14,7 @@ streams, as it would be in the loop.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -68,8 +69,10 @@ class QPRecording:
             raise ConfigError("a stream holds QPs of one problem size (horizon, slots)")
 
         def keep(qp: QPInstance, sol: QPSolution) -> None:
-            self.qps.append(QPInstance(*(np.array(a, copy=True) if isinstance(a, np.ndarray)
-                                         else a for a in _fields(qp))))  # fmt: skip
+            # Copies: the SQP updates its arrays in place.
+            arrays = {f.name: np.array(getattr(qp, f.name)) for f in dataclasses.fields(qp)
+                      if isinstance(getattr(qp, f.name), np.ndarray)}  # fmt: skip
+            self.qps.append(dataclasses.replace(qp, **arrays))
             self.replan.append(self._replans)
             self.stream.append(stream)
             self.live.append((sol.status, sol.detail))
@@ -78,11 +81,6 @@ class QPRecording:
 
     def __len__(self) -> int:
         return len(self.qps)
-
-
-def _fields(qp: QPInstance) -> tuple:
-    return (qp.P_data, qp.q, qp.A_data, qp.l, qp.u, qp.x_warm, qp.y_warm, qp.warm_duals,
-            qp.elastic)  # fmt: skip
 
 
 @dataclass

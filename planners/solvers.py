@@ -72,14 +72,19 @@ class SolverSpec:
 
     factory: Callable[[NavProblem, Any], PlanSolver]
     """``(problem, settings or None) -> PlanSolver``."""
-    settings_type: Callable[[], Any] | None
-    """The settings dataclass (None: resolved lazily, e.g. to avoid importing casadi)."""
+    settings_type: Callable[[], type] | None
+    """Returns the settings dataclass (a function, so that a solver's module, e.g. casadi's,
+    is imported only when it is used); None: any settings are passed through."""
 
 
 def _ipopt(problem: NavProblem, settings) -> PlanSolver:
     from .ipopt_solver import IpoptSolver
 
     return IpoptSolver(problem, settings)
+
+
+def _osqp_settings_type():
+    return OsqpSqpSettings
 
 
 def _ipopt_settings_type():
@@ -89,16 +94,18 @@ def _ipopt_settings_type():
 
 
 _REGISTRY: dict[str, SolverSpec] = {
-    "osqp": SolverSpec(OsqpSqpSolver, OsqpSqpSettings),
-    "ipopt": SolverSpec(_ipopt, None),
+    "osqp": SolverSpec(OsqpSqpSolver, _osqp_settings_type),
+    "ipopt": SolverSpec(_ipopt, _ipopt_settings_type),
 }
 
 
-def register_plan_solver(name: str, factory, settings_type=None) -> None:
-    """Make ``NavMPC(solver=name)`` build ``factory(problem, settings)``."""
+def register_plan_solver(name: str, factory, settings_type: type | None = None) -> None:
+    """Make ``NavMPC(solver=name)`` build ``factory(problem, settings)``; ``settings_type``
+    (optional) is the settings dataclass it takes."""
     if not name or not isinstance(name, str):
         raise ConfigError(f"a solver name must be a non-empty string, got {name!r}")
-    _REGISTRY[name] = SolverSpec(factory, settings_type)
+    kind = None if settings_type is None else (lambda: settings_type)
+    _REGISTRY[name] = SolverSpec(factory, kind)
 
 
 def unregister_plan_solver(name: str) -> None:
@@ -116,9 +123,7 @@ def plan_solver_names() -> tuple[str, ...]:
 def settings_type(name: str):
     """The settings dataclass of solver ``name``."""
     spec = _spec(name)
-    if spec.settings_type is None and name == "ipopt":
-        return _ipopt_settings_type()
-    return spec.settings_type
+    return None if spec.settings_type is None else spec.settings_type()
 
 
 def make_plan_solver(name: str, problem: NavProblem, settings=None) -> PlanSolver:

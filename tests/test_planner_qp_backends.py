@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planners import NavMPC, OsqpSqpSettings, register_plan_solver
+from planners import NavConfig, NavMPC, NavProblem, OsqpSqpSettings, register_plan_solver
 from planners.course import random_scene
 from planners.osqp_sqp import OsqpSqpSolver
 from planners.qp_backends import QP_BACKENDS, Condenser, kkt_residuals, make_backend
@@ -93,12 +93,15 @@ def test_registry_errors_and_a_registered_solver_plugs_in():
         OsqpSqpSettings(qp_backend="nope")
     with pytest.raises(ConfigError, match="unknown qp_backend"):
         make_backend("nope", None, OsqpSqpSettings())
-    mpc = NavMPC([])
     with pytest.raises(ConfigError, match="takes OsqpSqpSettings"):
-        make_plan_solver("osqp", mpc._problem, object())
-    calls = []
+        make_plan_solver("osqp", NavProblem(NavConfig(), 0), object())
+    calls, settings = [], []
 
     class Counting(OsqpSqpSolver):
+        def __init__(self, problem, st=None):
+            settings.append(st)
+            super().__init__(problem, st)
+
         def solve(self, *a, **k):
             calls.append(1)
             return super().solve(*a, **k)
@@ -107,10 +110,11 @@ def test_registry_errors_and_a_registered_solver_plugs_in():
     try:
         assert "counting_sqp" in plan_solver_names()
         plan = NavMPC([], solver="counting_sqp").solve(np.zeros(3), np.array([2.0, 0.0, 0.0]))
+        # The per-solver keyword that predates the registry still reaches the solver.
+        legacy = OsqpSqpSettings(max_iter=2)
+        NavMPC([], solver="counting_sqp", sqp=legacy).solve(np.zeros(3), np.array([1.0, 0, 0]))
     finally:
         unregister_plan_solver("counting_sqp")
     assert "counting_sqp" not in plan_solver_names()
     assert plan.status == "solved" and plan.solver == "counting_sqp" and calls
-    # The legacy per-solver keyword still reaches the SQP.
-    nav = NavMPC([], sqp=OsqpSqpSettings(max_iter=2))
-    assert nav._get_solver().settings.max_iter == 2
+    assert settings == [None, legacy]

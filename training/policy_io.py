@@ -48,12 +48,13 @@ def _add_newer_reward_terms(cfg, stored_rewards: dict) -> None:
         return
     rc = cfg.env.rewards
     names = {t.name for t in rc.terms}
+    builtin = reward_terms.default_terms()
     newer = [
-        t for t in reward_terms.default_terms()
+        t for t in builtin
         if isinstance(t.weight, str) and t.weight not in stored_rewards and t.name not in names
     ]  # fmt: skip
     terms = list(rc.terms)
-    defaults = [t.name for t in reward_terms.default_terms()]
+    defaults = [t.name for t in builtin]
     for term in newer:
         # After the last stored term that precedes it in the default order (else first).
         before = set(defaults[: defaults.index(term.name)])

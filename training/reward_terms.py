@@ -177,17 +177,22 @@ def swing_land(x: RewardInputs) -> torch.Tensor:
     """The swing sole is on the reference's path, to a few centimetres, where it lands."""
     rc = x.c.cfg.rewards
     p = x.gait.swing_of(x.out.sole_pos_w)
-    frac = x.gait.phase_time / float(x.c.cfg.reference.T)
     return rewards.landing_position(
-        p, x.ref.swing_pos_w, frac, rc.swing_land_from, rc.swing_land_sigma_m
+        p, x.ref.swing_pos_w, _phase_fraction(x), rc.swing_land_from, rc.swing_land_sigma_m
     )
 
 
 def contact_schedule(x: RewardInputs) -> torch.Tensor:
     """Contacts that follow the gait clock."""
-    frac = x.gait.phase_time / float(x.c.cfg.reference.T)
     window = x.c.cfg.rewards.swing_clear_window
-    return rewards.contact_schedule(x.out.foot_contact, x.gait.stance_left, frac, window)
+    return rewards.contact_schedule(
+        x.out.foot_contact, x.gait.stance_left, _phase_fraction(x), window
+    )
+
+
+def _phase_fraction(x: RewardInputs) -> torch.Tensor:
+    """Time since the stance switch over the step period. Shape: (B,)."""
+    return x.gait.phase_time / float(x.c.cfg.reference.T)
 
 
 def track_lin_vel(x: RewardInputs) -> torch.Tensor:

@@ -128,7 +128,7 @@ def landing_position(
         Shape: (B,).
     """
     late = (phase_fraction >= start).to(swing_sole_w.dtype)
-    return late * kernel(swing_sole_w - reference_swing_w, sigma_m)
+    return late * swing_position(swing_sole_w, reference_swing_w, sigma_m)
 
 
 def stance_velocity(stance_sole_vel_w: torch.Tensor, sigma: float) -> torch.Tensor:
