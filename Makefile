@@ -11,7 +11,7 @@ OUT ?= out
 # tests/conftest.py starts the longest files first. `make test PYTEST_ARGS=-q` runs serially.
 PYTEST_ARGS ?= -q -n auto --dist loadfile
 
-.PHONY: demo test bench lint format clean venv browser
+.PHONY: demo test test-fast bench lint format clean venv browser
 
 venv: $(STAMP)
 
@@ -44,6 +44,10 @@ demo: browser $(STAMP)
 
 test: browser $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)
+
+# The fast tier for a contributor's edit loop: everything but the long files and the browser.
+test-fast: $(STAMP)
+	$(PY) -m pytest $(PYTEST_ARGS) -m "not slow and not browser"
 
 bench: $(STAMP)
 	@# PASSIVE: idle OpenMP threads sleep instead of spinning, so 2 torch threads do not

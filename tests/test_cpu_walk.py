@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from torchref.robots import g1
+from torchref.robots.g1_scene import build_model, model_info
 from torchref.terrain.generator import TerrainType, generate, single_config
 from training import rewards, step_graphs
-from training.backends.model import build_model, model_info
 from training.backends.mujoco_rollout import MujocoRolloutBackend
 from training.config import ACTUATED_SETS, EnvConfig, cpu_walk
 from training.env import G1Env

@@ -15,6 +15,8 @@ from viz.dashboard_server import server_url, start_server, stop_server
 from viz.navigation_dashboard import NavigationConfig, NavigationDashboard
 from viz.reference_dashboard import DashboardConfig, ReferenceDashboard
 
+pytestmark = [pytest.mark.slow, pytest.mark.browser]
+
 
 def scene_region(image: np.ndarray) -> np.ndarray:
     """The 3-D canvas left of viser's control panel (the panel is ~330 px wide on the right)."""

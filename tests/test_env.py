@@ -48,8 +48,10 @@ def test_observation_groups_shapes_and_dtypes(flat_env):
     assert extras["time_outs"].shape == (3,) and extras["time_outs"].dtype == torch.bool
     assert set(obs2.keys()) == {"policy", "critic"}
     # Upright at reset: projected gravity ~ (0, 0, -1); the phase is on the unit circle.
-    assert torch.allclose(obs2["critic"][:, 3:6], torch.tensor([0.0, 0.0, -1.0]), atol=0.1)
-    assert torch.allclose(obs2["critic"][:, 96:98].norm(dim=-1), torch.ones(3), atol=1e-5)
+    gravity = obs2["critic"][:, env.observation_slice("critic", "projected_gravity_b")]
+    phase = obs2["critic"][:, env.observation_slice("critic", "gait_phase_sin_cos")]
+    assert torch.allclose(gravity, torch.tensor([0.0, 0.0, -1.0]), atol=0.1)
+    assert torch.allclose(phase.norm(dim=-1), torch.ones(3), atol=1e-5)
 
 
 def test_no_nan_over_200_random_steps_on_every_terrain_type():

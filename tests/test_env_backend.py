@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from torchref.exceptions import ConfigError, ShapeError
+from torchref.robots.g1_scene import build_model, model_info, sensor_slices
 from torchref.terrain.generator import TerrainType, generate, single_config
-from training.backends.model import build_model, model_info, sensor_slices
 from training.backends.mujoco_rollout import MujocoRolloutBackend, model_pool
 
 

@@ -13,6 +13,8 @@ from tests.test_env import small_cfg
 from torchref.compiling import compiled
 from training.env import G1Env
 
+pytestmark = pytest.mark.slow
+
 
 def _env(compile_graphs: bool) -> G1Env:
     cfg = small_cfg("curriculum", num_envs=3)

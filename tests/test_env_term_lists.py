@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from torchref.exceptions import ConfigError
 from training import obs_terms, reward_terms
 from training.config import EnvConfig, TerrainSetup, env_reference
 from training.env import G1Env
@@ -67,9 +68,11 @@ def test_an_added_observation_term_extends_the_vector_and_both_layouts(custom_en
     assert obs["policy"].shape[1] == sum(t["size"] for t in policy) == 98 + 2
     assert obs["critic"].shape[1] == sum(t["size"] for t in critic)
     z = env._out.base_pos_w[:, 2]
-    assert torch.allclose(obs["policy"][:, -2:], 0.5 * z[:, None].expand(-1, 2))
+    in_policy = obs["policy"][:, env.observation_slice("policy", "z_twice")]
+    assert torch.allclose(in_policy, 0.5 * z[:, None].expand(-1, 2))
     # the critic sees the noise-free actor terms first, the new one included
-    assert torch.allclose(obs["critic"][:, 98:100], obs["policy"][:, -2:])
+    assert env.observation_slice("critic", "z_twice") == slice(98, 100)
+    assert torch.allclose(obs["critic"][:, env.observation_slice("critic", "z_twice")], in_policy)
 
 
 def test_default_lists_give_the_documented_layouts():
@@ -104,3 +107,15 @@ def test_env_reference_clips_commands_to_the_sampled_ranges():
     ref = env_reference(cfg)
     assert ref.cmd_min == (-0.4, -0.3, -0.6) and ref.cmd_max == (0.8, 0.3, 0.6)
     assert ref.T == cfg.reference.T and ref.z0 == cfg.reference.z0
+
+
+def test_layout_slice_finds_a_term_by_name_and_refuses_unknown_or_repeated_names():
+    from training.obs_terms import layout_slice
+
+    entries = [{"name": "a", "size": 3}, {"name": "b", "size": 2}, {"name": "c", "size": 4}]
+    assert layout_slice(entries, "a") == slice(0, 3)
+    assert layout_slice(entries, "c") == slice(5, 9)  # after a (3) and b (2)
+    with pytest.raises(ConfigError, match="'d' found 0 times"):
+        layout_slice(entries, "d")
+    with pytest.raises(ConfigError, match="'b' found 2 times"):
+        layout_slice(entries + [{"name": "b", "size": 1}], "b")

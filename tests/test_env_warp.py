@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from training.backends.model import build_model, model_info, sensor_slices
+from torchref.robots.g1_scene import build_model, model_info, sensor_slices
 from training.backends.mujoco_rollout import MujocoRolloutBackend, model_pool
 from training.backends.mujoco_warp import MujocoWarpBackend
 

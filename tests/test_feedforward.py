@@ -22,7 +22,7 @@ from torchref.ik import reference_ik_target
 from torchref.kinematics import G1Kinematics
 from torchref.reference import ReferenceConfig, flat_reference
 from torchref.robots import g1
-from training.backends.model import build_model
+from torchref.robots.g1_scene import build_model
 
 
 def _walking_reference(B: int, device, dtype=torch.float32, seed: int = 0):

@@ -10,6 +10,8 @@ import torch
 from torchref.exceptions import ConfigError, ShapeError
 from torchref.lip import LIP
 
+pytestmark = pytest.mark.slow
+
 F64 = torch.float64
 
 

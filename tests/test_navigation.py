@@ -34,6 +34,8 @@ from training.navigation import (
     tracking_error,
 )
 
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 POLICY = ROOT / "policies" / "g1_flat_walk" / "policy.onnx"
 SHORT_COURSE = {

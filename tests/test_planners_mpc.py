@@ -10,6 +10,8 @@ from planners.course import Course, default_course, random_scene
 from planners.simulation import SimConfig, run_closed_loop
 from torchref.exceptions import ConfigError, NonFiniteError, ShapeError
 
+pytestmark = pytest.mark.slow
+
 PAPER = dict(
     horizon=25, dt=0.4, q_xy=1.0, q_theta=0.5, r=(0.1, 0.1, 0.05), alpha=0.2, delta=0.05,
     v_min=(-0.3, -0.2, -0.8), v_max=(0.8, 0.2, 0.8),

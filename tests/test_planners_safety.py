@@ -32,6 +32,8 @@ from planners.safety import (
 from planners.tracking import PlanTrajectory, tracking_command
 from torchref.exceptions import ConfigError, ShapeError
 
+pytestmark = pytest.mark.slow
+
 _N = os.environ.get("NAV_SCENES")
 SCENES = {"osqp": int(_N) if _N else 300, "ipopt": int(_N) if _N else 80}
 README = [Ellipse((2.0, 0.2), (0.6, 0.4), 0.3).inflate(0.35),

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import viz.dashboard_robot
+from torchref.deploy import EvalReport, Recording
 from torchref.exceptions import CheckpointError, ConfigError
 from torchref.robots.g1 import SOLE_OFFSET_B
-from training.backends.model import model_info
-from training.sim2sim import EvalReport, Recording
+from torchref.robots.g1_scene import model_info
 from viz import policy_replay
 from viz.dashboard_robot import BodyMesh
 from viz.dashboard_server import start_server, stop_server

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from training.sim2sim import evaluate, load_interface
+from torchref.deploy import evaluate, load_interface
 
 POLICY = Path(__file__).resolve().parents[1] / "policies" / "g1_flat_walk" / "policy.onnx"
 

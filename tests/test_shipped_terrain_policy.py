@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from training.sim2sim import load_interface
-from training.terrain_eval import TerrainCase, evaluate_terrains
+from torchref.deploy import load_interface
+from torchref.deploy.terrain_eval import TerrainCase, evaluate_terrains
 
 POLICY = Path(__file__).resolve().parents[1] / "policies" / "g1_terrain_scan" / "policy.onnx"
 SHORT_FLIGHT = {

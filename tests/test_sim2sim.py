@@ -13,10 +13,10 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from torchref import deploy
 from torchref.exceptions import CheckpointError, ConfigError
 from torchref.gait import GaitState
-from training import sim2sim
-from training.backends.model import model_info
+from torchref.robots.g1_scene import model_info
 from training.export import export_onnx
 from training.networks import DepthMLPModel
 
@@ -37,7 +37,7 @@ def _layout(n: int) -> list[dict]:
 
 @pytest.fixture(scope="module")
 def model():
-    return sim2sim.scene_model(0.005)
+    return deploy.scene_model(0.005)
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +61,7 @@ def new_sidecar(model) -> dict:
         "held_joints": {
             "names": names[12:],
             "rule": "default; shoulder pitch on the reference arm_pitch",
-            "arm_pitch_joints": list(sim2sim.ARM_PITCH_JOINTS),
+            "arm_pitch_joints": list(deploy.ARM_PITCH_JOINTS),
         },
         "observation_layout": _layout(12),
         "action_clip": 10.0,
@@ -113,13 +113,13 @@ def zero_policy(tmp_path_factory, new_sidecar):
 
 
 def test_parse_new_and_old_sidecar(new_sidecar, old_sidecar):
-    new = sim2sim.parse_interface(new_sidecar)
+    new = deploy.parse_interface(new_sidecar)
     assert new.num_actions == 12 and new.num_proprio == 3 + 3 + 3 * 12 + 3 + 2
-    assert len(new.held_joint_names) == 17 and new.arm_pitch_joint_names == sim2sim.ARM_PITCH_JOINTS
+    assert len(new.held_joint_names) == 17 and new.arm_pitch_joint_names == deploy.ARM_PITCH_JOINTS
     assert (new.decimation, new.physics_dt, new.reference.T) == (4, 0.005, 0.4)
     assert new.reference.cmd_min == (-0.5, -0.4, -1.0)  # JSON lists become tuples
     assert (new.fall_height_m, new.max_tilt_rad) == (0.5, 0.8)
-    old = sim2sim.parse_interface(old_sidecar)
+    old = deploy.parse_interface(old_sidecar)
     assert old.num_actions == 29 and old.all_joint_names == old.joint_names
     np.testing.assert_array_equal(old.action_scale, np.full(29, 0.25))
     assert old.held_joint_names == () and old.arm_pitch_joint_names == ()
@@ -137,37 +137,37 @@ def _edited(d: dict, **changes) -> dict:
 def test_bad_sidecars_raise_typed_errors(tmp_path, new_sidecar, zero_policy):
     lay = _layout(12)
     with pytest.raises(ConfigError, match="unknown observation term 'base_lin_vel'"):
-        sim2sim.parse_interface(
+        deploy.parse_interface(
             _edited(new_sidecar, observation_layout=[{"name": "base_lin_vel", "size": 3}, *lay])
         )
     lay[2] = {"name": "joint_pos_minus_default", "size": 29, "scale": 1.0}
     with pytest.raises(ConfigError, match="size 29, expected 12"):
-        sim2sim.parse_interface(_edited(new_sidecar, observation_layout=lay))
+        deploy.parse_interface(_edited(new_sidecar, observation_layout=lay))
     with pytest.raises(ConfigError, match="depth"):
-        sim2sim.parse_interface(_edited(new_sidecar, depth={"enabled": True}))
+        deploy.parse_interface(_edited(new_sidecar, depth={"enabled": True}))
     with pytest.raises(ConfigError, match="unknown fields"):
-        sim2sim.parse_interface(_edited(new_sidecar, reference={"z_0": 0.7}))
+        deploy.parse_interface(_edited(new_sidecar, reference={"z_0": 0.7}))
     with pytest.raises(ConfigError, match="decimation"):
-        sim2sim.parse_interface(_edited(new_sidecar, decimation=5))
+        deploy.parse_interface(_edited(new_sidecar, decimation=5))
     with pytest.raises(CheckpointError, match="no ONNX"):
-        sim2sim.load_interface(tmp_path / "missing.onnx")
+        deploy.load_interface(tmp_path / "missing.onnx")
     # Layout sizes that do not add up to the ONNX input: drop the command term.
     short = _edited(new_sidecar, observation_layout=_layout(12)[:5] + _layout(12)[6:])
     path = tmp_path / "policy.onnx"
     path.write_bytes(zero_policy.read_bytes())
     path.with_suffix(".json").write_text(json.dumps(short))
     with pytest.raises(CheckpointError, match="adds up to 44 but the ONNX input has 47"):
-        sim2sim.load_interface(path)
+        deploy.load_interface(path)
     path.with_suffix(".json").unlink()
     with pytest.raises(CheckpointError, match="no sidecar"):
-        sim2sim.load_interface(path)
-    model = sim2sim.scene_model(0.005)
+        deploy.load_interface(path)
+    model = deploy.scene_model(0.005)
     bad_joint = _edited(
         new_sidecar, joint_names=["left_hip_pitch"] + new_sidecar["joint_names"][1:]
     )
     with pytest.raises(ConfigError):
-        sim2sim.observation(sim2sim.parse_interface(bad_joint), model, mujoco.MjData(model),
-                            GaitState.standing(1, sim2sim.parse_interface(new_sidecar).reference),
+        deploy.observation(deploy.parse_interface(bad_joint), model, mujoco.MjData(model),
+                            GaitState.standing(1, deploy.parse_interface(new_sidecar).reference),
                             np.zeros((1, 12)), np.zeros(3))  # fmt: skip
 
 
@@ -175,7 +175,7 @@ def test_bad_sidecars_raise_typed_errors(tmp_path, new_sidecar, zero_policy):
 
 
 def test_observation_terms_golden(model, new_sidecar):
-    spec = sim2sim.parse_interface(new_sidecar)
+    spec = deploy.parse_interface(new_sidecar)
     datas = [mujoco.MjData(model) for _ in range(4)]
     legs = [int(model.joint(j).qposadr[0]) for j in spec.joint_names]
     leg_dofs = [int(model.joint(j).dofadr[0]) for j in spec.joint_names]
@@ -196,7 +196,7 @@ def test_observation_terms_golden(model, new_sidecar):
         phase_time=torch.tensor([0.0, 0.0, T / 2, T / 2]),
     )  # fmt: skip
     last = np.tile(np.linspace(-1, 1, 12, dtype=np.float32), (4, 1))
-    o = sim2sim.observation(spec, model, datas, gait, last, np.array([0.3, -0.1, 0.5]))
+    o = deploy.observation(spec, model, datas, gait, last, np.array([0.3, -0.1, 0.5]))
     assert o.shape == (4, 47) and o.dtype == np.float32
     np.testing.assert_allclose(o[:, 0:3], np.tile([0.1, -0.2, 0.3], (4, 1)), atol=1e-6)  # x 0.25
     np.testing.assert_allclose(o[[0, 2, 3], 3:6], np.tile([0.0, 0.0, -1.0], (3, 1)), atol=1e-6)
@@ -213,7 +213,7 @@ def test_observation_terms_golden(model, new_sidecar):
     np.testing.assert_allclose(o[:, 45:47], [[0, 1], [0, -1], [1, 0], [-1, 0]], atol=1e-6)
     # The same state given as (qpos, qvel) arrays.
     qpos, qvel = np.stack([d.qpos for d in datas]), np.stack([d.qvel for d in datas])
-    o2 = sim2sim.observation(spec, model, (qpos, qvel), gait, last, np.array([0.3, -0.1, 0.5]))
+    o2 = deploy.observation(spec, model, (qpos, qvel), gait, last, np.array([0.3, -0.1, 0.5]))
     np.testing.assert_array_equal(o, o2)
 
 
@@ -221,7 +221,7 @@ def test_observation_terms_golden(model, new_sidecar):
 
 
 def test_zero_policy_stands_for_a_second_and_clock_switches(zero_policy, tmp_path):
-    report = sim2sim.evaluate(zero_policy, {"vx0": (0.0, 0.0, 0.0)}, episodes=2, duration_s=1.0,
+    report = deploy.evaluate(zero_policy, {"vx0": (0.0, 0.0, 0.0)}, episodes=2, duration_s=1.0,
                               record=True, nthread=1)  # fmt: skip
     (r,) = report.results
     assert r.fall_rate == 0.0 and r.survival_time_s == pytest.approx(1.0)
@@ -257,7 +257,7 @@ def test_cli_writes_json_and_record(zero_policy, tmp_path):
     assert d["results"][1]["command"] == [0.0, 0.0, 0.2]
     assert set(np.load(rec).files) >= {"vx0.3/time", "0:0:0.2/ref_com_pos_w"}
     with pytest.raises(ConfigError, match="unknown command set"):
-        sim2sim.parse_commands("vx9")
+        deploy.parse_commands("vx9")
 
 
 # --- 4. parity with the training env --------------------------------------------------------
@@ -295,8 +295,8 @@ def test_observation_and_targets_match_training_env(actuated, offset):
 
     env, cfg = _env(actuated, offset)
     try:
-        spec = sim2sim.parse_interface(_sidecar_of(env, cfg))
-        model = sim2sim.scene_model(spec.physics_dt)
+        spec = deploy.parse_interface(_sidecar_of(env, cfg))
+        model = deploy.scene_model(spec.physics_dt)
         datas = [mujoco.MjData(model) for _ in range(env.num_envs)]
         gen = torch.Generator().manual_seed(1)
         for _ in range(8):
@@ -305,13 +305,13 @@ def test_observation_and_targets_match_training_env(actuated, offset):
             env.step(a)
             # The joint targets of this step, from the reference before it.
             want_t = step_graphs.joint_targets(env.consts, base, env.actions).numpy()
-            got_t = sim2sim.joint_targets(spec, model, env.actions, ref)
+            got_t = deploy.joint_targets(spec, model, env.actions, ref)
             np.testing.assert_allclose(got_t, want_t, atol=1e-6)
             qpos, qvel = env.backend.qpos.numpy(), env.backend.qvel.numpy()
             for d, q, v in zip(datas, qpos, qvel):
                 d.qpos[:], d.qvel[:] = q, v
                 mujoco.mj_forward(model, d)
-            got = sim2sim.observation(spec, model, datas, env.gait, env.actions, env.command)
+            got = deploy.observation(spec, model, datas, env.gait, env.actions, env.command)
             want = env.get_observations()["policy"].numpy()
             assert got.shape == want.shape == (env.num_envs, spec.num_proprio)
             np.testing.assert_allclose(got, want, atol=1e-5, rtol=0)

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 import torch
 
+from torchref import deploy
+from torchref.deploy import terrain_eval
 from torchref.exceptions import ConfigError
-from training import sim2sim, terrain_eval
 from training.obs_terms import terrain_policy_terms
 
 FLAT_POLICY = Path(__file__).resolve().parents[1] / "policies" / "g1_flat_walk" / "policy.onnx"
@@ -60,7 +61,7 @@ def test_sidecar_names_the_reference_and_the_scan(terrain_env):
     scan = side["observation_layout"][-1]
     assert scan["name"] == "height_scan" and scan["size"] == 187
     assert scan["params"] == {"size": [17, 11], "spacing_m": 0.1, "offset_m": 0.75, "clip_m": 1.0}
-    spec = sim2sim.parse_interface(side)
+    spec = deploy.parse_interface(side)
     assert spec.reference_kind == "terrain_consistent"
     assert spec.consistency == env.consistency
 
@@ -69,27 +70,27 @@ def test_unknown_reference_kinds_are_refused(terrain_env):
     env, cfg = terrain_env
     side = _sidecar_of(env, cfg)
     with pytest.raises(ConfigError, match="reference_source"):
-        sim2sim.parse_interface({**side, "reference_source": {"kind": "learned"}})
+        deploy.parse_interface({**side, "reference_source": {"kind": "learned"}})
     bad = {"kind": "terrain_consistent", "consistency": {"swing_apex": 1.0}}
     with pytest.raises(ConfigError, match="unknown fields"):
-        sim2sim.parse_interface({**side, "reference_source": bad})
+        deploy.parse_interface({**side, "reference_source": bad})
     scan = dict(side["observation_layout"][-1], params={"size": [17]})
     with pytest.raises(ConfigError, match="height_scan"):
-        sim2sim.parse_interface({**side, "observation_layout": [*side["observation_layout"][:-1],
+        deploy.parse_interface({**side, "observation_layout": [*side["observation_layout"][:-1],
                                                                 scan]})  # fmt: skip
-    spec = sim2sim.parse_interface(side)
-    no_index = sim2sim.SceneTerrain(env.heightfield.to("cpu"))
+    spec = deploy.parse_interface(side)
+    no_index = deploy.SceneTerrain(env.heightfield.to("cpu"))
     with pytest.raises(ConfigError, match="foothold index"):
-        sim2sim.policy_reference(spec, env.command, env.gait, no_index)
+        deploy.policy_reference(spec, env.command, env.gait, no_index)
 
 
 def test_observation_and_targets_match_the_env_on_stairs(terrain_env):
     from training import step_graphs
 
     env, cfg = terrain_env
-    spec = sim2sim.parse_interface(_sidecar_of(env, cfg))
-    terrain = sim2sim.SceneTerrain(env.heightfield, env.foothold_index)
-    model = sim2sim.scene_model(spec.physics_dt)  # joint addresses only
+    spec = deploy.parse_interface(_sidecar_of(env, cfg))
+    terrain = deploy.SceneTerrain(env.heightfield, env.foothold_index)
+    model = deploy.scene_model(spec.physics_dt)  # joint addresses only
     datas = [mujoco.MjData(model) for _ in range(env.num_envs)]
     gen = torch.Generator().manual_seed(1)
     for _ in range(6):
@@ -97,7 +98,7 @@ def test_observation_and_targets_match_the_env_on_stairs(terrain_env):
         base = env.base_targets
         env.step(a)
         # The reference the deployment rebuilds from the scene is the env's.
-        ref = sim2sim.policy_reference(spec, env.command, env.gait, terrain)
+        ref = deploy.policy_reference(spec, env.command, env.gait, terrain)
         assert torch.allclose(ref.com_pos_w, env.ref.com_pos_w, atol=1e-6)
         assert torch.allclose(ref.swing_pos_w, env.ref.swing_pos_w, atol=1e-6)
         want_t = step_graphs.joint_targets(env.consts, base, env.actions).numpy()
@@ -105,7 +106,7 @@ def test_observation_and_targets_match_the_env_on_stairs(terrain_env):
         qpos, qvel = env.backend.qpos.numpy(), env.backend.qvel.numpy()
         for d, q, v in zip(datas, qpos, qvel, strict=True):
             d.qpos[:], d.qvel[:] = q, v
-        got = sim2sim.observation(spec, model, datas, env.gait, env.actions, env.command, terrain)
+        got = deploy.observation(spec, model, datas, env.gait, env.actions, env.command, terrain)
         want = env.get_observations()["policy"].numpy()
         np.testing.assert_allclose(got, want, atol=1e-5, rtol=0)
     # The envs stand on the tile's flat platform, 0.9 m below the plane z = 0 (six 0.15 m
@@ -121,11 +122,11 @@ def test_reward_only_arm_deploys_on_the_flat_reference():
     from training import step_graphs
 
     env, cfg = _terrain_env(policy_reference="flat")
-    spec = sim2sim.parse_interface(_sidecar_of(env, cfg))
+    spec = deploy.parse_interface(_sidecar_of(env, cfg))
     assert spec.reference_kind == "flat"
-    model = sim2sim.scene_model(spec.physics_dt)
+    model = deploy.scene_model(spec.physics_dt)
     datas = [mujoco.MjData(model) for _ in range(env.num_envs)]
-    terrain = sim2sim.SceneTerrain(env.heightfield, env.foothold_index)
+    terrain = deploy.SceneTerrain(env.heightfield, env.foothold_index)
     for _ in range(12):
         env.step(torch.zeros(env.num_envs, env.num_actions))
         flat = flat_reference(env.command, env.gait, env.cfg.reference)
@@ -134,7 +135,7 @@ def test_reward_only_arm_deploys_on_the_flat_reference():
         qpos, qvel = env.backend.qpos.numpy(), env.backend.qvel.numpy()
         for d, q, v in zip(datas, qpos, qvel, strict=True):
             d.qpos[:], d.qvel[:] = q, v
-        got = sim2sim.observation(spec, model, datas, env.gait, env.actions, env.command, terrain)
+        got = deploy.observation(spec, model, datas, env.gait, env.actions, env.command, terrain)
         np.testing.assert_allclose(got, env.get_observations()["policy"].numpy(), atol=1e-5,
                                    rtol=0)  # fmt: skip
     # A stance foot 0.15 m before the first 0.15 m riser (1.7 m from the tile centre), walking

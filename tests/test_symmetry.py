@@ -15,8 +15,8 @@ from tensordict import TensorDict
 
 from torchref.exceptions import ConfigError, ShapeError
 from torchref.robots import g1
+from torchref.robots.g1_scene import build_model, model_info
 from training import symmetry as sym
-from training.backends.model import build_model, model_info
 
 LEGS = list(g1.JOINT_NAMES[:12])
 

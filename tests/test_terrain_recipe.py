@@ -11,8 +11,9 @@ import math
 import pytest
 import torch
 
+from torchref.deploy import terrain_eval
 from torchref.exceptions import CheckpointError, ConfigError
-from training import checkpoint, terrain_eval
+from training import checkpoint
 from training.config import cpu_terrain, cpu_walk
 from training.export_cli import export_checkpoint
 from training.train import train
@@ -135,3 +136,32 @@ def test_a_spawn_across_a_riser_stands_on_the_upper_tread():
         CurriculumConfig(spawn_half_range_m=0.0)
     with pytest.raises(ConfigError, match="spawn_clearance_m"):
         CurriculumConfig(spawn_clearance_m=-0.1)
+
+
+def test_a_wide_spawn_fraction_mixes_platform_and_flight_starts():
+    """Draws below ``wide_spawn_fraction`` take the wide square, the rest the narrow one; 0 is
+    the narrow square for every reset and 1 the wide one."""
+    from training.config import CurriculumConfig
+    from training.step_graphs import spawn_half_range
+
+    u = torch.tensor([[0.0], [0.29], [0.3], [0.99]])
+    mixed = spawn_half_range(CurriculumConfig(wide_spawn_fraction=0.3), u)
+    assert torch.equal(mixed, torch.tensor([[3.0], [3.0], [0.5], [0.5]]))
+    never = spawn_half_range(CurriculumConfig(), u)
+    assert torch.equal(never, torch.full((4, 1), 0.5))
+    always = spawn_half_range(CurriculumConfig(wide_spawn_fraction=1.0), u)
+    assert torch.equal(always, torch.full((4, 1), 3.0))
+    for bad in ({"wide_spawn_fraction": 1.5}, {"wide_spawn_half_range_m": 0.0}):
+        with pytest.raises(ConfigError, match="wide_spawn"):
+            CurriculumConfig(**bad)
+
+
+def test_reset_draws_split_the_draw_vector_by_name_in_order():
+    from training.step_graphs import RESET_DRAWS, RESET_UNIFORMS, reset_draws
+
+    u = torch.arange(float(RESET_UNIFORMS))[None]
+    d = reset_draws(u)
+    assert list(d) == [name for name, _ in RESET_DRAWS]
+    assert torch.equal(d["xy"], torch.tensor([[0.0, 1.0]]))  # the first two columns
+    assert torch.equal(d["wide"], torch.tensor([[RESET_UNIFORMS - 1.0]]))  # the last one
+    assert torch.equal(torch.cat(list(d.values()), dim=-1), u)  # nothing dropped or repeated

@@ -28,6 +28,8 @@ from training.policy_io import load_actor
 from training.run_scalars import export_scalars
 from training.train import TrainArgs, configure, train
 
+pytestmark = pytest.mark.slow
+
 
 def test_variants_keep_paper_sizes():
     assert ours().policy.actor == "mlp" and ours().env.consistent_reference

@@ -3,7 +3,7 @@ unless ``_b``).
 
 The training env's observation and reward terms (:mod:`training.obs_terms`,
 :mod:`training.reward_terms`) and a deployment that rebuilds the observation from its own
-robot state (:mod:`training.sim2sim`) call these same functions, so the two cannot drift.
+robot state (:mod:`torchref.deploy`) call these same functions, so the two cannot drift.
 """
 
 from __future__ import annotations

@@ -281,12 +281,23 @@ class CurriculumConfig:
     """The spawn height is the highest terrain within this distance of the spawn point along
     x and y (m; 0: the height under it), so a start across a riser stands on the upper tread
     and drops onto the lower one instead of starting with a foot inside the step."""
+    wide_spawn_fraction: float = 0.0
+    """Fraction of resets (drawn per reset) that spawn in the square of half side
+    ``wide_spawn_half_range_m`` instead, so some starts are on the flight itself while the
+    rest start on the platform and walk onto it (or off it, down)."""
+    wide_spawn_half_range_m: float = 3.0
+    """Half side of the wide spawn square (m); 3.0 covers the central 6 x 6 m of an 8 m tile."""
 
     def __post_init__(self) -> None:
         if not (self.spawn_half_range_m > 0 and self.spawn_clearance_m >= 0):
             raise ConfigError(
                 "spawn_half_range_m must be > 0 and spawn_clearance_m >= 0, got "
                 f"{self.spawn_half_range_m}, {self.spawn_clearance_m}"
+            )
+        if not (0.0 <= self.wide_spawn_fraction <= 1.0 and self.wide_spawn_half_range_m > 0):
+            raise ConfigError(
+                "wide_spawn_fraction must be in [0, 1] and wide_spawn_half_range_m > 0, got "
+                f"{self.wide_spawn_fraction}, {self.wide_spawn_half_range_m}"
             )
 
 

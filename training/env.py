@@ -34,12 +34,14 @@ from tensordict import TensorDict
 
 from torchref.clf import G1CLFReward
 from torchref.compiling import compiled
+from torchref.exceptions import ConfigError
 from torchref.g1_outputs import g1_objective_outputs
 from torchref.gait import GaitState
 from torchref.ik import reference_state
 from torchref.kinematics import G1Kinematics
 from torchref.reference import Reference, flat_reference
 from torchref.robots import g1
+from torchref.robots.g1_scene import build_model, model_info, sensor_slices
 from torchref.terrain import generator as tgen
 from torchref.terrain import scan
 from torchref.terrain.footholds import build_footholds
@@ -48,7 +50,6 @@ from training import commands as cmds
 from training import curriculum, obs_terms, reward_terms
 from training import randomization as dr
 from training import step_graphs as sg
-from training.backends.model import build_model, model_info, sensor_slices
 from training.backends.mujoco_rollout import MujocoRolloutBackend, model_pool
 from training.config import ACTUATED_SETS, EnvConfig, env_reference
 from training.step_types import SimOutputs, StepConstants, StepState
@@ -513,6 +514,13 @@ class G1Env(VecEnv):
         terms = oc.policy_terms + oc.critic_terms
         entries = obs_terms.layout(terms, self.cfg, self.num_actions)
         return [{k: t[k] for k in ("name", "size", "mirror")} for t in entries]
+
+    def observation_slice(self, group: str, name: str) -> slice:
+        """Columns of the term ``name`` in the ``policy`` or ``critic`` observation vector."""
+        layouts = {"policy": self.policy_layout, "critic": self.critic_layout}
+        if group not in layouts:
+            raise ConfigError(f"observation group must be one of {sorted(layouts)}, got {group!r}")
+        return obs_terms.layout_slice(layouts[group](), name)
 
     def close(self) -> None:
         """Release the backend."""

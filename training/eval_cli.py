@@ -8,9 +8,9 @@ Examples::
     torchref-eval --policy policies/g1_terrain_scan/policy.onnx --terrain all --episodes 32
     torchref-eval --policy policy.onnx --terrain stairs_up_0.15,stairs_down_0.15
 
-Prints the markdown table of :meth:`training.sim2sim.EvalReport.table` and writes the JSON of
-:meth:`~training.sim2sim.EvalReport.to_dict` (``--out``) and episode 0's per-step arrays
-(``--record``). With ``--terrain`` it runs the fixed terrains of :mod:`training.terrain_eval`
+Prints the markdown table of :meth:`torchref.deploy.EvalReport.table` and writes the JSON of
+:meth:`~torchref.deploy.EvalReport.to_dict` (``--out``) and episode 0's per-step arrays
+(``--record``). With ``--terrain`` it runs the fixed terrains of :mod:`torchref.deploy.terrain_eval`
 instead (standing starts toward the flight or slope, 0.3-0.6 m/s) and prints their table.
 """
 
@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from torchref.cli import run_cli
+from torchref.deploy import EvalReport, evaluate, parse_commands
 from torchref.exceptions import ConfigError
 from training.export import write_json_atomic
-from training.sim2sim import EvalReport, evaluate, parse_commands
 
 
 @dataclass
@@ -49,9 +49,9 @@ class EvalArgs:
     """Write the results as JSON here."""
     record: str | None = None
     """Save episode 0's per-step arrays (qpos, time, reference) of every set (with --terrain:
-    of every terrain, training.terrain_eval.ClimbRecording) to this .npz."""
+    of every terrain, torchref.deploy.terrain_eval.ClimbRecording) to this .npz."""
     terrain: str | None = None
-    """Comma-separated fixed terrains of ``training.terrain_eval.TERRAIN_CASES`` (flat,
+    """Comma-separated fixed terrains of ``torchref.deploy.terrain_eval.TERRAIN_CASES`` (flat,
     slope_up_15, slope_down_15, rough, stairs_up_0.10, stairs_up_0.15, stairs_down_0.10,
     stairs_down_0.15) or ``all``: evaluate on them instead of the command sets (--duration-s
     defaults to 25 s there)."""
@@ -63,8 +63,8 @@ class EvalArgs:
 
 def run_terrains(args: EvalArgs) -> list:
     """The ``--terrain`` evaluation: print its table, write ``--out``."""
+    from torchref.deploy.terrain_eval import MapError, evaluate_terrains, table
     from training.export import write_json_atomic
-    from training.terrain_eval import MapError, evaluate_terrains, table
 
     names = None if args.terrain == "all" else [n.strip() for n in args.terrain.split(",")]
     error = MapError(args.map_offset_m, args.map_noise_m, args.seed)

@@ -56,7 +56,7 @@ class OnnxPolicy(nn.Module):
 class PolicyInterface:
     """What a deployment needs besides the network (written as the JSON sidecar).
 
-    A deployment written from the sidecar alone (``training/sim2sim.py`` is one) reproduces the
+    A deployment written from the sidecar alone (``torchref/deploy/`` is one) reproduces the
     training observations: every ``proprio`` term carries its size, scale, frame and formula.
     """
 

@@ -2,7 +2,7 @@
 
 :func:`planners.simulation.run_closed_loop` re-plans every 0.8 s from the robot's pose and
 sends the 10 Hz tracker's SE(2) command; here the plant is :class:`PolicyWalker`, the exported
-ONNX policy walking in MuJoCo as :mod:`training.sim2sim` deploys it (the sidecar's observation
+ONNX policy walking in MuJoCo as :mod:`torchref.deploy` deploys it (the sidecar's observation
 layout, 50 Hz policy, 200 Hz physics, full contacts) in a scene that holds the course's raw
 obstacles as collision geoms:
 
@@ -41,10 +41,11 @@ from planners.mpc import NavMPC
 from planners.obstacles import Ellipse, Obstacle
 from planners.simulation import SimConfig, SimResult, run_closed_loop
 from planners.tracking import TrackingConfig
+from torchref.deploy import Deployment, load_interface, start_episodes
+from torchref.deploy.loop import yaw_of, yaw_quat
 from torchref.exceptions import ConfigError
 from torchref.robots import g1
-from training.backends.model import build_model
-from training.sim2sim import Deployment, load_interface, start_episodes
+from torchref.robots.g1_scene import build_model
 
 __all__ = [
     "CLEARANCE_RANGE_M",
@@ -88,10 +89,6 @@ def _ellipse_prism(ob: Ellipse) -> np.ndarray:
     return np.vstack([lo, hi])
 
 
-def _yaw_quat(yaw: float) -> list[float]:
-    return [math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)]
-
-
 def _add_obstacle(spec: mujoco.MjSpec, i: int, ob: Obstacle) -> str:
     name = f"obstacle{i}"
     geom = spec.worldbody.add_geom()
@@ -103,7 +100,7 @@ def _add_obstacle(spec: mujoco.MjSpec, i: int, ob: Obstacle) -> str:
         mesh.uservert = _ellipse_prism(ob).ravel().tolist()
         geom.type, geom.meshname = mujoco.mjtGeom.mjGEOM_MESH, mesh.name
         geom.pos = [ob.center[0], ob.center[1], 0.0]
-        geom.quat = _yaw_quat(ob.angle)
+        geom.quat = yaw_quat(ob.angle).tolist()
     else:
         n = np.asarray(ob.normal)
         unit = n / np.linalg.norm(n)
@@ -112,7 +109,7 @@ def _add_obstacle(spec: mujoco.MjSpec, i: int, ob: Obstacle) -> str:
         geom.type = mujoco.mjtGeom.mjGEOM_BOX
         geom.size = [0.5 * WALL_THICKNESS_M, 0.5 * WALL_LENGTH_M, 0.5 * OBSTACLE_HEIGHT_M]
         geom.pos = [centre[0], centre[1], 0.5 * OBSTACLE_HEIGHT_M]
-        geom.quat = _yaw_quat(math.atan2(unit[1], unit[0]))
+        geom.quat = yaw_quat(math.atan2(unit[1], unit[0])).tolist()
     return name
 
 
@@ -155,11 +152,6 @@ def navigation_model(
 
 
 # --- the plant ------------------------------------------------------------------------------
-
-
-def _yaw(q_wxyz: np.ndarray) -> float:
-    w, x, y, z = q_wxyz
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 class PolicyWalker:
@@ -207,13 +199,13 @@ class PolicyWalker:
     def z(self) -> np.ndarray:
         """Pelvis ``[x, y, yaw]``. Shape: (3,)."""
         q = self.data.qpos
-        return np.array([q[0], q[1], _yaw(q[3:7])])
+        return np.array([q[0], q[1], float(yaw_of(q[3:7]))])
 
     @property
     def velocity_b(self) -> np.ndarray:
         """Pelvis ``[v_par, v_perp, yaw rate]`` in its yaw frame. Shape: (3,)."""
         q, v = self.data.qpos, self.data.qvel
-        yaw = _yaw(q[3:7])
+        yaw = float(yaw_of(q[3:7]))
         c, s = math.cos(yaw), math.sin(yaw)
         rot = np.empty(9)
         mujoco.mju_quat2Mat(rot, q[3:7])

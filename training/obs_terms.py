@@ -5,7 +5,7 @@ mirror), the mjlab way.
 ``critic_terms`` the privileged ones the critic sees after the noise-free actor terms. The
 step graph evaluates them (:func:`policy_and_critic`), and the same lists give the layouts
 that the left/right mirror (:mod:`training.symmetry`), the ONNX sidecar
-(:mod:`training.export`) and the deployment loop (:mod:`training.sim2sim`) read, so the order
+(:mod:`training.export`) and the deployment loop (:mod:`torchref.deploy`) read, so the order
 of the observation vector is written once.
 """
 
@@ -19,6 +19,7 @@ import torch
 
 from torchref import proprio
 from torchref.angles import wrap_to_pi
+from torchref.exceptions import ConfigError
 from torchref.robots import g1
 from torchref.terrain import scan
 from torchref.terrain.scan import HeightScanSpec
@@ -128,6 +129,25 @@ def layout(terms: tuple[ObsTerm, ...], cfg: EnvConfig, num_actions: int) -> list
             entry["params"] = params()
         entries.append(entry)
     return entries
+
+
+def layout_slice(entries: list[dict], name: str) -> slice:
+    """Columns of the term ``name`` in an observation vector laid out by ``entries`` (a
+    :func:`layout`), so that code reads a term by name instead of by a hard-coded offset.
+
+    Raises:
+        ConfigError: When no entry or more than one has that name.
+    """
+    starts, start = [], 0
+    for e in entries:
+        if e["name"] == name:
+            starts.append((start, e["size"]))
+        start += e["size"]
+    if len(starts) != 1:
+        names = [e["name"] for e in entries]
+        raise ConfigError(f"observation term {name!r} found {len(starts)} times in {names}")
+    begin, size = starts[0]
+    return slice(begin, begin + size)
 
 
 def policy_and_critic(

@@ -47,9 +47,27 @@ from training.step_types import (
     read_outputs,
 )
 
-RESET_UNIFORMS = 6 + cmds.COMMAND_UNIFORMS + g1.NU + 1 + 1
-"""Uniform draws per env of a reset: spawn x, y, yaw, phase, side, bank index, the
-command, joint offsets, push timer, standing-or-bank start."""
+RESET_DRAWS: tuple[tuple[str, int], ...] = (
+    ("xy", 2),  # spawn point in the spawn square
+    ("yaw", 1),
+    ("phase", 1),  # gait phase of a start on the reference
+    ("side", 1),  # which foot stands first
+    ("bank", 1),  # index into the bank of reference start states
+    ("command", cmds.COMMAND_UNIFORMS),
+    ("joint_offset", g1.NU),
+    ("push", 1),  # time to the first push
+    ("stand", 1),  # standing start or a start on the reference
+    ("wide", 1),  # narrow or wide spawn square
+)
+"""Named uniform draws per env of a reset and their sizes, in the order of the draw vector."""
+RESET_UNIFORMS = sum(n for _, n in RESET_DRAWS)
+"""Uniform draws per env of a reset (the sum of :data:`RESET_DRAWS`)."""
+
+
+def reset_draws(u: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Split a reset's uniform draws by name. Shape: (B, RESET_UNIFORMS) -> {name: (B, n)}."""
+    names, sizes = zip(*RESET_DRAWS, strict=True)
+    return dict(zip(names, u.split(sizes, dim=-1), strict=True))
 
 
 def _section(timer, name: str):
@@ -288,6 +306,13 @@ def _spawn_height(heightfield, xy: torch.Tensor, clearance_m: float) -> torch.Te
     return proprio.ground_height(heightfield, pts).view(xy.shape[0], -1).amax(dim=-1)
 
 
+def spawn_half_range(spawn, u_wide: torch.Tensor) -> torch.Tensor:
+    """Half side of each reset's spawn square (m): the wide one for the ``wide_spawn_fraction``
+    of draws below it, the narrow one otherwise. Shape: (B, 1) -> (B, 1)."""
+    wide = u_wide < spawn.wide_spawn_fraction
+    return torch.where(wide, spawn.wide_spawn_half_range_m, spawn.spawn_half_range_m).to(u_wide)
+
+
 def reset_state(
     c: StepConstants,
     s: StepState,
@@ -313,24 +338,22 @@ def reset_state(
         u: Uniform draws. Shape: (B, RESET_UNIFORMS).
     """
     cfg, B = c.cfg, mask.shape[0]
-    u_xy, u_yaw, u_phase, u_side, u_bank, u_cmd, u_off, u_push, u_stand = u.split(
-        (2, 1, 1, 1, 1, cmds.COMMAND_UNIFORMS, g1.NU, 1, 1), dim=-1
-    )
+    d = reset_draws(u)
     if c.origins_w is not None:
         origin_xy = c.origins_w[levels, c.cols][:, :2]
     else:
         origin_xy = torch.zeros(B, 2, dtype=u.dtype, device=u.device)
     spawn = cfg.curriculum
-    xy = origin_xy + (2.0 * u_xy - 1.0) * spawn.spawn_half_range_m
-    yaw = (2.0 * u_yaw[:, 0] - 1.0) * math.pi
+    xy = origin_xy + (2.0 * d["xy"] - 1.0) * spawn_half_range(spawn, d["wide"])
+    yaw = (2.0 * d["yaw"][:, 0] - 1.0) * math.pi
     ground = _spawn_height(c.heightfield, xy, spawn.spawn_clearance_m)
     qpos, qvel, phase, side, bank_cmd, on_bank = start_pose(
-        c, xy, yaw, ground, u_bank[:, 0], u_phase[:, 0] * (0.999 * cfg.reference.T),
-        u_side[:, 0] < 0.5, u_stand[:, 0],
+        c, xy, yaw, ground, d["bank"][:, 0], d["phase"][:, 0] * (0.999 * cfg.reference.T),
+        d["side"][:, 0] < 0.5, d["stand"][:, 0],
     )  # fmt: skip
     fresh = GaitState.standing(B, cfg.reference, base_xy_w=xy, base_yaw_w=yaw, ground_z_w=ground,
                                stance_left=side, phase_time=phase, device=u.device)  # fmt: skip
-    cstate = cmds.resampled(s.command_state, mask, xy, cfg.commands, u_cmd)
+    cstate = cmds.resampled(s.command_state, mask, xy, cfg.commands, d["command"])
     if bank_cmd is not None:
         # The first command of an episode is the one the start state was solved for.
         take = mask & on_bank
@@ -343,9 +366,11 @@ def reset_state(
     command = command * (cstate.mode != cmds.STAND)[:, None]
     m1, r = mask[:, None], cfg.randomization
     if r.enabled:
-        joint_offset = torch.where(m1, (2.0 * u_off - 1.0) * r.joint_offset, joint_offset)
+        joint_offset = torch.where(
+            m1, (2.0 * d["joint_offset"] - 1.0) * r.joint_offset, joint_offset
+        )
         lo, hi = r.push_interval_s
-        push_timer = torch.where(mask, lo + (hi - lo) * u_push[:, 0], push_timer)
+        push_timer = torch.where(mask, lo + (hi - lo) * d["push"][:, 0], push_timer)
     state = StepState(
         gait=s.gait.reset(mask, fresh),
         command_state=cstate,

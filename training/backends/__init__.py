@@ -2,5 +2,5 @@
 
 * :mod:`training.backends.mujoco_rollout` -- C MuJoCo batched with ``mujoco.rollout`` (CPU).
 * :mod:`training.backends.mujoco_warp` -- MuJoCo Warp (GPU; also warp's CPU device for tests).
-* :mod:`training.backends.model` -- the G1 + terrain ``MjModel`` both backends step.
+* :mod:`torchref.robots.g1_scene` -- the G1 + terrain ``MjModel`` both backends step.
 """

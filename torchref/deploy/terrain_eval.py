@@ -6,8 +6,8 @@ ground, and flights of ten 0.10 m or 0.15 m risers on 0.30 m treads, up and down
 starts standing at the tile centre (the middle of the 3 m platform, 1.5 m from the first riser
 or the start of the slope), facing +x within +-0.1 rad, and is commanded a constant forward
 speed from 0.3 to 0.6 m/s (spread evenly over the episodes). The deployment is the sim-to-sim
-runner's (:class:`~training.sim2sim.Deployment`: the sidecar alone, full contacts), with the
-tile's terrain as its :class:`~training.sim2sim.SceneTerrain` (height scan, terrain-consistent
+runner's (:class:`~torchref.deploy.Deployment`: the sidecar alone, full contacts), with the
+tile's terrain as its :class:`~torchref.deploy.SceneTerrain` (height scan, terrain-consistent
 reference, standing start and fall height all read it).
 
 Per case:
@@ -39,18 +39,18 @@ import numpy as np
 import torch
 
 from torchref.consistency import ConsistencyConfig
-from torchref.exceptions import ConfigError
-from torchref.terrain import generator as tgen
-from torchref.terrain.footholds import build_footholds
-from torchref.terrain.index import build_index
-from training.backends.model import build_model
-from training.sim2sim import (
+from torchref.deploy import (
     Deployment,
     Episodes,
     SceneTerrain,
     load_interface,
     start_episodes,
 )
+from torchref.exceptions import ConfigError
+from torchref.robots.g1_scene import build_model
+from torchref.terrain import generator as tgen
+from torchref.terrain.footholds import build_footholds
+from torchref.terrain.index import build_index
 
 GOAL_PAST_FLIGHT_M = 0.3
 """Success: the pelvis this far past the end of the flight or slope (on the platform)."""
@@ -143,7 +143,7 @@ class MapError:
 
 
 def perceived_terrain(grid, error: MapError) -> SceneTerrain:
-    """The deployment's :class:`~training.sim2sim.SceneTerrain` of a generated grid, its
+    """The deployment's :class:`~torchref.deploy.SceneTerrain` of a generated grid, its
     heights and foothold heights perturbed by ``error`` (the physics keeps the true grid)."""
     footholds = build_footholds(grid)
     hf = grid.heightfield

@@ -1,0 +1,107 @@
+"""The package layering the design states, read from the source with ``ast`` (nothing imported):
+``torchref/`` imports none of ``training/``, ``viz/`` or ``planners/``; the deployment package
+imports nothing of ``training/``; and no two files import each other in a loop, beyond the one
+type-only loop between the gait state and the reference it carries."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("torchref", "training", "viz", "planners")
+ALLOWED_CYCLES = {frozenset({"torchref.gait", "torchref.reference"})}
+"""Type-only: a ``GaitState`` method returns a ``Reference`` and the reference reads the gait."""
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _modules() -> dict[str, Path]:
+    return {_module_name(p): p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py")}
+
+
+def _imports(path: Path, known: dict[str, Path]) -> set[str]:
+    """Project modules a file imports anywhere (module level, ``TYPE_CHECKING`` blocks and
+    function bodies alike: a lazy import is still a dependency)."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            subs = [f"{node.module}.{a.name}" for a in node.names]
+            # ``from pkg import submodule`` depends on the submodule, not on all of pkg.
+            names = subs if all(n in known for n in subs) else [node.module, *subs]
+        else:
+            continue
+        found |= {n for n in names if n in known}
+    return found
+
+
+def _graph() -> dict[str, set[str]]:
+    known = _modules()
+    return {m: _imports(p, known) - {m} for m, p in known.items()}
+
+
+def _strongly_connected(graph: dict[str, set[str]]) -> list[set[str]]:
+    """Tarjan's components with more than one module (the import loops)."""
+    index, low, stack, on_stack, out = {}, {}, [], set(), []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = set()
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                comp.add(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(comp)
+
+    for v in graph:
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_the_core_library_imports_none_of_the_applications():
+    graph = _graph()
+    bad = {m: sorted(d for d in deps if d.split(".")[0] != "torchref")
+           for m, deps in graph.items() if m.startswith("torchref")}  # fmt: skip
+    assert not {m: d for m, d in bad.items() if d}
+
+
+def test_the_deployment_package_imports_nothing_of_training():
+    graph = _graph()
+    deploy = {m: deps for m, deps in graph.items() if m.startswith("torchref.deploy")}
+    assert deploy, "torchref.deploy not found"
+    assert not {m: sorted(d) for m, d in deploy.items() if any(x.startswith("training") for x in d)}
+
+
+@pytest.mark.xfail(strict=True, reason="issue 29: the config holds the default term lists (it "
+                   "imports obs_terms / reward_terms) and the terms annotate their arguments with "
+                   "the config types (type-only imports back); breaking it needs the config to "
+                   "refer to terms by name")  # fmt: skip
+def test_no_import_loops_beyond_the_type_only_gait_reference_one():
+    loops = [c for c in _strongly_connected(_graph()) if frozenset(c) not in ALLOWED_CYCLES]
+    assert not loops, [sorted(c) for c in loops]
+
+
+def test_the_loop_finder_finds_a_loop():
+    # The check above must be able to fail: a three-module ring and a tail.
+    ring = {"a": {"b"}, "b": {"c"}, "c": {"a", "d"}, "d": set()}
+    assert _strongly_connected(ring) == [{"a", "b", "c"}]
