@@ -1,7 +1,7 @@
 """Replay of a policy's walk recorded by the sim-to-sim runner, in the browser.
 
-``torchref-eval --policy policy.onnx --record run.npz`` (:func:`training.sim2sim.evaluate` with
-``record=True``, :meth:`training.sim2sim.EvalReport.save_npz`) stores episode 0 of every command
+``torchref-eval --policy policy.onnx --record run.npz`` (:func:`torchref.deploy.evaluate` with
+``record=True``, :meth:`torchref.deploy.EvalReport.save_npz`) stores episode 0 of every command
 set as ``<command>/<field>`` arrays, one row per control step. This view shows them::
 
     python -m viz.policy_replay --replay run.npz [--port 8080]
@@ -13,7 +13,7 @@ at every stance switch), and markers of the reference CoM and swing target at th
 The panel picks the command set, plays, pauses, scrubs and sets the playback speed.
 
 Body poses come from MuJoCo forward kinematics (``mj_kinematics`` on the runner's own model,
-:func:`training.backends.model.build_model`) of every frame, computed once at load; playback
+:func:`torchref.robots.g1_scene.build_model`) of every frame, computed once at load; playback
 only moves scene nodes. Every GUI callback is guarded: an error is shown in the status line
 instead of reaching the server.
 
@@ -39,9 +39,9 @@ import mujoco
 import numpy as np
 import viser
 
+from torchref.deploy import Recording
 from torchref.exceptions import CheckpointError, ConfigError
-from training.backends.model import build_model
-from training.sim2sim import Recording
+from torchref.robots.g1_scene import build_model
 from viz.dashboard_robot import RobotView
 from viz.dashboard_rollout import footprint_segments, polyline_segments
 from viz.dashboard_server import guarded, serve_dashboard, server_url, start_server, stop_server
@@ -65,7 +65,7 @@ RECORDING_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Rec
 """Fields of each command set in the file (``<command>/<field>``): those of the recorder."""
 
 SOLE_SITES = ("left_sole", "right_sole")
-"""Sole sites of :func:`~training.backends.model.build_model` (left, right)."""
+"""Sole sites of :func:`~torchref.robots.g1_scene.build_model` (left, right)."""
 
 COLORS = {
     "pelvis_path": (30, 100, 230),
@@ -129,7 +129,7 @@ class Replay:
     name: str
     """Command set name (the ``<command>`` of the keys)."""
     recording: Recording
-    """The recorded arrays (:class:`training.sim2sim.Recording`), cut at ``diverged_at``; float64
+    """The recorded arrays (:class:`torchref.deploy.Recording`), cut at ``diverged_at``; float64
     positions, bool stance side. T frames, ``actions`` T - 1."""
     poses: BodyPoses
     """Forward kinematics of ``qpos``."""
@@ -177,7 +177,7 @@ def forward_kinematics(qpos: np.ndarray, model: mujoco.MjModel | None = None) ->
 
     Args:
         qpos: MuJoCo qpos per frame. Shape: (T, nq).
-        model: A model from :func:`~training.backends.model.build_model` (default: the flat
+        model: A model from :func:`~torchref.robots.g1_scene.build_model` (default: the flat
             scene, compiled once).
 
     Returns:
@@ -261,7 +261,7 @@ def load_replay(path: str | os.PathLike) -> dict[str, Replay]:
     """The command sets of a sim-to-sim recording, validated, with their forward kinematics.
 
     Args:
-        path: An ``.npz`` of :meth:`training.sim2sim.EvalReport.save_npz`.
+        path: An ``.npz`` of :meth:`torchref.deploy.EvalReport.save_npz`.
 
     Returns:
         Command set name to :class:`Replay`, in the file's order.

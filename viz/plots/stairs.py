@@ -26,7 +26,7 @@ CASES = ("stairs_up_0.15", "stairs_down_0.15")
 
 
 def side_view(ax, rec, title: str) -> None:
-    """One panel: x-z of a :class:`training.terrain_eval.ClimbRecording`."""
+    """One panel: x-z of a :class:`torchref.deploy.terrain_eval.ClimbRecording`."""
     ax.fill_between(rec.profile_x_w, rec.profile_z_w, rec.profile_z_w.min() - 0.2,
                     color="0.85", step=None, label="terrain")  # fmt: skip
     ax.plot(rec.profile_x_w, rec.profile_z_w, color="0.4", lw=1)
@@ -48,7 +48,7 @@ def render(out: Path, policy: Path = SHIPPED_POLICY) -> list[Path]:
     if not Path(policy).is_file():
         print(f"[viz.plots.stairs] no terrain policy at {policy}: skipped")
         return []
-    from training.terrain_eval import evaluate_terrains
+    from torchref.deploy.terrain_eval import evaluate_terrains
 
     recs: dict = {}
     results = evaluate_terrains(policy, list(CASES), episodes=1, duration_s=25.0,

@@ -39,7 +39,7 @@ def footholds(stance_left: np.ndarray, sole_w: np.ndarray) -> tuple[np.ndarray, 
 
 
 def plot(rec, out_path: Path, command=COMMAND, control_dt: float = 0.02) -> Path:
-    """Two panels of a :class:`training.sim2sim.Recording`; writes ``out_path`` (PNG)."""
+    """Two panels of a :class:`torchref.deploy.Recording`; writes ``out_path`` (PNG)."""
     fig, (top, vel) = plt.subplots(1, 2, figsize=(13, 4.2), width_ratios=[2.2, 1])
     q = rec.qpos
     top.plot(rec.ref_com_pos_w[:, 0], rec.ref_com_pos_w[:, 1], "--", color="0.5",
@@ -74,7 +74,7 @@ def plot(rec, out_path: Path, command=COMMAND, control_dt: float = 0.02) -> Path
 def render(out: Path, policy: Path = SHIPPED_POLICY, duration_s: float = 10.0) -> list[Path]:
     """Play ``policy`` for ``duration_s`` at :data:`COMMAND`; the picture and the replay npz
     (for ``python -m viz.policy_replay --replay out/walk.npz``)."""
-    from training.sim2sim import evaluate  # deferred: the demo's other stages need no onnx
+    from torchref.deploy import evaluate  # deferred: the demo's other stages need no onnx
 
     if not Path(policy).is_file():
         print(f"[walk] no policy at {policy}: train one (docs/training.md) to see it walk")
