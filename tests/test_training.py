@@ -4,6 +4,7 @@ resume continues the iteration count. Network sizes are shrunk through the confi
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -137,3 +138,60 @@ def test_cli_configure():
     assert not configure(TrainArgs(compile=False)).env.compile
     with pytest.raises(ConfigError):
         configure(TrainArgs(variant="ours_attn", depth=False))
+
+
+def pelvis_height_m(x):
+    """A custom reward term at module level: importable by name, so a checkpoint stores it."""
+    return x.out.base_pos_w[:, 2]
+
+
+def test_a_custom_variant_with_a_custom_term_saves_loads_exports_and_upgrades(tmp_path):
+    import hashlib
+    import io
+    import warnings
+
+    from training.config import to_dict
+    from training.policy_io import config_from_checkpoint, upgrade_checkpoint
+    from training.reward_terms import RewardTerm
+
+    cfg = _tiny(cpu_walk())
+    cfg.variant = "my_variant"  # no factory of that name: the config rebuilds from data alone
+    cfg.env.rewards.terms += (RewardTerm("pelvis_z", pelvis_height_m, weight=0.5),)
+    cfg.max_iterations = 1
+    train(cfg, tmp_path, quiet=True, progress=False)
+    path = tmp_path / "model_0.pt"
+    assert path.read_bytes().startswith(checkpoint.MAGIC) and not checkpoint.is_legacy(path)
+    ck = checkpoint.load(path)  # weights_only=True: it holds no code
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # every field is stored: no default fills in
+        loaded = config_from_checkpoint(ck)
+    assert loaded.variant == "my_variant"
+    assert loaded.env.rewards.terms[-1].func is pelvis_height_m
+    assert to_dict(loaded) == to_dict(cfg)
+    export_checkpoint(str(path), str(tmp_path / "p.onnx"))
+    assert (tmp_path / "p.onnx").is_file() and (tmp_path / "p.json").is_file()
+    # The earlier format: the same checkpoint with the term functions pickled in its config.
+    legacy = {**ck, "config": dataclasses.asdict(loaded)}
+    buf = io.BytesIO()
+    torch.save(legacy, buf)
+    payload = buf.getvalue()
+    old = tmp_path / "legacy.pt"
+    old.write_bytes(checkpoint.LEGACY_MAGIC + hashlib.sha256(payload).digest() + payload)
+    assert checkpoint.is_legacy(old)
+    assert to_dict(config_from_checkpoint(checkpoint.load(old))) == to_dict(cfg)
+    upgrade_checkpoint(old)
+    assert not checkpoint.is_legacy(old)
+    up = checkpoint.load(old)
+    assert to_dict(config_from_checkpoint(up)) == to_dict(cfg) and up["iter"] == ck["iter"]
+    for k, v in ck["actor_state_dict"].items():
+        assert torch.equal(up["actor_state_dict"][k], v)
+
+
+def test_a_lambda_term_is_refused_before_training_starts(tmp_path):
+    from training.reward_terms import RewardTerm
+
+    cfg = _tiny(cpu_walk())
+    cfg.env.rewards.terms += (RewardTerm("z", lambda x: x.out.base_pos_w[:, 2], weight=0.5),)
+    with pytest.raises(ConfigError, match="no importable name"):
+        train(cfg, tmp_path, quiet=True, progress=False)
+    assert not list(tmp_path.glob("model_*.pt"))

@@ -4,7 +4,14 @@ A checkpoint is written to a temporary file in the same folder and renamed over 
 a reader never sees a partial file; temporaries a killed writer left behind are removed at the
 next save. The file is a short header (magic, SHA-256 of the payload) followed by the
 ``torch.save`` payload, so a corrupted byte is an error at load instead of silently wrong
-weights. Files without the header (written before it existed) still load, unverified.
+weights.
+
+Formats: ``TRCKPT02`` (written today) holds tensors and plain data only (the run config stores
+its term functions by name, :mod:`training.function_refs`) and loads with
+``torch.load(..., weights_only=True)``, so opening one runs no pickled code. ``TRCKPT01`` and
+files without a header (earlier sessions) hold the term functions pickled; they load with full
+unpickling, as trusted files of this project, and
+:func:`training.policy_io.upgrade_checkpoint` rewrites one in today's format.
 """
 
 from __future__ import annotations
@@ -21,8 +28,10 @@ import torch
 
 from torchref.exceptions import CheckpointError
 
-MAGIC = b"TRCKPT01"
-"""First bytes of a verified checkpoint; the SHA-256 digest (32 bytes) follows."""
+MAGIC = b"TRCKPT02"
+"""First bytes of a verified, data-only checkpoint; the SHA-256 digest (32 bytes) follows."""
+LEGACY_MAGIC = b"TRCKPT01"
+"""First bytes of a verified checkpoint of the earlier format (term functions pickled)."""
 TMP_PREFIX = ".ckpt-"
 """Name prefix of the temporaries of :func:`save_atomic` (``.ckpt-<name>-<random>.tmp``)."""
 NAME = re.compile(r"model_(\d+)\.pt")
@@ -37,6 +46,10 @@ def save_atomic(obj: dict, path: str | os.PathLike) -> Path:
     buf = io.BytesIO()
     torch.save(obj, buf)
     payload = buf.getvalue()
+    try:  # what is written must load without unpickling code
+        torch.load(io.BytesIO(payload), weights_only=True)
+    except Exception as err:  # torch's UnpicklingError and friends
+        raise CheckpointError(f"a checkpoint holds only tensors and plain data: {err}") from err
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f"{TMP_PREFIX}{path.name}-", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
@@ -68,12 +81,14 @@ def load(path: str | os.PathLike, map_location: str | torch.device | None = "cpu
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {path}")
     data = path.read_bytes()
-    if data.startswith(MAGIC):
-        digest, data = data[len(MAGIC) : len(MAGIC) + 32], data[len(MAGIC) + 32 :]
-        if hashlib.sha256(data).digest() != digest:
-            raise CheckpointError(f"checkpoint {path} fails its checksum (corrupted file)")
+    data_only = data.startswith(MAGIC)
+    for magic in (MAGIC, LEGACY_MAGIC):
+        if data.startswith(magic):
+            digest, data = data[len(magic) : len(magic) + 32], data[len(magic) + 32 :]
+            if hashlib.sha256(data).digest() != digest:
+                raise CheckpointError(f"checkpoint {path} fails its checksum (corrupted file)")
     try:
-        ckpt = torch.load(io.BytesIO(data), map_location=map_location, weights_only=False)
+        ckpt = torch.load(io.BytesIO(data), map_location=map_location, weights_only=data_only)
     except Exception as err:  # torch raises several unrelated types for a corrupt file
         raise CheckpointError(f"cannot read checkpoint {path}: {err}") from err
     if not isinstance(ckpt, dict):
@@ -92,3 +107,10 @@ def latest(log_dir: str | os.PathLike) -> Path:
     if not found:
         raise CheckpointError(f"no model_<iteration>.pt checkpoint in {log_dir}")
     return max(found)[1]
+
+
+def is_legacy(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is of the earlier format (pickled term functions; see
+    :func:`training.policy_io.upgrade_checkpoint`)."""
+    with open(path, "rb") as f:
+        return f.read(len(MAGIC)) != MAGIC

@@ -20,6 +20,7 @@ from torchref.feedforward import FeedforwardConfig
 from torchref.reference import ReferenceConfig
 from torchref.robots import g1
 from training import obs_terms, reward_terms
+from training.function_refs import function_data
 from training.obs_terms import ObsTerm
 from training.reward_terms import RewardTerm
 
@@ -759,5 +760,28 @@ def env_reference(e: EnvConfig) -> ReferenceConfig:
 
 
 def to_dict(cfg) -> dict:
-    """A plain nested dict of any config (for logging and checkpoints)."""
-    return dataclasses.asdict(cfg)
+    """A plain nested dict of any config (for logging and checkpoints): only numbers, strings,
+    booleans, None, tuples, lists and dicts, so a checkpoint holding it loads with
+    ``torch.load(..., weights_only=True)``; a term's function is stored by its importable name
+    (:func:`training.function_refs.function_ref`).
+
+    Raises:
+        ConfigError: A function without an importable name (a lambda, a local function) or a
+            value that is not plain data.
+    """
+    return _plain(dataclasses.asdict(cfg), "cfg")
+
+
+def _plain(x, where: str):
+    if x is None or isinstance(x, bool | int | float | str):
+        return x
+    if isinstance(x, dict):
+        return {k: _plain(v, f"{where}.{k}") for k, v in x.items()}
+    if callable(x):  # before tuples: a parametrised term function may be a named tuple
+        try:
+            return function_data(x)
+        except ConfigError as err:
+            raise ConfigError(f"{where}: {err}") from err
+    if isinstance(x, list | tuple):
+        return tuple(_plain(v, f"{where}[{i}]") for i, v in enumerate(x))
+    raise ConfigError(f"{where}: {type(x).__name__} is not plain data a checkpoint can store")

@@ -194,7 +194,7 @@ def _uses_feedforward(cfg: EnvConfig) -> bool:
     return cfg.action_offset == "reference"
 
 
-# Named functions, not lambdas: the config (and so these lists) is pickled into checkpoints.
+# Named functions, not lambdas: a checkpoint stores each term function by its importable name.
 
 
 def base_ang_vel_b(x: ObsInputs) -> torch.Tensor:
@@ -285,8 +285,8 @@ class HeightScan(NamedTuple):
 
     The grid is the public rough-terrain default (17 x 11 at 0.1 m): at the fastest stair
     command (0.6 m/s, 0.4 s steps) it sees the next three 0.3 m treads ahead and behind and
-    both feet beside the pelvis. A named tuple holding the spec: checkpoints store the term
-    lists through ``dataclasses.asdict``.
+    both feet beside the pelvis. A checkpoint stores it by class name and :meth:`params`
+    (:func:`training.function_refs.function_data`).
     """
 
     spec: HeightScanSpec = HeightScanSpec()
@@ -296,8 +296,13 @@ class HeightScan(NamedTuple):
         return scan.height_scan(x.c.heightfield, x.out.base_pos_w, _yaw(x), self.spec)
 
     def params(self) -> dict:
-        """The grid and value parameters for the sidecar."""
+        """The grid and value parameters for the sidecar and the checkpoint."""
         return self.spec.to_dict()
+
+    @classmethod
+    def from_params(cls, params: dict) -> HeightScan:
+        """The term function of :meth:`params`' output."""
+        return cls(HeightScanSpec.from_dict(params))
 
 
 def height_scan_term(spec: HeightScanSpec | None = None, noise_m: float = 0.05) -> ObsTerm:

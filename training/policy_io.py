@@ -4,28 +4,65 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import warnings
+from pathlib import Path
 
 from rsl_rl.utils import resolve_class
 
 from torchref.consistency import ConsistencyConfig
+from torchref.exceptions import CheckpointError
 from training import checkpoint, reward_terms
-from training.config import TrainConfig, rsl_rl_train_cfg, variant
+from training.config import TrainConfig, rsl_rl_train_cfg, to_dict
 from training.env import G1Env
+from training.function_refs import function_from_data
 
 
 def config_from_checkpoint(ckpt: dict) -> TrainConfig:
-    """The run configuration stored in a checkpoint, onto the variant's typed defaults."""
-    cfg = variant(ckpt.get("variant", "ours"))
-    stored = ckpt.get("config") or {}
+    """The run configuration stored in a checkpoint, rebuilt from the stored data alone (no
+    variant factory: a custom variant loads as trained).
+
+    Every stored field goes onto the typed defaults of :class:`TrainConfig`; term functions
+    stored by name are imported again. A field the checkpoint lacks (it predates the field)
+    takes the value every run had before the field existed where :data:`LEGACY_DEFAULTS` says
+    so, else the field's default, with a warning that names it.
+
+    Raises:
+        CheckpointError: No stored config, or a stored term function that does not import.
+    """
+    stored = ckpt.get("config")
+    if not isinstance(stored, dict) or not stored:
+        raise CheckpointError("the checkpoint stores no run config")
+    cfg = TrainConfig()
     _update(cfg, stored)
     _migrate(cfg, stored)
+    missing = [m for m in _missing_fields(cfg, stored) if m not in _LEGACY_PATHS]
+    if missing:
+        warnings.warn(
+            f"the checkpoint predates config fields {missing}: they take today's defaults",
+            stacklevel=2,
+        )
     return cfg
+
+
+def _missing_fields(obj, d: dict, prefix: str = "") -> list[str]:
+    """Dotted paths of the dataclass fields of ``obj`` that the stored dict ``d`` lacks."""
+    out = []
+    for f in dataclasses.fields(obj):
+        path = f"{prefix}{f.name}"
+        if f.name not in d:
+            out.append(path)
+        elif dataclasses.is_dataclass(getattr(obj, f.name)) and isinstance(d[f.name], dict):
+            out += _missing_fields(getattr(obj, f.name), d[f.name], f"{path}.")
+    return out
 
 
 LEGACY_DEFAULTS = {("env", "consistency"): ConsistencyConfig}
 """Fields added after checkpoints were written whose variant default changed what the policy
 was trained on: a stored config without them takes the value every run had before the field
 existed (here: the paper's sole-point reference), not today's factory value."""
+
+
+_LEGACY_PATHS = {".".join(p) for p in LEGACY_DEFAULTS}
 
 
 def _migrate(cfg, stored: dict) -> None:
@@ -76,14 +113,28 @@ def _update(obj, d: dict) -> None:
             else:
                 _update(cur, new)
         elif _is_term_list(cur) and isinstance(new, list | tuple):
-            # asdict turned the reward / observation terms into dicts (their functions pickled
-            # by reference): rebuild them as the typed terms of the defaults.
+            # The reward / observation terms are stored as dicts: rebuild them as the typed
+            # terms of the defaults, their functions imported by name.
             kind = type(cur[0])
-            setattr(obj, f.name, tuple(kind(**t) if isinstance(t, dict) else t for t in new))
+            setattr(obj, f.name, tuple(_term(kind, t) if isinstance(t, dict) else t for t in new))
         elif isinstance(cur, tuple) and isinstance(new, list):
             setattr(obj, f.name, tuple(new))
         elif not dataclasses.is_dataclass(cur):
             setattr(obj, f.name, new)
+
+
+TERM_FUNCTION_FIELDS = ("func", "when")
+"""Fields of a term that hold functions (stored as ``"module:qualname"``; checkpoints from
+before the data-only format hold the pickled functions themselves)."""
+
+
+def _term(kind: type, stored: dict):
+    def value(k, v):
+        stored_by_name = k in TERM_FUNCTION_FIELDS and v is not None and not callable(v)
+        return function_from_data(v) if stored_by_name else v
+
+    fields = {k: value(k, v) for k, v in stored.items()}
+    return kind(**fields)
 
 
 def _is_term_list(value) -> bool:
@@ -116,3 +167,16 @@ def actor_for_env(ckpt: dict, cfg: TrainConfig, env: G1Env, device: str = "cpu")
     actor = cls(env.get_observations(), train_cfg["obs_groups"], "actor", env.num_actions, **kw)
     actor.load_state_dict(ckpt["actor_state_dict"])
     return actor.to(device).eval()
+
+
+def upgrade_checkpoint(src: str | os.PathLike, dst: str | os.PathLike | None = None) -> Path:
+    """Rewrite a checkpoint of the earlier format (term functions pickled) as a data-only one
+    (:mod:`training.checkpoint`), its config rebuilt by :func:`config_from_checkpoint` and
+    stored by name; the weights, optimiser state, iteration and curriculum levels are kept.
+
+    Args:
+        src: The checkpoint. dst: Where to write (default: over ``src``, atomically).
+    """
+    ckpt = checkpoint.load(src)
+    ckpt["config"] = to_dict(config_from_checkpoint(ckpt))
+    return checkpoint.save_atomic(ckpt, src if dst is None else dst)

@@ -8,9 +8,13 @@ their weights from the float fields of :class:`~training.config.RewardConfig` (`
 the field), so the variants' factory functions set plain numbers; an added term may give its
 weight as a number.
 
-Add a term::
+Add a term: a function at module level (a checkpoint stores it by its importable name,
+:mod:`training.function_refs`; a lambda is refused when the run starts)::
 
-    cfg.rewards.terms += (RewardTerm("feet_far", lambda x: my_term(x.out), weight=-0.5),)
+    def feet_far(x: RewardInputs) -> torch.Tensor:
+        return my_term(x.out)  # (num_envs,)
+
+    cfg.rewards.terms += (RewardTerm("feet_far", feet_far, weight=-0.5),)
 """
 
 from __future__ import annotations

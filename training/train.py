@@ -29,35 +29,26 @@ from torchref.terrain.generator import TerrainType
 from training import checkpoint
 from training.config import TrainConfig, rsl_rl_train_cfg, to_dict, variant
 from training.env import G1Env
+from training.run_logger import RunLogger
 
 
 class TorchrefRunner(OnPolicyRunner):
     """rsl-rl's on-policy runner with atomic checkpoints and iteration-exact resume."""
 
     def __init__(self, env, train_cfg: dict, log_dir: str | None, device: str, run_cfg) -> None:
+        to_dict(run_cfg)  # a term a checkpoint cannot store fails here, not at the first save
         super().__init__(env, train_cfg, log_dir=log_dir, device=device)
         self.run_cfg = run_cfg
-        self.completed_iterations = 0
-        self.last_losses: dict[str, float] = {}
-        self._writer_ready = False
-        init, log = self.logger.init_logging_writer, self.logger.log
-
-        def init_once():
-            if not self._writer_ready:
-                init()
-                self._writer_ready = True
-
-        def log_and_count(*args, **kw):
-            self.completed_iterations += 1
-            self.last_losses = dict(kw.get("loss_dict", {}))
-            out = log(*args, **kw)
-            if self.logger.writer is not None:
-                self.logger.writer.flush()
-            return out
-
-        self.logger.init_logging_writer = init_once
-        self.logger.stop_logging_writer = lambda: None  # the writer lives as long as the runner
-        self.logger.log = log_and_count
+        self.logger = RunLogger(
+            log_dir=log_dir,
+            cfg=self.cfg,
+            env_cfg=self.env.cfg,
+            num_envs=self.env.num_envs,
+            is_distributed=self.is_distributed,
+            gpu_world_size=self.gpu_world_size,
+            gpu_global_rank=self.gpu_global_rank,
+            device=self.device,
+        )
 
     def save(self, path: str, infos: dict | None = None, force: bool = False) -> None:
         # rsl-rl also saves at the end of every learn() call; train() calls learn() in chunks,
@@ -290,6 +281,7 @@ def train(
     Returns:
         The summary (also written to ``run_dir/summary.json``).
     """
+    to_dict(cfg)  # a term a checkpoint cannot store fails before the env is built
     torch.manual_seed(cfg.seed)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -356,7 +348,7 @@ def train(
         else None,
         "wall_s": time.time() - t0,
         "mean_episode_reward": sum(rew) / len(rew) if rew else None,
-        "losses": runner.last_losses,
+        "losses": runner.logger.last_losses,
         "checkpoint": str(ckpt),
         "device": cfg.env.device,
         "backend": cfg.env.sim.backend,

@@ -185,16 +185,11 @@ def _reference_config(d: dict) -> ReferenceConfig:
     return ReferenceConfig(**ref)
 
 
-def _height_scan_spec(params: dict) -> HeightScanSpec:
+def _scan_spec(entry: dict) -> HeightScanSpec:
     try:
-        nx, ny = (int(v) for v in params["size"])
-        spec = HeightScanSpec((nx, ny), float(params["spacing_m"]), float(params["offset_m"]),
-                              float(params["clip_m"]))  # fmt: skip
-    except (KeyError, TypeError, ValueError) as err:
-        raise ConfigError(
-            f"sidecar height_scan needs size, spacing_m, offset_m, clip_m: {err}"
-        ) from err
-    return spec.validate()
+        return HeightScanSpec.from_dict(dict(entry.get("params") or {}))
+    except ConfigError as err:
+        raise ConfigError(f"sidecar height_scan params: {err}") from err
 
 
 def _reference_source(d: dict) -> tuple[str, ConsistencyConfig | None]:
@@ -219,7 +214,7 @@ def _layout(d: dict, n_a: int) -> tuple[ObsTerm, ...]:
     terms = []
     for e in d.get("observation_layout") or []:
         name, size = e.get("name"), int(e.get("size", -1))
-        scan = _height_scan_spec(dict(e.get("params") or {})) if name == "height_scan" else None
+        scan = _scan_spec(e) if name == "height_scan" else None
         if scan is not None:
             sizes[name] = scan.num_points
         if name not in sizes:

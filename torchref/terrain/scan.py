@@ -58,6 +58,21 @@ class HeightScanSpec(NamedTuple):
         return {"size": [int(v) for v in self.size], "spacing_m": float(self.spacing_m),
                 "offset_m": float(self.offset_m), "clip_m": float(self.clip_m)}  # fmt: skip
 
+    @classmethod
+    def from_dict(cls, d: dict) -> HeightScanSpec:
+        """The spec of :meth:`to_dict`'s output, validated.
+
+        Raises:
+            ConfigError: A missing or non-numeric entry, an empty grid or non-positive lengths.
+        """
+        try:
+            nx, ny = (int(v) for v in d["size"])
+            spec = cls((nx, ny), float(d["spacing_m"]), float(d["offset_m"]), float(d["clip_m"]))
+        except (KeyError, TypeError, ValueError) as err:
+            msg = f"a height scan needs size, spacing_m, offset_m, clip_m: {err}"
+            raise ConfigError(msg) from err
+        return spec.validate()
+
 
 def grid_points_b(size: tuple[int, int], spacing: float, device=None,
                   dtype=torch.float32) -> torch.Tensor:  # fmt: skip
