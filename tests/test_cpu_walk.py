@@ -204,12 +204,10 @@ def test_observation_of_the_mirrored_state_is_the_mirrored_observation():
         env.joint_offset.zero_()
         ids = torch.arange(4)
         qpos, qvel = env.backend.qpos.clone(), env.backend.qvel.clone()
-        env.backend.set_state(ids, qpos, qvel)  # sensors of exactly this state
-        env._refresh_after_reset()
-        obs = env._observations(env._out, env.ref)["policy"].clone()
+        env.set_state(ids, qpos, qvel)  # sensors of exactly this state
+        obs = env.observe()["policy"].clone()
         perm, sign = joint_mirror(g1.JOINT_NAMES)
         qm, vm = _mirror_state(qpos, qvel, torch.tensor(perm), torch.tensor(sign).double())
-        env.backend.set_state(ids, qm, vm)
         g = env.gait
         flip = lambda p: p * p.new_tensor([1.0, -1.0, 1.0])  # noqa: E731
         env.gait = dataclasses.replace(
@@ -220,8 +218,8 @@ def test_observation_of_the_mirrored_state_is_the_mirrored_observation():
         env.command = env.command * env.command.new_tensor([1.0, -1.0, -1.0])
         perm_a, sign_a = joint_mirror(env.actuated_joint_names)
         env.actions = torch.tensor(sign_a) * env.actions[:, perm_a]
-        env._refresh_after_reset()
-        obs_m = env._observations(env._out, env.ref)["policy"].clone()
+        env.set_state(ids, qm, vm)  # the outputs and the reference of the mirrored gait
+        obs_m = env.observe()["policy"].clone()
     env.close()
     mirror = LayoutMirror(env.policy_layout(), env.actuated_joint_names)
     torch.testing.assert_close(obs_m, mirror(obs), atol=1e-5, rtol=0)
@@ -234,7 +232,7 @@ def test_heading_target_integrates_the_command_within_its_lag(legs_env):
     command = torch.tensor([[0.0, 0.0, 0.5], [0.0, 0.0, 0.5], [0.0, 0.0, 0.5]])
     # Yaw on target, yaw far behind (a push), and a target across the +-pi seam.
     yaw = torch.tensor([0.0, -2.0, -3.1])
-    got = step_graphs._heading_target(c, heading, command, yaw)
+    got = step_graphs.heading_target(c, heading, command, yaw)
     # 0 + 0.5 * 0.02 = 0.01; far behind: pulled to yaw + lag; 3.1 + 0.01 is 0.0932 rad from
     # -3.1 across the seam (2 pi - 6.21), inside the lag: kept as is.
     torch.testing.assert_close(got[:2], torch.tensor([0.5 * dt, -2.0 + lag]))

@@ -53,7 +53,7 @@ def test_an_added_reward_term_is_summed_logged_and_weighted(custom_env):
     before = env.episode_sums["pelvis_height"].clone()
     _, _, dones, extras = env.step(torch.zeros(2, env.num_actions))
     assert not dones.any()
-    z = env._out.base_pos_w[:, 2]
+    z = env.outputs.base_pos_w[:, 2]
     # weight 2 per second times the 0.02 s control period
     got = env.episode_sums["pelvis_height"] - before
     assert torch.allclose(got, 2.0 * z * env.cfg.control_dt, atol=1e-6)
@@ -67,7 +67,7 @@ def test_an_added_observation_term_extends_the_vector_and_both_layouts(custom_en
                           "mirror": "none"}  # fmt: skip
     assert obs["policy"].shape[1] == sum(t["size"] for t in policy) == 98 + 2
     assert obs["critic"].shape[1] == sum(t["size"] for t in critic)
-    z = env._out.base_pos_w[:, 2]
+    z = env.outputs.base_pos_w[:, 2]
     in_policy = obs["policy"][:, env.observation_slice("policy", "z_twice")]
     assert torch.allclose(in_policy, 0.5 * z[:, None].expand(-1, 2))
     # the critic sees the noise-free actor terms first, the new one included

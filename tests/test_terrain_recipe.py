@@ -119,7 +119,7 @@ def test_a_spawn_across_a_riser_stands_on_the_upper_tread():
     so an env spawned on a flight does not start with a foot inside a step."""
     from torchref.terrain.generator import TerrainType, generate, single_config
     from training.config import CurriculumConfig
-    from training.step_graphs import _spawn_height
+    from training.step_graphs import spawn_height
 
     grid = generate(single_config(TerrainType.STAIRS_UP, size_m=10.0, step_height_m=(0.1, 0.1)))
     hf = grid.heightfield
@@ -128,8 +128,8 @@ def test_a_spawn_across_a_riser_stands_on_the_upper_tread():
     # 0.1 m outside a riser (on the lower tread) with a 0.25 m clearance reaches the upper one.
     x_riser = cx + 1.5 + 0.3 * 2  # two treads out from the 3 m platform's edge (cells of 5 cm)
     xy = torch.tensor([[x_riser + 0.1, cy], [cx, cy]])
-    under = _spawn_height(hf, xy, 0.0)
-    high = _spawn_height(hf, xy, 0.25)
+    under = spawn_height(hf, xy, 0.0)
+    high = spawn_height(hf, xy, 0.25)
     assert torch.allclose(high[0] - under[0], torch.tensor(0.1), atol=1e-5), (under, high)
     assert torch.allclose(high[1], under[1])  # the flat platform: unchanged
     with pytest.raises(ConfigError, match="spawn_half_range_m"):

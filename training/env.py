@@ -272,6 +272,27 @@ class G1Env(VecEnv):
     def get_observations(self) -> TensorDict:
         return self._obs
 
+    @property
+    def outputs(self) -> SimOutputs:
+        """The measured outputs of the current state (base, soles, CoM, contacts)."""
+        return self._out
+
+    def set_state(self, ids: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
+        """Put the envs ``ids`` into a MuJoCo state (the gait state, command and actions stay)
+        and recompute the outputs and the reference; :meth:`observe` then reads it.
+
+        Args:
+            ids: Env indices. Shape: (K,), long.
+            qpos: Shape: (K, nq), MuJoCo order. qvel: Shape: (K, nv).
+        """
+        self.backend.set_state(ids, qpos.double(), qvel.double())
+        self._refresh_after_reset()
+
+    def observe(self) -> TensorDict:
+        """The observation groups of the current state (fresh noise draws), as ``step`` would
+        return them; the next step's zero-action targets follow its reference."""
+        return self._observations(self._out, self.ref)
+
     @torch.inference_mode()
     def reset(self) -> TensorDict:
         """Reset every env; returns the observations."""

@@ -113,11 +113,11 @@ def _advance(c: StepConstants, s: StepState, out: SimOutputs, u_cmd: torch.Tenso
     # A vector, not a path length: commands that turn back or reverse ask for less distance
     # from the spawn, and the curriculum compares that distance with the one walked.
     commanded = s.commanded_xy_w + rotate_xy(yaw, command[:, :2]) * cfg.control_dt
-    heading = _heading_target(c, s.heading_w, command, yaw)
+    heading = heading_target(c, s.heading_w, command, yaw)
     return gait, cstate, command, commanded, heading, switched
 
 
-def _heading_target(c: StepConstants, heading_w, command, yaw) -> torch.Tensor:
+def heading_target(c: StepConstants, heading_w, command, yaw) -> torch.Tensor:
     """The heading target one control step on: ``+ omega_cmd dt``, then pulled back to within
     ``heading_lag_rad`` of the measured yaw (a push that turns the robot is not undone later)."""
     lag = c.cfg.rewards.heading_lag_rad
@@ -295,7 +295,7 @@ def observe(
     return obs_terms.policy_and_critic(x, joint_offset, u_noise)
 
 
-def _spawn_height(heightfield, xy: torch.Tensor, clearance_m: float) -> torch.Tensor:
+def spawn_height(heightfield, xy: torch.Tensor, clearance_m: float) -> torch.Tensor:
     """Highest terrain on a 3 x 3 stencil of half side ``clearance_m`` around each spawn point
     (the height under it when 0). Shape: (B, 2) -> (B,)."""
     if clearance_m == 0.0 or heightfield is None:
@@ -346,7 +346,7 @@ def reset_state(
     spawn = cfg.curriculum
     xy = origin_xy + (2.0 * d["xy"] - 1.0) * spawn_half_range(spawn, d["wide"])
     yaw = (2.0 * d["yaw"][:, 0] - 1.0) * math.pi
-    ground = _spawn_height(c.heightfield, xy, spawn.spawn_clearance_m)
+    ground = spawn_height(c.heightfield, xy, spawn.spawn_clearance_m)
     qpos, qvel, phase, side, bank_cmd, on_bank = start_pose(
         c, xy, yaw, ground, d["bank"][:, 0], d["phase"][:, 0] * (0.999 * cfg.reference.T),
         d["side"][:, 0] < 0.5, d["stand"][:, 0],
