@@ -167,3 +167,22 @@ def test_terrain_eval_runs_the_flat_policy_on_a_flight():
     assert "stairs_up_0.10" in terrain_eval.table(results)
     with pytest.raises(ConfigError, match="unknown terrains"):
         terrain_eval.evaluate_terrains(FLAT_POLICY, ["moon"])
+
+
+TERRAIN_POLICY = FLAT_POLICY.parents[1] / "g1_terrain_scan" / "policy.onnx"
+FOUR_STEPS_UP = {"up_0.10": terrain_eval.TerrainCase("stairs_down", step_height_m=0.10, size_m=6.4)}
+
+
+def test_the_second_error_pair_is_against_the_terrain_consistent_reference():
+    """Table III's extra column: a terrain-consistent policy's own reference is the consistent
+    one (both pairs equal); a flat-reference policy walking up to a riser is measured against
+    a reference that steps onto the tread, which its own does not (the pairs differ)."""
+    run = dict(names=["up_0.10"], episodes=2, duration_s=4.0, nthread=1, cases=FOUR_STEPS_UP)
+    (ours,) = terrain_eval.evaluate_terrains(TERRAIN_POLICY, **run)
+    assert (ours.foot_err_consistent_m, ours.com_err_consistent_m) == (
+        ours.foot_err_m, ours.com_err_m)  # fmt: skip
+    (flat,) = terrain_eval.evaluate_terrains(FLAT_POLICY, **run)
+    assert np.isfinite(flat.foot_err_consistent_m) and np.isfinite(flat.com_err_consistent_m)
+    assert abs(flat.foot_err_consistent_m - flat.foot_err_m) > 1e-3  # the footsteps differ
+    # The CoM line rises only after the first riser: by 4 s it has barely started to.
+    assert flat.com_err_consistent_m != flat.com_err_m

@@ -21,6 +21,11 @@ Per case:
   episodes that did not fall (up to success) of ``||p_swing sole - p_swing reference||`` and
   ``||p_pelvis - p_CoM reference||`` (the reference's CoM is the pelvis target of its leg IK),
   against the policy's own reference (the one the sidecar names);
+* **foot / CoM error against the terrain-consistent reference**: the same means against the
+  terrain-consistent reference at the same gait state (what the robot should have done on this
+  terrain, with the G1's foot, :func:`torchref.consistency.foot_consistency`, unless the policy
+  names its own): for a terrain-consistent policy the two pairs are equal, for a flat-reference
+  (unMod-Ref) policy the second pair does not rest on the reference it was trained to follow;
 * **edge contacts per step**: contact onsets (a robot geom that starts touching the terrain with
   a contact normal more than 60 degrees from vertical, i.e. a riser or an edge, not a tread)
   per gait step taken.
@@ -38,7 +43,7 @@ import mujoco
 import numpy as np
 import torch
 
-from torchref.consistency import ConsistencyConfig
+from torchref.consistency import ConsistencyConfig, consistent_reference, foot_consistency
 from torchref.deploy import (
     Deployment,
     Episodes,
@@ -113,6 +118,10 @@ class TerrainResult:
     """Mean swing-sole position error against the policy's reference (m)."""
     com_err_m: float
     """Mean pelvis position error against the reference CoM (m)."""
+    foot_err_consistent_m: float
+    """Mean swing-sole position error against the terrain-consistent reference (m)."""
+    com_err_consistent_m: float
+    """Mean pelvis position error against the terrain-consistent reference's CoM (m)."""
     edge_contacts_per_step: float
     """Riser or edge contact onsets per gait step."""
     mean_time_to_goal_s: float
@@ -238,9 +247,12 @@ def _recording(rows: dict, dep: Deployment, centre: np.ndarray, goal_m: float) -
 def run_case(
     dep: Deployment, name: str, centre: np.ndarray, goal_m: float, episodes: int,
     duration_s: float, seed: int, record: bool = False,
+    consistent: tuple[SceneTerrain, ConsistencyConfig] | None = None,
 ) -> tuple[TerrainResult, ClimbRecording | None]:  # fmt: skip
     """The episodes of one case on ``dep`` (its model and terrain are the case's scene);
-    with ``record``, episode 0's :class:`ClimbRecording` too."""
+    with ``record``, episode 0's :class:`ClimbRecording` too. ``consistent``: the terrain and
+    settings of the terrain-consistent reference the second pair of errors is measured against
+    (None: the policy's own reference is that one)."""
     t0 = time.perf_counter()
     spec = dep.spec
     n_steps = int(round(duration_s / spec.control_dt))
@@ -253,7 +265,7 @@ def run_case(
     ep, _ = start_episodes(dep, command, seed, n_steps, start_pose=start)
     done = np.zeros(episodes, dtype=bool)
     done_step = np.full(episodes, -1)
-    errs = np.full((n_steps, episodes, 2), np.nan)
+    errs = np.full((n_steps, episodes, 4), np.nan)  # own foot, own CoM, consistent foot, CoM
     edges = _EdgeContacts(dep.model, episodes)
     steps_taken = np.zeros(episodes, dtype=np.int64)
     trace = {k: [] for k in ("time", "pelvis_pos_w", "sole_pos_w", "ref_com_pos_w",
@@ -273,8 +285,12 @@ def run_case(
         steps_taken[rows] += ep.gait.stance_left.numpy()[rows] != stance_before[rows]
         edges(ep.state, rows[~ep.fallen[rows]])
         qpos = dep.qpos(ep.state)
-        errs[k, rows, 0] = np.linalg.norm(swing - ep.ref.swing_pos_w.numpy(), axis=-1)[rows]
-        errs[k, rows, 1] = np.linalg.norm(qpos[:, :3] - ep.ref.com_pos_w.numpy(), axis=-1)[rows]
+        cref = ep.ref if consistent is None else consistent_reference(
+            command, ep.gait, spec.reference, consistent[0].index, consistent[1])
+        for j, ref in enumerate((ep.ref, cref)):
+            e_foot = np.linalg.norm(swing - ref.swing_pos_w.numpy(), axis=-1)
+            e_com = np.linalg.norm(qpos[:, :3] - ref.com_pos_w.numpy(), axis=-1)
+            errs[k, rows, 2 * j], errs[k, rows, 2 * j + 1] = e_foot[rows], e_com[rows]
         reached = live & ~ep.fallen & (qpos[:, 0] - centre[0] >= goal_m)
         done_step[reached] = k + 1
         done |= reached
@@ -288,14 +304,20 @@ def run_case(
 def _result(name, ep: Episodes, done, done_step, errs, edges, steps_taken, vx, dt, t0):
     ok = ~ep.fallen
     E = ok.size
+
+    def mean_err(j: int) -> float:
+        return float(np.nanmean(errs[:, ok, j])) if ok.any() else math.nan
+
     return TerrainResult(
         terrain=name,
         episodes=E,
         falls=int(ep.fallen.sum()),
         fall_rate=float(ep.fallen.mean()),
         success_rate=float((done & ok).mean()),
-        foot_err_m=float(np.nanmean(errs[:, ok, 0])) if ok.any() else math.nan,
-        com_err_m=float(np.nanmean(errs[:, ok, 1])) if ok.any() else math.nan,
+        foot_err_m=mean_err(0),
+        com_err_m=mean_err(1),
+        foot_err_consistent_m=mean_err(2),
+        com_err_consistent_m=mean_err(3),
         edge_contacts_per_step=float(edges.onsets.sum() / max(int(steps_taken.sum()), 1)),
         mean_time_to_goal_s=float(done_step[done].mean() * dt) if done.any() else math.nan,
         commands_mps=(float(vx.min()), float(vx.max())),
@@ -339,16 +361,24 @@ def evaluate_terrains(
             f"duration <= 0 ({episodes}, {duration_s})"
         )
     spec = load_interface(onnx_path)
+    own_is_consistent = spec.reference_kind == "terrain_consistent"
+    cmp_cfg = spec.consistency if own_is_consistent else foot_consistency()
     results = []
     for name in names:
         case = cases[name]
         margin = (spec.consistency or ConsistencyConfig()).foothold_margin_m
         model, terrain, centre = build_case(case, spec.physics_dt, seed, map_error, margin)
+        consistent = None
+        if not own_is_consistent:
+            _, cmp_terrain, _ = build_case(case, spec.physics_dt, seed, map_error,
+                                           cmp_cfg.foothold_margin_m)  # fmt: skip
+            consistent = (cmp_terrain, cmp_cfg)
         dep = Deployment(spec, min(nthread or os.cpu_count() or 1, episodes), model, terrain)
         try:
             with torch.inference_mode():
                 res, rec = run_case(dep, name, centre, case.goal_m, episodes, duration_s, seed,
-                                    record=recordings is not None)  # fmt: skip
+                                    record=recordings is not None,
+                                    consistent=consistent)  # fmt: skip
             results.append(res)
             if rec is not None:
                 recordings[name] = rec
@@ -359,13 +389,14 @@ def evaluate_terrains(
 
 def table(results: list[TerrainResult]) -> str:
     """Markdown table of the terrain results."""
-    head = ("| terrain | episodes | falls | success | foot err m | CoM err m "
-            "| edge contacts / step | time to goal s |")  # fmt: skip
-    rows = [head, "|" + "---|" * 8]
+    head = ("| terrain | episodes | falls | success | foot err m | CoM err m | vs consistent "
+            "ref: foot / CoM m | edge contacts / step | time to goal s |")  # fmt: skip
+    rows = [head, "|" + "---|" * 9]
     for r in results:
         rows.append(
             f"| {r.terrain} | {r.episodes} | {r.falls} | {r.success_rate:.2f} | "
-            f"{r.foot_err_m:.3f} | {r.com_err_m:.3f} | {r.edge_contacts_per_step:.3f} | "
-            f"{r.mean_time_to_goal_s:.1f} |"
+            f"{r.foot_err_m:.3f} | {r.com_err_m:.3f} | "
+            f"{r.foot_err_consistent_m:.3f} / {r.com_err_consistent_m:.3f} | "
+            f"{r.edge_contacts_per_step:.3f} | {r.mean_time_to_goal_s:.1f} |"
         )
     return "\n".join(rows)
