@@ -13,7 +13,7 @@ import torch
 
 from torchref.deploy import terrain_eval
 from torchref.exceptions import CheckpointError, ConfigError
-from training import checkpoint
+from training import checkpoint, reward_terms
 from training.config import cpu_terrain, cpu_walk
 from training.export_cli import export_checkpoint
 from training.train import train
@@ -41,10 +41,12 @@ def test_cpu_terrain_is_ours_on_the_curriculum_with_a_scan():
 def test_warm_start_train_export_deploy_on_stairs(tmp_path):
     flat = train(_tiny(cpu_walk(), "flat"), tmp_path / "flat", quiet=True, progress=False)
     cfg = _tiny(cpu_terrain(), "stairs_down")
+    cfg.env.rewards.toe_stub = -1.0  # the optional terrain term runs in the step graph too
     s = train(cfg, tmp_path / "terrain", init_from=flat["checkpoint"], quiet=True,
               progress=False)  # fmt: skip
     assert (s["start_iteration"], s["last_iteration"]) == (0, 1)
     assert all(math.isfinite(v) for v in s["losses"].values())
+    assert "toe_stub" in [t.name for t in reward_terms.active_terms(cfg.env.rewards)]
     ckpt = checkpoint.load(s["checkpoint"])
     assert ckpt["actor_state_dict"]["mlp.0.weight"].shape[1] == 59 + 187
     onnx = export_checkpoint(s["checkpoint"], str(tmp_path / "policy.onnx"))

@@ -229,6 +229,13 @@ class RewardConfig:
     """Length scale of the landing kernel (m)."""
     swing_land_from: float = 0.7
     """Phase fraction of the step from which the landing kernel pays."""
+    toe_stub: float = 0.0
+    """Weight (negative: a penalty) of toes and heels stubbed into the terrain
+    (:func:`training.rewards.toe_stub`, 0-4 per step): the trips at the first riser."""
+    toe_stub_tolerance_m: float = 0.01
+    """Depth below the terrain that still counts as resting on it (m)."""
+    toe_stub_depth_m: float = 0.05
+    """Depth at which one point's stub term saturates at 1 (m)."""
     contact_schedule: float = 0.0
     """Weight of the gait's contact schedule: half for the stance sole touching the ground,
     half for the swing sole off it in the middle of the step (``swing_clear_window``)."""

@@ -27,6 +27,7 @@ import torch
 
 from torchref import proprio
 from torchref.angles import wrap_to_pi
+from torchref.robots import g1
 from training import rewards
 
 if TYPE_CHECKING:  # annotations only: config.py imports this module
@@ -186,6 +187,15 @@ def swing_land(x: RewardInputs) -> torch.Tensor:
     )
 
 
+def toe_stub(x: RewardInputs) -> torch.Tensor:
+    """Toes and heels stubbed into risers (:func:`training.rewards.toe_stub`)."""
+    rc = x.c.cfg.rewards
+    return rewards.toe_stub(
+        x.c.heightfield, x.out.sole_pos_w, x.out.sole_quat_w, g1.FOOT_TOE_M, g1.FOOT_HEEL_M,
+        rc.toe_stub_tolerance_m, rc.toe_stub_depth_m,
+    )  # fmt: skip
+
+
 def contact_schedule(x: RewardInputs) -> torch.Tensor:
     """Contacts that follow the gait clock."""
     window = x.c.cfg.rewards.swing_clear_window
@@ -229,8 +239,8 @@ def default_terms() -> tuple[RewardTerm, ...]:
     stance and tracking kernels (off by default), the fall penalty."""
     per_second = (action_rate, torques, joint_limits, self_collision)
     dense = (
-        stance_pos, stance_vel, swing_pos, swing_land, contact_schedule, track_lin_vel,
-        track_yaw_rate, track_heading,
+        stance_pos, stance_vel, swing_pos, swing_land, toe_stub, contact_schedule,
+        track_lin_vel, track_yaw_rate, track_heading,
     )  # fmt: skip
     return (
         *(RewardTerm(f.__name__, f, f.__name__, optional=False) for f in per_second),

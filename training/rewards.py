@@ -10,6 +10,8 @@ from __future__ import annotations
 import torch
 
 from torchref.gait import stance_of, swing_of
+from torchref.proprio import ground_height
+from torchref.rotations import quat_to_matrix
 
 
 def action_rate(action: torch.Tensor, last_action: torch.Tensor) -> torch.Tensor:
@@ -129,6 +131,40 @@ def landing_position(
     """
     late = (phase_fraction >= start).to(swing_sole_w.dtype)
     return late * swing_position(swing_sole_w, reference_swing_w, sigma_m)
+
+
+def toe_stub(
+    heightfield,
+    sole_pos_w: torch.Tensor,
+    sole_quat_w: torch.Tensor,
+    toe_m: float,
+    heel_m: float,
+    tolerance_m: float,
+    depth_m: float,
+) -> torch.Tensor:
+    """A toe or heel stubbed into the terrain (a riser): for the toe and heel points of both
+    feet (``toe_m`` ahead of and ``heel_m`` behind the sole point along the sole's x axis),
+    ``clamp((h(p_xy) - p_z - tolerance) / depth, 0, 1)`` summed, with ``h`` the terrain under
+    the point. On a tread the terrain under the toe is the tread (0); a toe against a riser
+    stands past the riser's edge below the next tread (up to 1 per point). Stumbles and
+    feet on edges are what rough-terrain recipes penalise (Extreme Parkour: -1 each).
+
+    Args:
+        heightfield: The terrain (None: the plane z = 0).
+        sole_pos_w: Sole points (left, right). Shape: (B, 2, 3).
+        sole_quat_w: Sole orientations, wxyz. Shape: (B, 2, 4).
+        toe_m, heel_m: The foot's extent ahead of and behind the sole point (m).
+        tolerance_m: Depth below the terrain that counts as resting on it (m).
+        depth_m: Depth at which a point's term saturates at 1 (m).
+
+    Returns:
+        Shape: (B,), in [0, 4].
+    """
+    x_axis = quat_to_matrix(sole_quat_w)[..., :, 0]  # (B, 2, 3)
+    points = torch.stack([sole_pos_w + toe_m * x_axis, sole_pos_w - heel_m * x_axis], dim=2)
+    p = points.reshape(-1, 3)
+    below = ground_height(heightfield, p[:, :2]) - p[:, 2] - tolerance_m
+    return (below / depth_m).clamp(0.0, 1.0).view(sole_pos_w.shape[0], -1).sum(-1)
 
 
 def stance_velocity(stance_sole_vel_w: torch.Tensor, sigma: float) -> torch.Tensor:
