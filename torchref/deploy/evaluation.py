@@ -206,15 +206,15 @@ class _Trace:
         self.xy[k], self.yaw[k] = qpos[:, :2], yaw_of(qpos[:, 3:7])
 
 
-def _control_step(runner: Deployment, ep: Episodes, command: torch.Tensor, obs: np.ndarray,
+def _control_step(dep: Deployment, ep: Episodes, command: torch.Tensor, obs: np.ndarray,
                   k: int, trace: _Trace) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """One control step k (the module docstring's 1-4); returns ``(a_k, swing sole (E, 3))``."""
-    a = runner.act(obs)
+    a = dep.act(obs)
     stepped = np.flatnonzero(~ep.fallen)
-    runner.physics(ep, runner.targets(a, ep.ref))  # targets from ref_k, before the advance
+    dep.physics(ep, dep.targets(a, ep.ref))  # targets from ref_k, before the advance
     ep.fall_step[ep.fallen & (ep.fall_step > k + 1)] = k + 1
-    swing_pos = runner.advance(ep, command, a, stepped)
-    qpos = runner.qpos(ep.state)
+    swing_pos = dep.advance(ep, command, a, stepped)
+    qpos = dep.qpos(ep.state)
     trace.errs[k, :, 0] = np.linalg.norm(swing_pos - ep.ref.swing_pos_w.numpy(), axis=-1)
     trace.errs[k, :, 1] = np.linalg.norm(qpos[:, :3] - ep.ref.com_pos_w.numpy(), axis=-1)
     trace.pose(k + 1, qpos)
@@ -249,30 +249,30 @@ def _summary(spec: PolicySpec, name: str, cmd, ep: Episodes, trace: _Trace, yaw0
     )
 
 
-def _run_command(runner: Deployment, name: str, cmd, episodes: int, duration_s: float, seed: int,
+def _run_command(dep: Deployment, name: str, cmd, episodes: int, duration_s: float, seed: int,
                  record: bool) -> tuple[CommandResult, Recording | None]:  # fmt: skip
     t_wall = time.perf_counter()
-    n_steps = int(round(duration_s / runner.spec.control_dt))
+    n_steps = int(round(duration_s / dep.spec.control_dt))
     command = torch.tensor(cmd, dtype=torch.float32).expand(episodes, 3).contiguous()
-    ep, yaw0 = start_episodes(runner, command, seed, n_steps)
+    ep, yaw0 = start_episodes(dep, command, seed, n_steps)
     trace = _Trace.empty(n_steps, episodes)
-    trace.pose(0, runner.qpos(ep.state))
-    rec = _RecordBuffer(runner, ep) if record else None
-    obs = runner.obs(ep, command.numpy())
+    trace.pose(0, dep.qpos(ep.state))
+    rec = _RecordBuffer(dep, ep) if record else None
+    obs = dep.obs(ep, command.numpy())
     for k in range(n_steps):
-        a, swing_pos = _control_step(runner, ep, command, obs, k, trace)
+        a, swing_pos = _control_step(dep, ep, command, obs, k, trace)
         if rec is not None:
-            rec.add(ep, a, swing_pos[0], (k + 1) * runner.spec.control_dt)
-        obs = runner.obs(ep, command.numpy())
-    result = _summary(runner.spec, name, cmd, ep, trace, yaw0, t_wall)
+            rec.add(ep, a, swing_pos[0], (k + 1) * dep.spec.control_dt)
+        obs = dep.obs(ep, command.numpy())
+    result = _summary(dep.spec, name, cmd, ep, trace, yaw0, t_wall)
     return result, (rec.finish() if rec is not None else None)
 
 
 class _RecordBuffer:
     """Collects the :class:`Recording` of episode 0."""
 
-    def __init__(self, runner: Deployment, ep: Episodes) -> None:
-        self.runner = runner
+    def __init__(self, dep: Deployment, ep: Episodes) -> None:
+        self.dep = dep
         swing = int(ep.gait.stance_left[0])
         self.rows = {k: [] for k in ("time", "qpos", "ref_com_pos_w", "ref_swing_pos_w",
                                      "swing_sole_pos_w", "stance_left", "phase_time")}  # fmt: skip
@@ -282,7 +282,7 @@ class _RecordBuffer:
     def _row(self, ep: Episodes, swing_sole: np.ndarray, t: float) -> None:
         r = self.rows
         r["time"].append(t)
-        r["qpos"].append(self.runner.qpos(ep.state)[0].copy())
+        r["qpos"].append(self.dep.qpos(ep.state)[0].copy())
         r["ref_com_pos_w"].append(ep.ref.com_pos_w[0].numpy().copy())
         r["ref_swing_pos_w"].append(ep.ref.swing_pos_w[0].numpy().copy())
         r["swing_sole_pos_w"].append(np.asarray(swing_sole, dtype=np.float64).copy())
@@ -327,19 +327,19 @@ def evaluate(
     spec = load_interface(onnx_path)
     commands = DEFAULT_COMMANDS if commands is None else commands
     t0 = time.perf_counter()
-    runner = Deployment(spec, min(nthread or os.cpu_count() or 1, episodes))
+    dep = Deployment(spec, min(nthread or os.cpu_count() or 1, episodes))
     report = EvalReport(policy=str(onnx_path), variant=spec.variant, results=[])
     try:
         with torch.inference_mode():
             for name, cmd in commands.items():
                 if len(cmd) != 3:
                     raise ConfigError(f"command {name!r} must be (v_x, v_y, omega_z), got {cmd}")
-                res, rec = _run_command(runner, name, cmd, episodes, duration_s, seed, record)
+                res, rec = _run_command(dep, name, cmd, episodes, duration_s, seed, record)
                 report.results.append(res)
                 if rec is not None:
                     report.recordings[name] = rec
     finally:
-        runner.close()
+        dep.close()
     report.wall_s = time.perf_counter() - t0
     return report
 

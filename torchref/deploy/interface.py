@@ -219,7 +219,7 @@ def _layout(d: dict, n_a: int) -> tuple[ObsTerm, ...]:
             sizes[name] = scan.num_points
         if name not in sizes:
             raise ConfigError(
-                f"unknown observation term {name!r} in the sidecar; this runner knows "
+                f"unknown observation term {name!r} in the sidecar; this deployment knows "
                 f"{sorted(sizes)} (depth-free proprioception only)"
             )
         if size != sizes[name]:
@@ -247,7 +247,7 @@ def parse_interface(d: dict, onnx_path: str | os.PathLike | None = None) -> Poli
         ConfigError: Unknown observation terms, inconsistent sizes or periods, depth enabled.
     """
     if (d.get("depth") or {}).get("enabled", False):
-        raise ConfigError("depth-enabled policies are out of scope of the sim-to-sim runner")
+        raise ConfigError("depth-enabled policies are out of scope of torchref.deploy")
     try:
         joints = tuple(d["joint_names"])
         control_dt = float(d["control_dt"])
@@ -326,7 +326,7 @@ def check_session(spec: PolicySpec, sess) -> None:
     inputs = {i.name: i.shape for i in sess.get_inputs()}
     outputs = {o.name: o.shape for o in sess.get_outputs()}
     if "depth" in inputs:
-        raise ConfigError("depth-input policies are out of scope of the sim-to-sim runner")
+        raise ConfigError("depth-input policies are out of scope of torchref.deploy")
     if "proprio" not in inputs or "actions" not in outputs:
         raise CheckpointError(f"ONNX needs input 'proprio' and output 'actions', got {inputs}")
     n_in, n_out = inputs["proprio"][-1], outputs["actions"][-1]

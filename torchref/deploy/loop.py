@@ -20,7 +20,7 @@ sole on the ground (z = 0, or the terrain under it) and a standing gait state at
 
 The reference is the one the sidecar's ``reference_source`` names: the flat LIP reference, or the
 terrain-consistent one (:func:`torchref.consistency.consistent_reference`, the function the
-training env calls) on the deployment's :class:`SceneTerrain`; a kind this runner cannot build
+training env calls) on the deployment's :class:`SceneTerrain`; a kind this package cannot build
 is refused when the sidecar is parsed. The height scan is
 :func:`torchref.terrain.scan.height_scan` of the same terrain, the function the env's term calls.
 

@@ -5,8 +5,8 @@ steps needs more than the 8 m training tiles): flat ground, 15 degree slopes up 
 ground, and flights of ten 0.10 m or 0.15 m risers on 0.30 m treads, up and down. The robot
 starts standing at the tile centre (the middle of the 3 m platform, 1.5 m from the first riser
 or the start of the slope), facing +x within +-0.1 rad, and is commanded a constant forward
-speed from 0.3 to 0.6 m/s (spread evenly over the episodes). The deployment is the sim-to-sim
-runner's (:class:`~torchref.deploy.Deployment`: the sidecar alone, full contacts), with the
+speed from 0.3 to 0.6 m/s (spread evenly over the episodes). The deployment is
+:class:`~torchref.deploy.Deployment` (the sidecar alone, full contacts), with the
 tile's terrain as its :class:`~torchref.deploy.SceneTerrain` (height scan, terrain-consistent
 reference, standing start and fall height all read it).
 
@@ -285,8 +285,13 @@ def run_case(
         steps_taken[rows] += ep.gait.stance_left.numpy()[rows] != stance_before[rows]
         edges(ep.state, rows[~ep.fallen[rows]])
         qpos = dep.qpos(ep.state)
-        cref = ep.ref if consistent is None else consistent_reference(
-            command, ep.gait, spec.reference, consistent[0].index, consistent[1])
+        cref = (
+            ep.ref
+            if consistent is None
+            else consistent_reference(
+                command, ep.gait, spec.reference, consistent[0].index, consistent[1]
+            )
+        )
         for j, ref in enumerate((ep.ref, cref)):
             e_foot = np.linalg.norm(swing - ref.swing_pos_w.numpy(), axis=-1)
             e_com = np.linalg.norm(qpos[:, :3] - ref.com_pos_w.numpy(), axis=-1)
