@@ -2,9 +2,11 @@
 
 For each variant's checkpoint and each terrain (flat, slopes, stairs), run the deterministic
 actor in a fresh env and report the mean normed position tracking error of the swing foot and
-of the CoM (pelvis) against the reference it was trained on, plus the actor's size. Without
-checkpoints, :func:`brief_train` trains a short CPU policy so the whole path can be exercised.
-Used by ``notebooks/05_policy_ablation.ipynb``.
+of the CoM (pelvis) against the reference it was trained on, plus the actor's size. This is the
+evaluation of the paper's depth-image variants (``ours``, ``unmod_ref``, ``ours_attn``: GPU
+checkpoints), which :mod:`torchref.deploy` does not run; the shipped CPU policies get Table III
+from their ONNX in plain MuJoCo (:mod:`torchref.deploy.table3`, notebook 05). Without
+checkpoints, :func:`brief_train` trains a short CPU policy so the path can be exercised.
 """
 
 from __future__ import annotations
