@@ -8,7 +8,10 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+import numpy as np
 import pytest
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("torchref", "training", "viz", "planners")
@@ -48,34 +51,17 @@ def _graph() -> dict[str, set[str]]:
 
 
 def _strongly_connected(graph: dict[str, set[str]]) -> list[set[str]]:
-    """Tarjan's components with more than one module (the import loops)."""
-    index, low, stack, on_stack, out = {}, {}, [], set(), []
-
-    def visit(v: str) -> None:
-        index[v] = low[v] = len(index)
-        stack.append(v)
-        on_stack.add(v)
-        for w in graph[v]:
-            if w not in index:
-                visit(w)
-                low[v] = min(low[v], low[w])
-            elif w in on_stack:
-                low[v] = min(low[v], index[w])
-        if low[v] == index[v]:
-            comp = set()
-            while True:
-                w = stack.pop()
-                on_stack.discard(w)
-                comp.add(w)
-                if w == v:
-                    break
-            if len(comp) > 1:
-                out.append(comp)
-
-    for v in graph:
-        if v not in index:
-            visit(v)
-    return out
+    """Strongly connected components with more than one module (the import loops)."""
+    names = sorted(graph)
+    index = {n: i for i, n in enumerate(names)}
+    edges = [(index[a], index[b]) for a, deps in graph.items() for b in deps]
+    rows, cols = zip(*edges, strict=True) if edges else ((), ())
+    adj = coo_matrix((np.ones(len(edges)), (rows, cols)), shape=(len(names), len(names)))
+    _, labels = connected_components(adj, directed=True, connection="strong")
+    comps: dict[int, set[str]] = {}
+    for n, lab in zip(names, labels, strict=True):
+        comps.setdefault(int(lab), set()).add(n)
+    return [c for c in comps.values() if len(c) > 1]
 
 
 def test_the_core_library_imports_none_of_the_applications():

@@ -129,12 +129,12 @@ before the data-only format hold the pickled functions themselves)."""
 
 
 def _term(kind: type, stored: dict):
-    def value(k, v):
-        stored_by_name = k in TERM_FUNCTION_FIELDS and v is not None and not callable(v)
-        return function_from_data(v) if stored_by_name else v
-
-    fields = {k: value(k, v) for k, v in stored.items()}
-    return kind(**fields)
+    # A function stored by name is a str or a {function, params} dict; an older checkpoint's
+    # is the unpickled function itself.
+    by_name = {
+        k for k, v in stored.items() if k in TERM_FUNCTION_FIELDS and isinstance(v, str | dict)
+    }
+    return kind(**{k: function_from_data(v) if k in by_name else v for k, v in stored.items()})
 
 
 def _is_term_list(value) -> bool:

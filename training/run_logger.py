@@ -19,12 +19,10 @@ class RunLogger(Logger):
         super().__init__(*args, **kwargs)
         self.last_losses: dict[str, float] = {}
         """The losses of the last logged iteration."""
-        self._writer_ready = False
 
     def init_logging_writer(self) -> None:
-        if not self._writer_ready:
+        if self.writer is None:  # opened by the first learn() call only
             super().init_logging_writer()
-            self._writer_ready = True
 
     def stop_logging_writer(self) -> None:
         """Kept open: the writer lives as long as the run (closed by ``train``)."""

@@ -36,7 +36,6 @@ class TorchrefRunner(OnPolicyRunner):
     """rsl-rl's on-policy runner with atomic checkpoints and iteration-exact resume."""
 
     def __init__(self, env, train_cfg: dict, log_dir: str | None, device: str, run_cfg) -> None:
-        to_dict(run_cfg)  # a term a checkpoint cannot store fails here, not at the first save
         super().__init__(env, train_cfg, log_dir=log_dir, device=device)
         self.run_cfg = run_cfg
         self.logger = RunLogger(

@@ -168,17 +168,22 @@ def perceived_terrain(grid, error: MapError) -> SceneTerrain:
     return SceneTerrain(hf, index.to("cpu", torch.float32))
 
 
-def build_case(case: TerrainCase, physics_dt: float, seed: int = 0,
-               error: MapError | None = None, foothold_margin_m: float = 0.05):  # fmt: skip
-    """The scene of a case: ``(model, terrain as the deployment sees it, centre_xy (2,))``;
-    the footholds shrunk by the policy's ``foothold_margin_m`` (its sidecar's consistency)."""
+def case_grid(case: TerrainCase, seed: int = 0, foothold_margin_m: float = 0.05):
+    """The generated tile of a case, its footholds shrunk by ``foothold_margin_m``."""
     kind = tgen.TerrainType[case.kind.upper()]
     tc = tgen.single_config(
         kind, num_levels=1, size_m=case.size_m, seed=seed,
         step_height_m=(case.step_height_m,) * 2, slope=(case.slope,) * 2,
         rough_amplitude_m=(case.rough_amplitude_m,) * 2, edge_margin_m=foothold_margin_m,
     )  # fmt: skip
-    grid = tgen.generate(tc)
+    return tgen.generate(tc)
+
+
+def build_case(case: TerrainCase, physics_dt: float, seed: int = 0,
+               error: MapError | None = None, foothold_margin_m: float = 0.05):  # fmt: skip
+    """The scene of a case: ``(model, terrain as the deployment sees it, centre_xy (2,))``;
+    the footholds shrunk by the policy's ``foothold_margin_m`` (its sidecar's consistency)."""
+    grid = case_grid(case, seed, foothold_margin_m)
     model = build_model(grid.heightfield, timestep=physics_dt)
     centre = np.asarray(grid.sub(0, 0).centre_xy_w, dtype=np.float64)
     return model, perceived_terrain(grid, error or MapError()), centre
@@ -375,9 +380,9 @@ def evaluate_terrains(
         model, terrain, centre = build_case(case, spec.physics_dt, seed, map_error, margin)
         consistent = None
         if not own_is_consistent:
-            _, cmp_terrain, _ = build_case(case, spec.physics_dt, seed, map_error,
-                                           cmp_cfg.foothold_margin_m)  # fmt: skip
-            consistent = (cmp_terrain, cmp_cfg)
+            # The same tile with the comparison reference's foothold margin; no second model.
+            grid = case_grid(case, seed, cmp_cfg.foothold_margin_m)
+            consistent = (perceived_terrain(grid, map_error or MapError()), cmp_cfg)
         dep = Deployment(spec, min(nthread or os.cpu_count() or 1, episodes), model, terrain)
         try:
             with torch.inference_mode():
