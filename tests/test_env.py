@@ -59,8 +59,11 @@ def test_no_nan_over_200_random_steps_on_every_terrain_type():
     types = tuple(t.name.lower() for t in TerrainType)
     cfg = small_cfg("curriculum", num_envs=len(types))
     cfg.terrain.columns = types
+    # Every env floored at the top of the two levels: falls do not demote it.
+    cfg.curriculum.floor_fraction, cfg.curriculum.floor_level = 1.0, 1
     env = G1Env(cfg)
     assert env.cols.tolist() == list(range(len(types)))
+    assert (env.levels == 1).all()
     g = torch.Generator().manual_seed(1)
     resets = torch.zeros(len(types), dtype=torch.long)
     for _ in range(200):
@@ -70,6 +73,7 @@ def test_no_nan_over_200_random_steps_on_every_terrain_type():
         resets += dones.long()
     # Random actions make the robot fall: episodes end and restart on every terrain.
     assert (resets > 0).all(), resets
+    assert (env.levels == 1).all()
     env.close()
 
 

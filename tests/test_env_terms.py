@@ -108,6 +108,31 @@ def test_curriculum_rule_golden():
     assert 0 <= new[3] < 10
 
 
+def test_a_level_floor_stops_demotion_and_bounds_the_past_top_draw():
+    g = torch.Generator().manual_seed(0)
+    levels = torch.tensor([3, 3, 4, 7, 0])
+    walked = torch.tensor([0.0, 0.0, 0.0, 6.0, 0.0])
+    commanded = torch.full((5,), 4.0)
+    mask = torch.ones(5, dtype=torch.bool)
+    floor = torch.tensor([3, 0, 3, 5, 3])
+    new = curriculum.update_levels(levels, walked, commanded, mask, 8.0, 8, g, min_level=floor)
+    # env0 at its floor 3 demotes to 3; env1 (floor 0) to 2; env2 to 3; env4 starts under its
+    # floor (a resumed run's levels) and is lifted to it; env3 past the top draws in 5..7.
+    assert new[[0, 1, 2, 4]].tolist() == [3, 2, 3, 3]
+    draws = curriculum.update_levels(
+        torch.full((2000,), 7), torch.full((2000,), 6.0), torch.full((2000,), 4.0),
+        torch.ones(2000, dtype=torch.bool), 8.0, 8, g, min_level=5,
+    )  # fmt: skip
+    assert set(draws.tolist()) == {5, 6, 7}
+
+
+def test_floor_levels_take_the_same_rows_of_every_column():
+    floor = curriculum.floor_levels(20, 4, 0.4, 3, "cpu")
+    # 20 envs in 4 columns are 5 rows; 0.4 of them are rows 0-1: envs 0-7.
+    assert floor.tolist() == [3] * 8 + [0] * 12
+    assert curriculum.floor_levels(20, 4, 0.0, 3, "cpu").sum() == 0
+
+
 def test_commanded_displacement_is_the_rotated_command_integrated():
     """The curriculum's commanded distance: a reversal asks for no distance from the spawn."""
     from training.config import EnvConfig

@@ -295,6 +295,14 @@ class CurriculumConfig:
     rest start on the platform and walk onto it (or off it, down)."""
     wide_spawn_half_range_m: float = 3.0
     """Half side of the wide spawn square (m); 3.0 covers the central 6 x 6 m of an 8 m tile."""
+    floor_fraction: float = 0.0
+    """Fraction of the envs of every column (the same envs all run: the first rows of the
+    env-by-column grid) whose level never falls below ``floor_level``, so the risers the
+    evaluation asks for keep being trained on while the rest of the column demotes to where
+    the policy succeeds (run 8's climbing columns never held levels 3-6)."""
+    floor_level: int = 3
+    """Lowest level of the floored envs (with ``cpu_terrain``'s risers 0.04 + 0.02 * level m:
+    3 is 0.10 m)."""
 
     def __post_init__(self) -> None:
         if not (self.spawn_half_range_m > 0 and self.spawn_clearance_m >= 0):
@@ -306,6 +314,11 @@ class CurriculumConfig:
             raise ConfigError(
                 "wide_spawn_fraction must be in [0, 1] and wide_spawn_half_range_m > 0, got "
                 f"{self.wide_spawn_fraction}, {self.wide_spawn_half_range_m}"
+            )
+        if not (0.0 <= self.floor_fraction <= 1.0 and self.floor_level >= 0):
+            raise ConfigError(
+                "floor_fraction must be in [0, 1] and floor_level >= 0, got "
+                f"{self.floor_fraction}, {self.floor_level}"
             )
 
 

@@ -26,6 +26,7 @@ def update_levels(
     gen: torch.Generator,
     promote_fraction: float = 0.5,
     demote_fraction: float = 0.5,
+    min_level: torch.Tensor | int = 0,
 ) -> torch.Tensor:
     """New terrain levels of the envs in ``mask`` (others unchanged).
 
@@ -39,6 +40,8 @@ def update_levels(
         gen: Random generator (for envs past the top level).
         promote_fraction: Level up beyond ``promote_fraction * sub_size_m``.
         demote_fraction: Level down below ``demote_fraction * commanded_m``.
+        min_level: Lowest level of each env (:func:`floor_levels`); envs past the top level
+            draw from ``min_level..num_levels - 1``. Shape: (B,), long, or one int.
 
     Returns:
         Levels. Shape: (B,), long.
@@ -46,6 +49,25 @@ def update_levels(
     up = mask & (walked_m > promote_fraction * sub_size_m)
     down = mask & ~up & (walked_m < demote_fraction * commanded_m)
     new = levels + up.long() - down.long()
-    rand = torch.randint(0, num_levels, levels.shape, generator=gen, device=levels.device)
+    floor = torch.as_tensor(min_level, device=levels.device).clamp(0, num_levels - 1)
+    floor = floor.expand_as(levels)
+    u = torch.rand(levels.shape, generator=gen, device=levels.device)
+    rand = floor + (u * (num_levels - floor)).long().clamp(max=num_levels - 1 - floor)
     new = torch.where(new >= num_levels, rand, new)
-    return new.clamp(min=0)
+    return torch.maximum(new, floor)
+
+
+def floor_levels(
+    num_envs: int, num_columns: int, fraction: float, level: int, device: torch.device | str
+) -> torch.Tensor:
+    """Lowest level of every env: ``level`` for the first ``round(fraction * rows)`` rows of
+    the env-by-column grid (env ``i`` is in column ``i % num_columns``, row
+    ``i // num_columns``), 0 for the rest, so every column floors the same share of its envs.
+
+    Returns:
+        Levels. Shape: (num_envs,), long.
+    """
+    rows = -(-num_envs // max(1, num_columns))
+    floored_rows = round(fraction * rows)
+    row = torch.arange(num_envs, device=device) // max(1, num_columns)
+    return torch.where(row < floored_rows, level, 0).long()

@@ -129,6 +129,13 @@ class G1Env(VecEnv):
         if self.grid is not None:
             top = max(0, min(cfg.terrain.max_init_level, self.grid.num_levels - 1))
             self.levels = torch.randint(0, top + 1, (B,), generator=self.gen, device=dev)
+        c = cfg.curriculum
+        self.level_floor = curriculum.floor_levels(
+            B, self.num_cols, c.floor_fraction, c.floor_level, dev
+        )
+        if self.grid is not None:
+            floor = self.level_floor.clamp(max=self.grid.num_levels - 1)
+            self.levels = torch.maximum(self.levels, floor)
         self.command_state = cmds.CommandState.zeros(B, dev)
         self.command = torch.zeros(B, 3, **f32)
         self.gait = GaitState.standing(B, cfg.reference, device=dev)
@@ -441,7 +448,7 @@ class G1Env(VecEnv):
             self.levels = curriculum.update_levels(
                 self.levels, walked, self.commanded_xy_w.norm(dim=-1), mask, cfg.terrain.size_m,
                 self.grid.num_levels, self.gen, cfg.curriculum.promote_fraction,
-                cfg.curriculum.demote_fraction,
+                cfg.curriculum.demote_fraction, self.level_floor,
             )  # fmt: skip
         r = self._reset_state(
             self.consts, self._step_state(), mask, self.levels, self.spawn_xy, self.actions,
