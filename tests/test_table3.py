@@ -3,6 +3,7 @@ comments); the evaluation itself is tested in tests/test_sim2sim_terrain.py."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
@@ -57,3 +58,20 @@ def test_the_verdict_follows_the_stairs_factor_and_the_flat_and_slopes_tolerance
 def test_a_method_without_a_column_case_is_refused():
     with pytest.raises(ConfigError, match="no results on"):
         table3.table({"Ours": _method(0.07, 0.04)[:-1]})
+
+
+def test_saved_evaluations_tabulate_as_the_results_they_came_from(tmp_path):
+    """A ``torchref-eval --terrain --out`` JSON (NaN written as null) loads back to the same
+    results, so the table can be built from saved evaluations without re-running them."""
+    rs = _method(0.07, 0.04) + [_result("rough", math.nan, math.nan, falls=4, success=0.0)]
+    path = tmp_path / "eval.json"
+    path.write_text(json.dumps({"policy": "p.onnx", "results": [r.to_dict() for r in rs]}))
+    back = table3.load_results(path)
+    assert back[:-1] == rs[:-1] and math.isnan(back[-1].foot_err_m)
+    assert back[-1].commands_mps == (0.3, 0.6)
+    assert table3.table({"Ours": back}) == table3.table({"Ours": rs})
+    path.write_text(json.dumps({"results": [{"terrain": "flat"}]}))
+    with pytest.raises(ConfigError, match="needs"):
+        table3.load_results(path)
+    with pytest.raises(ConfigError, match="not a torchref-eval"):
+        table3.load_results(tmp_path / "missing.json")

@@ -17,9 +17,11 @@ the comparison does not rest on the reference each policy was trained to follow.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 from dataclasses import dataclass
+from pathlib import Path
 
 from torchref.deploy.terrain_eval import (
     TERRAIN_CASES,
@@ -136,6 +138,19 @@ def evaluate(
         for method, path in policies.items()
     }  # fmt: skip
     return table(results, columns)
+
+
+def load_results(path: str | os.PathLike) -> list[TerrainResult]:
+    """The terrain results of a saved ``torchref-eval --terrain ... --out`` JSON.
+
+    Raises:
+        ConfigError: The file is not such a result.
+    """
+    try:
+        rows = json.loads(Path(path).read_text())["results"]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ConfigError(f"{path} is not a torchref-eval --terrain result: {err}") from err
+    return [TerrainResult.from_dict(r) for r in rows]
 
 
 def markdown(tab: dict[str, dict[str, Cell]], paper: bool = True) -> str:

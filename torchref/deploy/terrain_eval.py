@@ -137,6 +137,22 @@ class TerrainResult:
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                 for k, v in d.items()}  # fmt: skip
 
+    @classmethod
+    def from_dict(cls, d: dict) -> TerrainResult:
+        """The inverse of :meth:`to_dict` (None back to NaN), e.g. of a saved
+        ``torchref-eval --terrain`` result.
+
+        Raises:
+            ConfigError: A field is missing.
+        """
+        names = [f.name for f in dataclasses.fields(cls)]
+        missing = [n for n in names if n not in d]
+        if missing:
+            raise ConfigError(f"a terrain result needs {missing}")
+        kw = {n: (math.nan if d[n] is None else d[n]) for n in names}
+        kw["commands_mps"] = tuple(kw["commands_mps"])
+        return cls(**kw)
+
 
 @dataclass(frozen=True)
 class MapError:
