@@ -18,6 +18,9 @@ def test_action_rate_and_torques_golden():
     b = torch.tensor([[0.0, 0.0], [0.5, -0.5]])
     # (1^2 + 2^2, 0.5^2 + 0.5^2) = (5, 0.5)
     assert torch.allclose(rewards.action_rate(a, b), torch.tensor([5.0, 0.5]))
+    # ||a||^2: (1 + 4, 0) and (0, 0.25 + 0.25).
+    assert torch.equal(rewards.action_norm(a), torch.tensor([5.0, 0.0]))
+    assert torch.equal(rewards.action_norm(b), torch.tensor([0.0, 0.5]))
     tau = rewards.pd_torques(
         target=torch.tensor([[0.1, 0.0]]),
         q=torch.tensor([[0.0, 0.0]]),

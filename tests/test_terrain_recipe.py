@@ -14,7 +14,7 @@ import torch
 from torchref.deploy import terrain_eval
 from torchref.exceptions import CheckpointError, ConfigError
 from training import checkpoint, reward_terms
-from training.config import cpu_terrain, cpu_walk
+from training.config import cpu_terrain, cpu_terrain_unmod, cpu_walk
 from training.export_cli import export_checkpoint
 from training.train import train
 
@@ -41,12 +41,14 @@ def test_cpu_terrain_is_ours_on_the_curriculum_with_a_scan():
 def test_warm_start_train_export_deploy_on_stairs(tmp_path):
     flat = train(_tiny(cpu_walk(), "flat"), tmp_path / "flat", quiet=True, progress=False)
     cfg = _tiny(cpu_terrain(), "stairs_down")
-    cfg.env.rewards.toe_stub = -1.0  # the optional terrain term runs in the step graph too
+    # The optional terrain terms run in the step graph too.
+    cfg.env.rewards.toe_stub, cfg.env.rewards.action_norm = -1.0, -0.1
     s = train(cfg, tmp_path / "terrain", init_from=flat["checkpoint"], quiet=True,
               progress=False)  # fmt: skip
     assert (s["start_iteration"], s["last_iteration"]) == (0, 1)
     assert all(math.isfinite(v) for v in s["losses"].values())
-    assert "toe_stub" in [t.name for t in reward_terms.active_terms(cfg.env.rewards)]
+    active = [t.name for t in reward_terms.active_terms(cfg.env.rewards)]
+    assert "toe_stub" in active and "action_norm" in active
     ckpt = checkpoint.load(s["checkpoint"])
     assert ckpt["actor_state_dict"]["mlp.0.weight"].shape[1] == 59 + 187
     onnx = export_checkpoint(s["checkpoint"], str(tmp_path / "policy.onnx"))
@@ -55,6 +57,19 @@ def test_warm_start_train_export_deploy_on_stairs(tmp_path):
     results = terrain_eval.evaluate_terrains(onnx, ["stairs_up_0.10"], episodes=1,
                                              duration_s=1.0, nthread=1)  # fmt: skip
     assert results[0].episodes == 1 and math.isfinite(results[0].edge_contacts_per_step)
+
+
+def test_the_unmod_arm_exports_and_deploys_on_the_flat_reference(tmp_path):
+    """Table III's unMod-Ref arm end to end: its sidecar names the flat reference, and the
+    deployment on a flight builds that one (its own errors differ from the consistent ones)."""
+    s = train(_tiny(cpu_terrain_unmod(), "stairs_down"), tmp_path, quiet=True, progress=False)
+    onnx = export_checkpoint(s["checkpoint"], str(tmp_path / "policy.onnx"))
+    side = json.loads(onnx.with_suffix(".json").read_text())
+    assert side["reference_source"]["kind"] == "flat"
+    assert side["observation_layout"][-1]["name"] == "height_scan"
+    (r,) = terrain_eval.evaluate_terrains(onnx, ["stairs_up_0.10"], episodes=1, duration_s=1.0,
+                                          nthread=1)  # fmt: skip
+    assert r.episodes == 1 and math.isfinite(r.foot_err_consistent_m)
 
 
 def test_warm_start_refuses_other_hidden_sizes(tmp_path):

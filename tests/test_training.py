@@ -195,33 +195,3 @@ def test_a_lambda_term_is_refused_before_training_starts(tmp_path):
     with pytest.raises(ConfigError, match="no importable name"):
         train(cfg, tmp_path, quiet=True, progress=False)
     assert not list(tmp_path.glob("model_*.pt"))
-
-
-@pytest.mark.parametrize(
-    ("factory", "kind"),
-    [("cpu_terrain", "terrain_consistent"), ("cpu_terrain_unmod", "flat")],
-)
-def test_smoke_stairs_train_export_deploy(tmp_path, factory, kind):
-    """The stairs recipe end to end on a stairs tile: 2 PPO iterations with the height scan
-    and the reference's leg IK, export, then the plain-MuJoCo deployment rebuilds the
-    reference the sidecar names from its own flight and runs the policy on it."""
-    from torchref.deploy import terrain_eval
-
-    cfg = _tiny(variant(factory))
-    cfg.env.terrain = TerrainSetup(kind="stairs_down", num_levels=2, size_m=4.0, platform_m=1.0,
-                                   border_m=1.0, max_init_level=1)  # fmt: skip
-    cfg.env.terrain.step_height_m = (0.10, 0.10)
-    cfg.env.init_on_reference = False
-    s = train(cfg, tmp_path, quiet=True, progress=False)
-    assert all(math.isfinite(v) for v in s["losses"].values())
-    onnx_path = export_checkpoint(str(tmp_path / "model_1.pt"), str(tmp_path / "p.onnx"))
-    side = json.loads(onnx_path.with_suffix(".json").read_text())
-    assert side["reference_source"]["kind"] == kind
-    assert side["observation_layout"][-1]["name"] == "height_scan"
-    case = {"up": terrain_eval.TerrainCase("stairs_down", step_height_m=0.10, size_m=6.4)}
-    (r,) = terrain_eval.evaluate_terrains(onnx_path, ["up"], episodes=1, duration_s=1.0,
-                                          nthread=1, cases=case)  # fmt: skip
-    assert r.episodes == 1 and r.falls in (0, 1)
-    assert math.isfinite(r.foot_err_m) and math.isfinite(r.com_err_consistent_m)
-    if kind == "terrain_consistent":  # its own reference is the consistent one
-        assert r.foot_err_m == r.foot_err_consistent_m

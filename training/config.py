@@ -232,6 +232,10 @@ class RewardConfig:
     toe_stub: float = 0.0
     """Weight (negative: a penalty) of toes and heels stubbed into the terrain
     (:func:`training.rewards.toe_stub`, 0-4 per step): the trips at the first riser."""
+    action_norm: float = 0.0
+    """Weight (negative: a penalty) of ``||a||^2``: with the ``reference`` action offset the
+    residual on the reference's leg IK, so a penalty keeps the joints near the feedforward
+    (whose swing path clears the stair edges)."""
     toe_stub_tolerance_m: float = 0.01
     """Depth below the terrain that still counts as resting on it (m)."""
     toe_stub_depth_m: float = 0.05

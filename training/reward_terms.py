@@ -137,6 +137,12 @@ def action_rate(x: RewardInputs) -> torch.Tensor:
     return rewards.action_rate(x.actions, x.last_actions)
 
 
+def action_norm(x: RewardInputs) -> torch.Tensor:
+    """``||a_t||^2``: with the ``reference`` action offset, how far the policy moves the driven
+    joints off the reference's leg IK."""
+    return rewards.action_norm(x.actions)
+
+
 def torques(x: RewardInputs) -> torch.Tensor:
     """``||tau||^2`` of the PD torques the step's targets produce at the measured state."""
     c, out = x.c, x.out
@@ -240,7 +246,7 @@ def default_terms() -> tuple[RewardTerm, ...]:
     per_second = (action_rate, torques, joint_limits, self_collision)
     dense = (
         stance_pos, stance_vel, swing_pos, swing_land, toe_stub, contact_schedule,
-        track_lin_vel, track_yaw_rate, track_heading,
+        track_lin_vel, track_yaw_rate, track_heading, action_norm,
     )  # fmt: skip
     return (
         *(RewardTerm(f.__name__, f, f.__name__, optional=False) for f in per_second),

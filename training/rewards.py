@@ -19,6 +19,11 @@ def action_rate(action: torch.Tensor, last_action: torch.Tensor) -> torch.Tensor
     return (action - last_action).square().sum(dim=-1)
 
 
+def action_norm(action: torch.Tensor) -> torch.Tensor:
+    """``||a_t||^2``. Shapes: (B, n_a) -> (B,)."""
+    return action.square().sum(dim=-1)
+
+
 def pd_torques(
     target: torch.Tensor,
     q: torch.Tensor,
