@@ -126,16 +126,15 @@ class G1Env(VecEnv):
         self.levels = torch.zeros(B, dtype=torch.long, device=dev)
         self.cols = torch.arange(B, device=dev) % max(1, self.num_cols)
         self._envs_by_type = self._envs_by_terrain_type()
-        if self.grid is not None:
-            top = max(0, min(cfg.terrain.max_init_level, self.grid.num_levels - 1))
-            self.levels = torch.randint(0, top + 1, (B,), generator=self.gen, device=dev)
         c = cfg.curriculum
         self.level_floor = curriculum.floor_levels(
             B, self.num_cols, c.floor_fraction, c.floor_level, dev
         )
         if self.grid is not None:
-            floor = self.level_floor.clamp(max=self.grid.num_levels - 1)
-            self.levels = torch.maximum(self.levels, floor)
+            top = max(0, min(cfg.terrain.max_init_level, self.grid.num_levels - 1))
+            self.level_floor = self.level_floor.clamp(max=self.grid.num_levels - 1)
+            levels = torch.randint(0, top + 1, (B,), generator=self.gen, device=dev)
+            self.levels = torch.maximum(levels, self.level_floor)
         self.command_state = cmds.CommandState.zeros(B, dev)
         self.command = torch.zeros(B, 3, **f32)
         self.gait = GaitState.standing(B, cfg.reference, device=dev)
