@@ -130,6 +130,41 @@ def test_golden_step_up(device):
     )
 
 
+def test_rise_gain_grows_the_apex_on_risers_only(device):
+    # Same step as the golden above: the rise is 0.46 - 0.23 = 0.23 m, so gain 0.5 adds
+    # 0.115 m at the apex (mid-swing): z = 0.5025 + 0.115 = 0.6175
+    ccfg = ConsistencyConfig(swing_rise_gain=0.5)
+    ref, cfg = _one_step_up(device, phase=0.2, ccfg=ccfg)
+    assert abs(ref.swing_pos_w[0, 2].item() - 0.6175) <= 1e-5
+    # At lift-off and touchdown the profile is 0: the extra apex leaves both ends in place
+    for phase in (1e-6, 0.4 - 1e-6):
+        grown, _ = _one_step_up(device, phase=phase, ccfg=ccfg)
+        paper, _ = _one_step_up(device, phase=phase)
+        assert abs(grown.swing_pos_w[0, 2].item() - paper.swing_pos_w[0, 2].item()) <= 1e-4
+    # Its rate is the time derivative of its height (finite differences over the swing)
+    h = 1e-4
+    for phase in (0.07, 0.15, 0.28, 0.35):
+        zp = _one_step_up(device, phase=phase + h, ccfg=ccfg)[0].swing_pos_w[0, 2].item()
+        zm = _one_step_up(device, phase=phase - h, ccfg=ccfg)[0].swing_pos_w[0, 2].item()
+        vz = _one_step_up(device, phase=phase, ccfg=ccfg)[0].swing_vel_w[0, 2].item()
+        assert abs((zp - zm) / (2 * h) - vz) <= 2e-2 * max(1.0, abs(vz))
+    # A level or descending step keeps the paper's apex
+    grid, idx = _terrain(TerrainType.STAIRS_DOWN)
+    cmd, gait, cfg = _random_starts(grid, idx, 256, seed=5)
+    base = consistent_reference(cmd, gait, cfg, idx)
+    grown = consistent_reference(cmd, gait, cfg, idx, ccfg)
+    rise = (base.step_target_pos_w[:, 2] - gait.swing_start_pos_w[:, 2]).clamp(min=0)
+    same = rise == 0
+    assert same.any() and (~same).any()
+    torch.testing.assert_close(grown.swing_pos_w[same], base.swing_pos_w[same])
+    assert (grown.swing_pos_w[~same, 2] >= base.swing_pos_w[~same, 2] - 1e-6).all()
+
+
+def test_negative_rise_gain_is_rejected():
+    with pytest.raises(ConfigError, match="swing_rise_gain"):
+        ConsistencyConfig(swing_rise_gain=-0.1)
+
+
 def test_rates_match_finite_differences():
     # swing and CoM velocities are the time derivatives of the positions (chain rule through b)
     h = 1e-4

@@ -9,6 +9,7 @@ target. Used by ``notebooks/02_terrain_consistency_ablation.ipynb``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -166,6 +167,7 @@ def reach_rates(
     speed_mps: tuple[float, float] = (0.3, 0.6),
     tol_m: float = 0.01,
     seed: int = 0,
+    consistency: ConsistencyConfig | None = None,
 ) -> list[ReachRow]:
     """The leg IK's reach rate on terrain-consistent references walked over each terrain.
 
@@ -183,6 +185,8 @@ def reach_rates(
         speed_mps: Range of the forward speed commands.
         tol_m: Sole position error within which the reference counts as reached.
         seed: Seed of the headings.
+        consistency: The reference's other settings (the foot, the swing rise gain); each row
+            replaces its ``com_line``. None: the paper's sole-point reference.
     """
     from torchref.consistency import consistent_reference
     from torchref.ik import IKConfig, ik, reference_ik_target
@@ -202,7 +206,7 @@ def reach_rates(
         xy = torch.tensor([[cx, cy]]).expand(num, 2)
         ground = grid.heightfield.height_at(xy)
         for line in com_lines:
-            ccfg = ConsistencyConfig(com_line=line)
+            ccfg = dataclasses.replace(consistency or ConsistencyConfig(), com_line=line)
             gait = GaitState.standing(num, cfg, base_xy_w=xy, base_yaw_w=yaw, ground_z_w=ground)
             ok, worst, n = 0, 0.0, 0
             for _ in range(int(round(duration_s / dt))):

@@ -57,6 +57,7 @@ from torchref.exceptions import ConfigError
 from torchref.gait import GaitState
 from torchref.reference import Reference, ReferenceConfig, flat_reference
 from torchref.robots import g1
+from torchref.swing import blend_and_lift
 from torchref.terrain.hull import segment_hull_at
 from torchref.terrain.index import FootholdIndex, Projection, terrain_roll_pitch
 
@@ -94,12 +95,19 @@ class ConsistencyConfig:
     """Look-ahead (m) of the footstep choice: where the nearest foothold would put the swing foot
     back where it lifted off although the flat step moves it, the footstep is projected from
     this much further along the flat step (0: the nearest foothold, the paper)."""
+    swing_rise_gain: float = 0.0
+    """Extra swing apex per metre of the step's rise (the projected tread above the lift-off
+    sole), on the same lift profile: ``(zbar_sw + k max(0, z*_target - z_lo)) b(...)``. A foot
+    that lags its path by a few centimetres still clears a riser's edge when the apex over the
+    edge grows with the riser; descents and level steps keep the paper's apex (0: the paper)."""
 
     def __post_init__(self) -> None:
         if not self.max_swing_length_m > 0 or self.hull_iters < 1:
             raise ConfigError("max_swing_length_m must be > 0 and hull_iters >= 1")
         if not self.step_progress_m >= 0:
             raise ConfigError(f"step_progress_m must be >= 0, got {self.step_progress_m}")
+        if not self.swing_rise_gain >= 0:
+            raise ConfigError(f"swing_rise_gain must be >= 0, got {self.swing_rise_gain}")
         if not (self.foot_toe_m >= 0 and self.foot_heel_m >= 0 and self.foothold_margin_m > 0):
             raise ConfigError(
                 "foot_toe_m and foot_heel_m must be >= 0 and foothold_margin_m > 0, got "
@@ -175,9 +183,10 @@ def make_consistent(
         hf, start, target, ref.swing_start_yaw_w, ref.step_target_yaw_w, b, ccfg
     )
     xy = start[:, :2] + b[:, None] * delta[:, :2]
-    z = ref.swing_lift + H
+    lift, lift_rate = _rise_lift(ref, delta[:, 2], T, ccfg.swing_rise_gain)
+    z = lift + H
     vxy = b_dot[:, None] * delta[:, :2]
-    vz = ref.swing_lift_rate + dH * b_dot
+    vz = lift_rate + dH * b_dot
     yaw, yaw_rate = ref.swing_rpy_w[:, 2], ref.swing_rpy_rate[:, 2]
     rpy = torch.stack([roll0 + b * d_roll, pitch0 + b * d_pitch, yaw], dim=-1)
     rpy_rate = torch.stack([b_dot * d_roll, b_dot * d_pitch, yaw_rate], dim=-1)
@@ -199,6 +208,26 @@ def make_consistent(
         com_vel_w=com_vel,
     )
     return out, ConsistencyInfo(proj, H, dH, resid)
+
+
+def _rise_lift(
+    ref: Reference, rise: torch.Tensor, T: float, gain: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The swing lift with its apex grown by ``gain`` per metre of rise (config docstring).
+
+    Args:
+        ref: The flat reference (its lift and phase time). rise: Touchdown minus lift-off
+            height of the swing sole (m). Shape: (B,). T: Step period (s). gain: The gain.
+
+    Returns:
+        ``(lift, lift_rate)``, each of shape (B,); the flat reference's when ``gain`` is 0.
+    """
+    if gain == 0.0:
+        return ref.swing_lift, ref.swing_lift_rate
+    # The target's height is piecewise constant within a step, so the rate is the profile's.
+    _, _, unit, unit_rate = blend_and_lift(ref.phase_time, T, 1.0)
+    extra = gain * rise.clamp(min=0.0)
+    return ref.swing_lift + extra * unit, ref.swing_lift_rate + extra * unit_rate
 
 
 def _forward(yaw: torch.Tensor, length: float) -> torch.Tensor:
