@@ -8,12 +8,13 @@ import math
 import pytest
 import torch
 
+from torchref.exceptions import ConfigError
 from torchref.robots import g1
 from torchref.robots.g1_scene import build_model, model_info
 from torchref.terrain.generator import TerrainType, generate, single_config
 from training import rewards, step_graphs
 from training.backends.mujoco_rollout import MujocoRolloutBackend
-from training.config import ACTUATED_SETS, EnvConfig, cpu_walk
+from training.config import ACTUATED_SETS, EnvConfig, cpu_terrain, cpu_walk
 from training.env import G1Env
 from training.train import apply_override
 
@@ -165,6 +166,14 @@ def test_cli_overrides():
     assert cfg.policy.init_std == 0.8 and cfg.env.rewards.stance_pos == 0.0
     with pytest.raises(Exception, match="no field"):
         apply_override(cfg, "policy.nonsense=1")
+    # A frozen section is replaced by a validated copy; its other fields are kept
+    terrain = cpu_terrain()
+    before = terrain.env.consistency
+    apply_override(terrain, "env.consistency.swing_rise_gain=0.5")
+    assert terrain.env.consistency.swing_rise_gain == 0.5
+    assert terrain.env.consistency.foot_toe_m == before.foot_toe_m > 0
+    with pytest.raises(ConfigError, match="swing_rise_gain"):
+        apply_override(terrain, "env.consistency.swing_rise_gain=-1.0")
 
 
 def test_contact_schedule_golden():

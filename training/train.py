@@ -13,6 +13,7 @@ Examples::
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import json
 import os
@@ -232,24 +233,36 @@ def check_resumable(cfg: TrainConfig, ckpt: dict) -> None:
 
 
 def apply_override(cfg: TrainConfig, item: str) -> None:
-    """Set ``a.b.c=value`` on a config (value a Python literal, else the raw string)."""
+    """Set ``a.b.c=value`` on a config (value a Python literal, else the raw string); a frozen
+    section (e.g. ``env.consistency``) is replaced by a copy with the field set, which runs its
+    validation."""
     import ast
 
     path, sep, raw = item.partition("=")
     if not sep or not path:
         raise ConfigError(f"--set expects path=value, got {item!r}")
     *parents, leaf = path.strip().split(".")
-    obj = cfg
+    chain = [cfg]
     for name in parents:
-        obj = getattr(obj, name, None)
+        obj = getattr(chain[-1], name, None)
         if obj is None:
             raise ConfigError(f"--set: no config section {name!r} in {path!r}")
-    if not hasattr(obj, leaf):
-        raise ConfigError(f"--set: {type(obj).__name__} has no field {leaf!r}")
+        chain.append(obj)
+    if not hasattr(chain[-1], leaf):
+        raise ConfigError(f"--set: {type(chain[-1]).__name__} has no field {leaf!r}")
     try:
         value = ast.literal_eval(raw)
     except (ValueError, SyntaxError):
         value = raw
+    _set_field(chain, [*parents, leaf], value)
+
+
+def _set_field(chain: list, names: list[str], value) -> None:
+    """Sets ``names[-1]`` on ``chain[-1]``, replacing frozen sections up the chain."""
+    obj, leaf = chain[-1], names[-1]
+    if dataclasses.is_dataclass(obj) and obj.__dataclass_params__.frozen:
+        _set_field(chain[:-1], names[:-1], dataclasses.replace(obj, **{leaf: value}))
+        return
     setattr(obj, leaf, value)
     if hasattr(obj, "__post_init__"):
         obj.__post_init__()
