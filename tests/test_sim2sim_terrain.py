@@ -186,3 +186,39 @@ def test_the_second_error_pair_is_against_the_terrain_consistent_reference():
     assert abs(flat.foot_err_consistent_m - flat.foot_err_m) > 1e-3  # the footsteps differ
     # The CoM line rises only after the first riser: by 4 s it has barely started to.
     assert flat.com_err_consistent_m != flat.com_err_m
+
+
+def _yawed(yaw: list[float]) -> np.ndarray:
+    y = np.asarray(yaw)
+    qpos = np.zeros((len(y), 7))
+    qpos[:, 3], qpos[:, 6] = np.cos(y / 2), np.sin(y / 2)  # wxyz about z
+    return qpos
+
+
+def test_heading_command_turns_toward_the_flight_and_saturates():
+    # -k wrap(yaw) with k = 0.5: yaw 0.3 -> -0.15, yaw -0.2 -> +0.1; yaw 3.0 -> -1.5, clipped
+    # to -0.4; yaw 3.3 wraps to 3.3 - 2 pi = -2.98 -> +1.49, clipped to +0.4 (the short way)
+    wz = terrain_eval.heading_command(_yawed([0.3, -0.2, 3.0, 3.3, 0.0]), 0.5, 0.4)
+    np.testing.assert_allclose(wz, [-0.15, 0.1, -0.4, 0.4, 0.0], atol=1e-12)
+    with pytest.raises(ConfigError, match="heading_gain"):
+        terrain_eval.evaluate_terrains(FLAT_POLICY, ["flat"], heading_gain=-1.0)
+
+
+def test_heading_hold_keeps_the_yaw_rate_command_toward_the_flight():
+    """With the heading held, a robot started 0.1 rad off the flight's axis is turned back."""
+    run = dict(names=["up_0.10"], episodes=2, duration_s=3.0, nthread=1, cases=FOUR_STEPS_UP,
+               seed=3)  # fmt: skip
+    recs_free, recs_hold = {}, {}
+    terrain_eval.evaluate_terrains(FLAT_POLICY, **run, recordings=recs_free)
+    terrain_eval.evaluate_terrains(FLAT_POLICY, **run, recordings=recs_hold, heading_gain=1.0)
+    free, hold = recs_free["up_0.10"], recs_hold["up_0.10"]
+    assert (free.command_wz == 0).all()
+    # Each recorded command is the controller's output at that step's yaw (gain 1, limit: the
+    # sidecar's largest yaw rate), and it is not idle: the start is off the axis
+    limit = deploy.load_interface(FLAT_POLICY).reference.cmd_max[2]
+    want = np.clip(-hold.pelvis_yaw_w[1:], -limit, limit)
+    np.testing.assert_allclose(hold.command_wz[1:], want, atol=1e-6)
+    assert np.abs(hold.command_wz[1:]).max() > 0.01
+    # and it turns the robot back toward the axis: the mean |yaw| over the last second is
+    # smaller held than free
+    assert np.abs(hold.pelvis_yaw_w[-50:]).mean() < np.abs(free.pelvis_yaw_w[-50:]).mean()

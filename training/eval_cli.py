@@ -59,6 +59,10 @@ class EvalArgs:
     """With --terrain: height offset of the deployment's terrain map against the physics (m)."""
     map_noise_m: float = 0.0
     """With --terrain: uniform noise half range on the map's heights and footholds (m)."""
+    heading_gain: float = 0.0
+    """With --terrain: > 0 holds the heading toward the flight with a yaw-rate command
+    ``clip(k wrap(-yaw), +-omega_max)`` (legged_gym's heading command; 0.5 there); 0: zero
+    yaw-rate command."""
 
 
 def run_terrains(args: EvalArgs) -> list:
@@ -72,7 +76,8 @@ def run_terrains(args: EvalArgs) -> list:
     results = evaluate_terrains(args.policy, names, episodes=args.episodes,
                                 duration_s=args.duration_s, seed=args.seed,
                                 nthread=args.threads, map_error=error,
-                                recordings=recs)  # fmt: skip
+                                recordings=recs,
+                                heading_gain=args.heading_gain)  # fmt: skip
     print(table(results))
     if recs:
         arrays = {f"{n}/{k}": v for n, r in recs.items() for k, v in dataclasses.asdict(r).items()}

@@ -29,6 +29,11 @@ Per case:
 * **edge contacts per step**: contact onsets (a robot geom that starts touching the terrain with
   a contact normal more than 60 degrees from vertical, i.e. a riser or an edge, not a tread)
   per gait step taken.
+
+The command is ``(v_x, 0, 0)`` in the body frame for the whole episode, or with
+``heading_gain`` > 0 a heading-hold command as legged_gym's ``heading_command`` and any
+navigation layer give one: ``omega_z = clip(k wrap(0 - yaw), +-omega_max)`` toward the flight
+(+x), ``omega_max`` the largest yaw rate the policy's sidecar accepts.
 """
 
 from __future__ import annotations
@@ -235,6 +240,10 @@ class ClimbRecording:
     """Shape: (N + 1,), seconds."""
     pelvis_pos_w: np.ndarray
     """Shape: (N + 1, 3)."""
+    pelvis_yaw_w: np.ndarray
+    """Pelvis yaw (rad). Shape: (N + 1,)."""
+    command_wz: np.ndarray
+    """Yaw-rate command given at each step (rad/s; 0 without heading hold). Shape: (N + 1,)."""
     sole_pos_w: np.ndarray
     """Measured soles (left, right). Shape: (N + 1, 2, 3)."""
     ref_com_pos_w: np.ndarray
@@ -249,9 +258,12 @@ class ClimbRecording:
     """Terrain height along it. Shape: (P,)."""
 
 
-def _record_row(rows: dict, dep: Deployment, ep: Episodes, t: float) -> None:
+def _record_row(rows: dict, dep: Deployment, ep: Episodes, t: float, wz: float) -> None:
+    qpos = dep.qpos(ep.state)
     rows["time"].append(t)
-    rows["pelvis_pos_w"].append(dep.qpos(ep.state)[0, :3].copy())
+    rows["pelvis_pos_w"].append(qpos[0, :3].copy())
+    rows["pelvis_yaw_w"].append(float(pelvis_yaw(qpos[:1])[0]))
+    rows["command_wz"].append(wz)
     rows["sole_pos_w"].append(ep.sole_pos[0].copy())
     rows["ref_com_pos_w"].append(ep.ref.com_pos_w[0].numpy().astype(np.float64))
     rows["ref_swing_pos_w"].append(ep.ref.swing_pos_w[0].numpy().astype(np.float64))
@@ -265,15 +277,37 @@ def _recording(rows: dict, dep: Deployment, centre: np.ndarray, goal_m: float) -
                           profile_z_w=z)  # fmt: skip
 
 
+def pelvis_yaw(qpos: np.ndarray) -> np.ndarray:
+    """Yaw (rad) of the free joint's quaternion ``wxyz`` at 3:7. Shape: (B, >= 7) -> (B,)."""
+    w, x, y, z = qpos[:, 3], qpos[:, 4], qpos[:, 5], qpos[:, 6]
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def heading_command(qpos: np.ndarray, gain: float, limit: float) -> np.ndarray:
+    """Yaw-rate command that turns the pelvis toward +x (the flight): ``clip(gain wrap(-yaw),
+    +-limit)``.
+
+    Args:
+        qpos: Free-joint pose, quaternion ``wxyz`` at 3:7. Shape: (B, >= 7).
+        gain: Proportional gain (1/s). limit: Largest yaw rate (rad/s).
+
+    Returns:
+        The yaw-rate commands. Shape: (B,).
+    """
+    return np.clip(-gain * pelvis_yaw(qpos), -limit, limit)
+
+
 def run_case(
     dep: Deployment, name: str, centre: np.ndarray, goal_m: float, episodes: int,
     duration_s: float, seed: int, record: bool = False,
     consistent: tuple[SceneTerrain, ConsistencyConfig] | None = None,
+    heading_gain: float = 0.0,
 ) -> tuple[TerrainResult, ClimbRecording | None]:  # fmt: skip
     """The episodes of one case on ``dep`` (its model and terrain are the case's scene);
     with ``record``, episode 0's :class:`ClimbRecording` too. ``consistent``: the terrain and
     settings of the terrain-consistent reference the second pair of errors is measured against
-    (None: the policy's own reference is that one)."""
+    (None: the policy's own reference is that one). ``heading_gain`` > 0: the yaw-rate command
+    holds the heading toward the flight (:func:`heading_command`)."""
     t0 = time.perf_counter()
     spec = dep.spec
     n_steps = int(round(duration_s / spec.control_dt))
@@ -289,10 +323,11 @@ def run_case(
     errs = np.full((n_steps, episodes, 4), np.nan)  # own foot, own CoM, consistent foot, CoM
     edges = _EdgeContacts(dep.model, episodes)
     steps_taken = np.zeros(episodes, dtype=np.int64)
-    trace = {k: [] for k in ("time", "pelvis_pos_w", "sole_pos_w", "ref_com_pos_w",
-                             "ref_swing_pos_w", "stance_left")} if record else None  # fmt: skip
+    fields = ("time", "pelvis_pos_w", "pelvis_yaw_w", "command_wz", "sole_pos_w",
+              "ref_com_pos_w", "ref_swing_pos_w", "stance_left")  # fmt: skip
+    trace = {k: [] for k in fields} if record else None
     if trace is not None:
-        _record_row(trace, dep, ep, 0.0)
+        _record_row(trace, dep, ep, 0.0, 0.0)
     obs = dep.obs(ep, command.numpy())
     for k in range(n_steps):
         a = dep.act(obs)
@@ -320,8 +355,11 @@ def run_case(
         reached = live & ~ep.fallen & (qpos[:, 0] - centre[0] >= goal_m)
         done_step[reached] = k + 1
         done |= reached
+        if heading_gain > 0:
+            wz = heading_command(qpos, heading_gain, spec.reference.cmd_max[2])
+            command[:, 2] = torch.from_numpy(wz.astype(np.float32))
         if trace is not None and live[0]:
-            _record_row(trace, dep, ep, (k + 1) * spec.control_dt)
+            _record_row(trace, dep, ep, (k + 1) * spec.control_dt, float(command[0, 2]))
         obs = dep.obs(ep, command.numpy())
     result = _result(name, ep, done, done_step, errs, edges, steps_taken, vx, spec.control_dt, t0)
     return result, (_recording(trace, dep, centre, goal_m) if trace is not None else None)
@@ -361,6 +399,7 @@ def evaluate_terrains(
     cases: dict[str, TerrainCase] | None = None,
     map_error: MapError | None = None,
     recordings: dict[str, ClimbRecording] | None = None,
+    heading_gain: float = 0.0,
 ) -> list[TerrainResult]:
     """Run the exported policy on each named case (default: all of ``cases``).
 
@@ -374,6 +413,8 @@ def evaluate_terrains(
         cases: The cases (default :data:`TERRAIN_CASES`).
         map_error: Error of the deployment's terrain map (default: exact).
         recordings: Filled with episode 0's :class:`ClimbRecording` of every case when given.
+        heading_gain: > 0: hold the heading toward the flight with this gain (1/s; module
+            docstring); 0: the yaw-rate command is 0.
 
     Raises:
         ConfigError: An unknown case name, or no episodes.
@@ -381,10 +422,10 @@ def evaluate_terrains(
     cases = TERRAIN_CASES if cases is None else cases
     names = list(cases) if names is None else names
     unknown = [n for n in names if n not in cases]
-    if unknown or episodes < 1 or not duration_s > 0:
+    if unknown or episodes < 1 or not duration_s > 0 or not heading_gain >= 0:
         raise ConfigError(
             f"unknown terrains {unknown} (known: {list(cases)}) or episodes < 1 / "
-            f"duration <= 0 ({episodes}, {duration_s})"
+            f"duration <= 0 / heading_gain < 0 ({episodes}, {duration_s}, {heading_gain})"
         )
     spec = load_interface(onnx_path)
     own_is_consistent = spec.reference_kind == "terrain_consistent"
@@ -404,7 +445,8 @@ def evaluate_terrains(
             with torch.inference_mode():
                 res, rec = run_case(dep, name, centre, case.goal_m, episodes, duration_s, seed,
                                     record=recordings is not None,
-                                    consistent=consistent)  # fmt: skip
+                                    consistent=consistent,
+                                    heading_gain=heading_gain)  # fmt: skip
             results.append(res)
             if rec is not None:
                 recordings[name] = rec
