@@ -56,6 +56,7 @@ from torchref.deploy import (
     load_interface,
     start_episodes,
 )
+from torchref.deploy.loop import yaw_of
 from torchref.exceptions import ConfigError
 from torchref.robots.g1_scene import build_model
 from torchref.terrain import generator as tgen
@@ -262,7 +263,7 @@ def _record_row(rows: dict, dep: Deployment, ep: Episodes, t: float, wz: float) 
     qpos = dep.qpos(ep.state)
     rows["time"].append(t)
     rows["pelvis_pos_w"].append(qpos[0, :3].copy())
-    rows["pelvis_yaw_w"].append(float(pelvis_yaw(qpos[:1])[0]))
+    rows["pelvis_yaw_w"].append(float(yaw_of(qpos[0, 3:7])))
     rows["command_wz"].append(wz)
     rows["sole_pos_w"].append(ep.sole_pos[0].copy())
     rows["ref_com_pos_w"].append(ep.ref.com_pos_w[0].numpy().astype(np.float64))
@@ -277,12 +278,6 @@ def _recording(rows: dict, dep: Deployment, centre: np.ndarray, goal_m: float) -
                           profile_z_w=z)  # fmt: skip
 
 
-def pelvis_yaw(qpos: np.ndarray) -> np.ndarray:
-    """Yaw (rad) of the free joint's quaternion ``wxyz`` at 3:7. Shape: (B, >= 7) -> (B,)."""
-    w, x, y, z = qpos[:, 3], qpos[:, 4], qpos[:, 5], qpos[:, 6]
-    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
 def heading_command(qpos: np.ndarray, gain: float, limit: float) -> np.ndarray:
     """Yaw-rate command that turns the pelvis toward +x (the flight): ``clip(gain wrap(-yaw),
     +-limit)``.
@@ -294,7 +289,7 @@ def heading_command(qpos: np.ndarray, gain: float, limit: float) -> np.ndarray:
     Returns:
         The yaw-rate commands. Shape: (B,).
     """
-    return np.clip(-gain * pelvis_yaw(qpos), -limit, limit)
+    return np.clip(-gain * yaw_of(qpos[:, 3:7]), -limit, limit)
 
 
 def run_case(
