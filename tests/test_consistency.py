@@ -79,7 +79,7 @@ def test_flat_terrain_leaves_reference_unchanged():
     torch.testing.assert_close(ref.swing_rpy_w, ref_flat.swing_rpy_w, atol=1e-6, rtol=0)
 
 
-def _one_step_up(device, phase, ccfg=None):
+def _one_step_up(device, phase, ccfg=None, vx=0.75):
     """Straight step from tread 1 onto tread 2 of the hardest pyramid (0.23 m risers), +x."""
     grid, idx = _terrain(TerrainType.STAIRS_UP)
     sub = grid.sub(1, 0)
@@ -97,7 +97,7 @@ def _one_step_up(device, phase, ccfg=None):
         swing_start_yaw_w=torch.zeros(1, device=device),
     )
     cfg = ReferenceConfig(step_width=0.24)
-    cmd = torch.tensor([[0.75, 0.0, 0.0]], device=device)  # u_x = 0.3 m: onto tread 2
+    cmd = torch.tensor([[vx, 0.0, 0.0]], device=device)  # 0.75: u_x = 0.3 m, onto tread 2
     return consistent_reference(cmd, gait, cfg, idx.to(device), ccfg, check=True), cfg
 
 
@@ -160,14 +160,106 @@ def test_rise_gain_grows_the_apex_on_risers_only(device):
     assert (grown.swing_pos_w[~same, 2] >= base.swing_pos_w[~same, 2] - 1e-6).all()
 
 
+def test_com_shift_golden(device):
+    """The CoM shift of ``com_follows_footsteps`` on the golden step up (x: stance sole 0.65,
+    lift-off 0.50, treads 0.50-0.80 and 0.80-1.10, footholds 0.05 m inside them)."""
+    follow = ConsistencyConfig(com_follows_footsteps=True)
+    # vx 0.75: u_x = 0.3. The last flat footstep was lift-off + (0.3, 0.24) = (0.80, 12.12), the
+    # stance foot stands 0.15 m behind it: e0 = +0.075. The flat target 0.95 lies on tread 2's
+    # foothold (e1 = 0). At t = T/2 the shift is (0.075 + 0) / 2, its rate (0 - 0.075) / 0.4.
+    for vx, e0, e1 in ((0.75, 0.075, 0.0), (0.45, 0.015, 0.01)):
+        # vx 0.45: u_x = 0.18, the last flat footstep 0.68 (e0 = (0.68 - 0.65) / 2); the flat
+        # target 0.83 falls between tread 1's foothold (to 0.75) and tread 2's (from 0.85):
+        # projected to 0.85, e1 = 0.02 / 2
+        paper, cfg = _one_step_up(device, phase=0.2, vx=vx)
+        ref, _ = _one_step_up(device, phase=0.2, ccfg=follow, vx=vx)
+        shift = (ref.com_pos_w - paper.com_pos_w)[0].cpu()
+        rate = (ref.com_vel_w - paper.com_vel_w)[0].cpu()
+        want_shift = torch.tensor([0.5 * (e0 + e1), 0.0, 0.0])
+        want_rate = torch.tensor([(e1 - e0) / cfg.T, 0.0, 0.0])
+        torch.testing.assert_close(shift, want_shift, atol=1e-5, rtol=0)
+        torch.testing.assert_close(rate, want_rate, atol=1e-4, rtol=0)
+        assert torch.equal(ref.swing_pos_w, paper.swing_pos_w)
+
+
+def _switch_jumps(ccfg: ConsistencyConfig, speeds, seconds: float = 8.0):
+    """Largest jump of the CoM reference's x, y (m) at a stance switch on the flight, and the
+    swing travel (m) of every footstep, walking :func:`_walk`'s 0.10 m flight up with perfect
+    tracking."""
+    tc = single_config(TerrainType.STAIRS_DOWN, size_m=10.0, step_height_m=(0.1, 0.1),
+                       edge_margin_m=ccfg.foothold_margin_m)  # fmt: skip
+    grid = generate(tc)
+    idx = build_index(build_footholds(grid), grid.heightfield)
+    cx, cy = grid.sub(0, 0).centre_xy_w
+    n, cfg = len(speeds), ReferenceConfig()
+    xy = torch.tensor([[cx + 1.2, cy]]).expand(n, 2)
+    gait = GaitState.standing(n, cfg, base_xy_w=xy, base_yaw_w=torch.zeros(n),
+                              ground_z_w=grid.heightfield.height_at(xy))  # fmt: skip
+    cmd = torch.zeros(n, 3)
+    cmd[:, 0] = torch.tensor(speeds)
+    jump, travel, prev = torch.zeros(n), [], None
+    for k in range(int(round(seconds / 0.02))):
+        ref = consistent_reference(cmd, gait, cfg, idx, ccfg)
+        com = ref.com_pos_w[:, :2]
+        # the first step from standing starts off the orbit by construction
+        if prev is not None and k > 25:
+            switched = gait.phase_time < 0.01
+            step = (com - prev).norm(dim=-1)
+            jump = torch.where(switched, torch.maximum(jump, step), jump)
+        prev = com
+        nxt = gait.advance(0.02, cfg, ref.step_target_pos_w, ref.step_target_yaw_w)
+        landed = nxt.phase_time < gait.phase_time
+        travel += (ref.step_target_pos_w - ref.swing_start_pos_w)[landed, 0].tolist()
+        gait = nxt
+    return jump, torch.tensor(travel)
+
+
+def test_capped_travel_and_footstep_com_climb_step_to_without_jumps():
+    """The paper's nearest foothold sends a 0.45-0.6 m/s swing two treads (0.6 m) at a time and
+    its flat CoM orbit jumps by ~0.1 m at every switch of the flight; capped at 0.35 m every
+    speed climbs step-to (0.30 m swings) and the shifted orbit moves by at most one control
+    step's travel (0.6 m/s x 0.02 s = 0.012 m, + the orbit's own speed-up within a step)."""
+    speeds = [0.3, 0.45, 0.6]
+    jump, travel = _switch_jumps(foot_consistency(), speeds)
+    assert travel.max() >= 0.55 and jump.max() >= 0.09, (travel.max(), jump)
+    fixed = foot_consistency(max_projected_travel_m=0.35, com_follows_footsteps=True)
+    jump, travel = _switch_jumps(fixed, speeds)
+    # Only the steps from the platform onto the flight travel more (0.40 m: no foothold lies
+    # nearer); every other swing is one tread or a level step
+    assert travel.max() <= 0.40 + 1e-4 and (travel > 0.35 + 1e-4).sum() <= 2 * len(speeds)
+    assert (travel > 0.25).sum() >= 15 * len(speeds), travel
+    assert jump.max() <= 0.02, jump
+    # ... and it still climbs: nine of the ten 0.10 m risers in 8 s at every speed
+    rise, _ = _walk(fixed, TerrainType.STAIRS_DOWN, speeds)
+    assert torch.all(rise >= 0.9 - 1e-4), rise
+
+
+def test_travel_cap_leaves_open_ground_unchanged():
+    """Where the projection moves nothing the cap does nothing, however long the swing."""
+    grid, idx = _terrain(TerrainType.FLAT, levels=1)
+    cmd, gait, cfg = _random_starts(grid, idx, 256, seed=3, level=0)
+    cmd = cmd * 0.5
+    base = consistent_reference(cmd, gait, cfg, idx, foot_consistency())
+    short_cap = foot_consistency(max_projected_travel_m=0.05)
+    capped = consistent_reference(cmd, gait, cfg, idx, short_cap)
+    travel = (base.step_target_pos_w - gait.swing_start_pos_w)[:, :2].norm(dim=-1)
+    assert (travel > 0.05).float().mean() > 0.9
+    torch.testing.assert_close(capped.step_target_pos_w, base.step_target_pos_w, atol=0, rtol=0)
+    with pytest.raises(ConfigError, match="max_projected_travel_m"):
+        ConsistencyConfig(max_projected_travel_m=-0.1)
+
+
 def test_negative_rise_gain_is_rejected():
     with pytest.raises(ConfigError, match="swing_rise_gain"):
         ConsistencyConfig(swing_rise_gain=-0.1)
 
 
-def test_rates_match_finite_differences():
-    # swing and CoM velocities are the time derivatives of the positions (chain rule through b)
+@pytest.mark.parametrize("follow", [False, True])
+def test_rates_match_finite_differences(follow):
+    # swing and CoM velocities are the time derivatives of the positions (chain rule through b;
+    # with com_follows_footsteps, the shift's linear rate on the orbit's)
     h = 1e-4
+    ccfg = ConsistencyConfig(com_follows_footsteps=follow)
     grid, idx = _terrain(TerrainType.SLOPE_UP)
     cmd, gait, cfg = _random_starts(grid, idx, 512, seed=11)
     t = torch.rand(512, generator=torch.Generator().manual_seed(1)) * 0.3 + 0.05
@@ -181,17 +273,18 @@ def test_rates_match_finite_differences():
     )
 
     def at(tt):
-        return consistent_reference(cmd.double(), dataclasses.replace(g64, phase_time=tt), cfg, idx)
+        gait_t = dataclasses.replace(g64, phase_time=tt)
+        return consistent_reference(cmd.double(), gait_t, cfg, idx, ccfg)
 
     r0, rp, rm = at(t.double()), at(t.double() + h), at(t.double() - h)
     fd_swing = (rp.swing_pos_w - rm.swing_pos_w) / (2 * h)
-    fd_com = (rp.com_pos_w[:, 2] - rm.com_pos_w[:, 2]) / (2 * h)
+    fd_com = (rp.com_pos_w - rm.com_pos_w) / (2 * h)
     fd_rpy = (rp.swing_rpy_w - rm.swing_rpy_w) / (2 * h)
     # away from hull vertices the hull is linear in b, so the derivative is exact up to O(h^2)
     ok = (r0.swing_pos_w[:, 2] - r0.swing_lift).isfinite()
     err = (fd_swing - r0.swing_vel_w).abs().amax(-1)
     assert (err[ok] <= 1e-3).float().mean() > 0.97
-    torch.testing.assert_close(fd_com, r0.com_vel_w[:, 2], atol=1e-4, rtol=0)
+    torch.testing.assert_close(fd_com, r0.com_vel_w, atol=1e-4, rtol=0)
     torch.testing.assert_close(fd_rpy, r0.swing_rpy_rate, atol=1e-4, rtol=0)
 
 

@@ -43,6 +43,15 @@ the swing foot lands where it lifted off, and the next step starts from the same
 lift-off point although the flat step moves it by more than 2 cm is projected from that much
 further along the flat step instead: a slow command climbs step-to (one foot to the next tread,
 the other joins it), a faster one step-over-step, and open ground (no projection) is unchanged.
+
+The same rounding sends a faster command's swing foot two treads (0.6 m) in one step, and the
+CoM's x, y (the flat LIP orbit of the command's step, re-anchored on each stance foot) then
+jump by 0.1-0.17 m at every stance switch of a flight, since the footsteps are not the ones the
+orbit was built for. Two options fix both, each off by default (the paper): with
+``max_projected_travel_m`` a moved footstep travels at most that far from its lift-off (0.35 m:
+one tread, step-to climbing at every speed), and with ``com_follows_footsteps`` the orbit is
+shifted over each step by half the projection's displacement of the last and of this footstep
+(:func:`footstep_com_shift`), so the CoM reference of a tracked flight is continuous.
 """
 
 from __future__ import annotations
@@ -100,6 +109,18 @@ class ConsistencyConfig:
     sole), on the same lift profile: ``(zbar_sw + k max(0, z*_target - z_lo)) b(...)``. A foot
     that lags its path by a few centimetres still clears a riser's edge when the apex over the
     edge grows with the riser; descents and level steps keep the paper's apex (0: the paper)."""
+    max_projected_travel_m: float = 0.0
+    """Longest swing travel (lift-off to touchdown, m) of a footstep the projection moved: a
+    longer one is projected from this far along the flat step instead, if that travels less.
+    On 0.3 m treads the nearest foothold of a 0.18-0.24 m flat step is two treads from the
+    lift-off (0.6 m in one 0.4 s swing); 0.35 makes it one tread, step-to. Open ground, where
+    the projection moves nothing, is unchanged (0: no cap, the paper)."""
+    com_follows_footsteps: bool = False
+    """Shift the CoM's x, y (the flat LIP orbit) linearly over the step by half the projection's
+    displacement of the last footstep at lift-off and of this one at touchdown
+    (:func:`footstep_com_shift`), so the CoM reference is continuous at every stance switch on
+    a perfectly tracked flight. The paper keeps the flat orbit, which jumps by 0.1-0.17 m at each
+    switch of a walked 0.10 m flight (docs/terrain.md). False: the paper."""
 
     def __post_init__(self) -> None:
         if not self.max_swing_length_m > 0 or self.hull_iters < 1:
@@ -108,6 +129,10 @@ class ConsistencyConfig:
             raise ConfigError(f"step_progress_m must be >= 0, got {self.step_progress_m}")
         if not self.swing_rise_gain >= 0:
             raise ConfigError(f"swing_rise_gain must be >= 0, got {self.swing_rise_gain}")
+        if not self.max_projected_travel_m >= 0:
+            raise ConfigError(
+                f"max_projected_travel_m must be >= 0, got {self.max_projected_travel_m}"
+            )
         if not (self.foot_toe_m >= 0 and self.foot_heel_m >= 0 and self.foothold_margin_m > 0):
             raise ConfigError(
                 "foot_toe_m and foot_heel_m must be >= 0 and foothold_margin_m > 0, got "
@@ -193,8 +218,12 @@ def make_consistent(
 
     # (c) CoM z: z^d(t) above the line from the stance foot to the projected step.
     line, line_rate = com_line(st_z, target[:, 2], start[:, 2], ref.phase_time / T, T, ccfg)
-    com_pos = torch.cat([ref.com_pos_w[:, :2], (line + ref.com_height)[:, None]], dim=-1)
-    com_vel = torch.cat([ref.com_vel_w[:, :2], (ref.com_height_rate + line_rate)[:, None]], dim=-1)
+    com_xy, com_vxy = ref.com_pos_w[:, :2], ref.com_vel_w[:, :2]
+    if ccfg.com_follows_footsteps:
+        shift, shift_rate = footstep_com_shift(ref, target, T)
+        com_xy, com_vxy = com_xy + shift, com_vxy + shift_rate
+    com_pos = torch.cat([com_xy, (line + ref.com_height)[:, None]], dim=-1)
+    com_vel = torch.cat([com_vxy, (ref.com_height_rate + line_rate)[:, None]], dim=-1)
 
     out = dataclasses.replace(
         ref,
@@ -228,6 +257,39 @@ def _rise_lift(
     _, _, unit, unit_rate = blend_and_lift(ref.phase_time, T, 1.0)
     extra = gain * rise.clamp(min=0.0)
     return ref.swing_lift + extra * unit, ref.swing_lift_rate + extra * unit_rate
+
+
+def footstep_com_shift(
+    ref: Reference, target_w: torch.Tensor, T: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The CoM shift of ``com_follows_footsteps`` and its rate.
+
+    The flat orbit of a step starts where the last step's orbit ended if that step landed on
+    its flat target; a footstep moved by ``d`` (world) leaves the next orbit ``d`` further on.
+    The shift ``(1 - s) e0 + s e1``, ``s = t / T``, with ``e1 = (u*_w - u_w) / 2`` (this step's
+    projected minus flat target) and ``e0 = -(p_st - u_prev_w) / 2`` (the stance sole minus the
+    last step's flat target: the lift-off sole plus the flat step of the other foot in the
+    lift-off foot's frame) makes the world CoM at the end of one step equal the start of the
+    next wherever each foot lands on its projected target. Zero on a perfectly tracked walk on
+    open ground; a landing that misses its footstep by ``m`` moves the next orbit by ``m / 2``.
+
+    Args:
+        ref: The flat reference (its flat footstep, stance, lift-off, command, phase).
+        target_w: The projected footstep (sole). Shape: (B, 3).
+        T: Step period (s).
+
+    Returns:
+        ``(shift (B, 2), shift rate (B, 2))`` in the world frame.
+    """
+    u_b = ref.step_target_b
+    # The other foot's flat step: the same u_x, the lateral step mirrored about v_y T.
+    vy_T = ref.command[:, 1] * T
+    u_prev_b = torch.stack([u_b[:, 0], 2.0 * vy_T - u_b[:, 1]], dim=-1)
+    prev_flat_w = ref.swing_start_pos_w[:, :2] + rotate_xy(ref.swing_start_yaw_w, u_prev_b)
+    e0 = -0.5 * (ref.stance_pos_w[:, :2] - prev_flat_w)
+    e1 = 0.5 * (target_w[:, :2] - ref.step_target_pos_w[:, :2])
+    s = (ref.phase_time / T)[:, None]
+    return e0 + s * (e1 - e0), (e1 - e0) / T
 
 
 def _forward(yaw: torch.Tensor, length: float) -> torch.Tensor:
@@ -276,7 +338,9 @@ def _choose_foothold(
 ) -> tuple[Projection, torch.Tensor]:
     """The footstep (a): the nearest foothold of the flat footstep, or with ``step_progress_m``
     the one that far further along the flat step where the nearest would move the projected
-    foot back to its lift-off point although the flat step moves it (module docstring).
+    foot back to its lift-off point although the flat step moves it, and with
+    ``max_projected_travel_m`` the one that far from the lift-off point along the flat step
+    where the chosen one would travel further (module docstring).
 
     Args:
         index: The foothold index. sole_xy: Flat footstep. Shape: (B, 2). yaw: Its yaw. Shape:
@@ -286,23 +350,40 @@ def _choose_foothold(
         ``(projection, sole position (B, 3))``.
     """
     proj, sole = _project_foot(index, sole_xy, yaw, ccfg)
-    if ccfg.step_progress_m == 0.0:
+    progress, cap = ccfg.step_progress_m, ccfg.max_projected_travel_m
+    if progress == 0.0 and cap == 0.0:
         return proj, sole
-    step = sole_xy - start_w[:, :2]
+    start_xy = start_w[:, :2]
+    step = sole_xy - start_xy
     length = step.norm(dim=-1)
-    stalled = (
-        (proj.distance > 1e-3)  # moved by the projection: never on open ground
-        & ((sole[:, :2] - start_w[:, :2]).norm(dim=-1) < STALL_M)
-        & (length > MIN_STEP_M)
+    direction = step / length.clamp(min=MIN_STEP_M)[:, None]
+    travel = (sole[:, :2] - start_xy).norm(dim=-1)
+    moved = proj.distance > 1e-3  # moved by the projection: never on open ground
+    stalled = moved & (travel < STALL_M) & (length > MIN_STEP_M) & (progress > 0.0)
+    too_long = moved & (travel > cap) & (cap > 0.0)
+    # The two cases exclude each other (a stalled footstep travels < 5 cm), so one more
+    # projection serves both: from further along the flat step, or from the capped travel.
+    alt_xy = torch.where(
+        stalled[:, None], sole_xy + progress * direction, start_xy + cap * direction
     )
-    ahead = sole_xy + ccfg.step_progress_m * step / length.clamp(min=MIN_STEP_M)[:, None]
-    proj_ahead, sole_ahead = _project_foot(index, ahead, yaw, ccfg)
-    pick = dataclasses.replace(proj, **{
-        f.name: torch.where(stalled.view(-1, *[1] * (getattr(proj, f.name).dim() - 1)),
-                            getattr(proj_ahead, f.name), getattr(proj, f.name))
-        for f in dataclasses.fields(proj)
+    alt = _project_foot(index, alt_xy, yaw, ccfg)
+    shorter = (alt[1][:, :2] - start_xy).norm(dim=-1) < travel - 1e-3
+    return _pick(stalled | (too_long & shorter), alt, (proj, sole))
+
+
+def _pick(
+    mask: torch.Tensor, a: tuple[Projection, torch.Tensor], b: tuple[Projection, torch.Tensor]
+) -> tuple[Projection, torch.Tensor]:
+    """``a`` where ``mask`` (B,) is True, else ``b``: each a (projection, sole (B, 3)) pair."""
+
+    def where(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        return torch.where(mask.view(-1, *[1] * (x.dim() - 1)), x, y)
+
+    proj = dataclasses.replace(b[0], **{
+        f.name: where(getattr(a[0], f.name), getattr(b[0], f.name))
+        for f in dataclasses.fields(b[0])
     })  # fmt: skip
-    return pick, torch.where(stalled[:, None], sole_ahead, sole)
+    return proj, where(a[1], b[1])
 
 
 def _foot_hull_at(hf, start, target, start_yaw, target_yaw, b, ccfg: ConsistencyConfig):
