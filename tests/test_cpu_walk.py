@@ -174,6 +174,18 @@ def test_cli_overrides():
     assert terrain.env.consistency.foot_toe_m == before.foot_toe_m > 0
     with pytest.raises(ConfigError, match="swing_rise_gain"):
         apply_override(terrain, "env.consistency.swing_rise_gain=-1.0")
+    # A bool field takes true/false in any case and nothing else; a number field a number:
+    # `=true` once stored the string "true" (truthy, and "false" too)
+    for raw, want in (("true", True), ("False", False), ("TRUE", True)):
+        apply_override(terrain, f"env.consistency.com_follows_footsteps={raw}")
+        assert terrain.env.consistency.com_follows_footsteps is want
+    for bad in ("env.consistency.com_follows_footsteps=yes",
+                "env.consistency.com_follows_footsteps=1",
+                "env.consistency.swing_rise_gain=high", "env.num_envs=2.5"):  # fmt: skip
+        with pytest.raises(ConfigError, match="expects"):
+            apply_override(terrain, bad)
+    apply_override(terrain, "env.consistency.swing_rise_gain=1")
+    assert isinstance(terrain.env.consistency.swing_rise_gain, float)
 
 
 def test_contact_schedule_golden():

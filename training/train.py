@@ -236,8 +236,6 @@ def apply_override(cfg: TrainConfig, item: str) -> None:
     """Set ``a.b.c=value`` on a config (value a Python literal, else the raw string); a frozen
     section (e.g. ``env.consistency``) is replaced by a copy with the field set, which runs its
     validation."""
-    import ast
-
     path, sep, raw = item.partition("=")
     if not sep or not path:
         raise ConfigError(f"--set expects path=value, got {item!r}")
@@ -250,11 +248,34 @@ def apply_override(cfg: TrainConfig, item: str) -> None:
         chain.append(obj)
     if not hasattr(chain[-1], leaf):
         raise ConfigError(f"--set: {type(chain[-1]).__name__} has no field {leaf!r}")
+    _set_field(chain, [*parents, leaf], _parse_value(raw, getattr(chain[-1], leaf), path))
+
+
+_BOOL_WORDS = {"true": True, "false": False}
+
+
+def _parse_value(raw: str, current, path: str):
+    """``raw`` as a Python literal (else the raw string), checked against the type of the
+    field's ``current`` value: a bool field takes ``True``/``False`` in any case, a number field
+    a number; anything else raises :class:`ConfigError` instead of storing a string."""
+    import ast
+
     try:
         value = ast.literal_eval(raw)
     except (ValueError, SyntaxError):
         value = raw
-    _set_field(chain, [*parents, leaf], value)
+    if isinstance(current, bool):
+        value = _BOOL_WORDS.get(raw.strip().lower(), value)
+        if not isinstance(value, bool):
+            raise ConfigError(f"--set {path}: expects True or False, got {raw!r}")
+    elif isinstance(current, (int, float)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"--set {path}: expects a number, got {raw!r}")
+        if isinstance(current, float):
+            value = float(value)
+        elif isinstance(value, float):
+            raise ConfigError(f"--set {path}: expects an integer, got {raw!r}")
+    return value
 
 
 def _set_field(chain: list, names: list[str], value) -> None:
