@@ -15,6 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from torchref.deploy.loop import yaw_of  # noqa: E402
 from viz.plots.policy_cli import run_render  # noqa: E402
 
 SHIPPED_POLICY = Path(__file__).resolve().parents[2] / "policies" / "g1_flat_walk" / "policy.onnx"
@@ -53,8 +54,7 @@ def plot(rec, out_path: Path, command=COMMAND, control_dt: float = 0.02) -> Path
     top.set_ylabel("y (m)")
     top.legend(loc="upper left", fontsize=8)
     top.set_title(f"{rec.time[-1]:.0f} s from standing, command v_x = {command[0]} m/s")
-    w, x, y, z = q[0, 3:7]
-    yaw0 = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))  # the start heading
+    yaw0 = yaw_of(q[0, 3:7])  # the start heading
     v = np.diff(q[:, :2], axis=0) @ np.array([np.cos(yaw0), np.sin(yaw0)]) / control_dt
     window = int(round(0.8 / control_dt))  # one gait cycle: the LIP sway averages out
     v_cycle = np.convolve(v, np.ones(window) / window, mode="valid")
