@@ -186,17 +186,8 @@ def _switch_jumps(ccfg: ConsistencyConfig, speeds, seconds: float = 8.0):
     """Largest jump of the CoM reference's x, y (m) at a stance switch on the flight, and the
     swing travel (m) of every footstep, walking :func:`_walk`'s 0.10 m flight up with perfect
     tracking."""
-    tc = single_config(TerrainType.STAIRS_DOWN, size_m=10.0, step_height_m=(0.1, 0.1),
-                       edge_margin_m=ccfg.foothold_margin_m)  # fmt: skip
-    grid = generate(tc)
-    idx = build_index(build_footholds(grid), grid.heightfield)
-    cx, cy = grid.sub(0, 0).centre_xy_w
-    n, cfg = len(speeds), ReferenceConfig()
-    xy = torch.tensor([[cx + 1.2, cy]]).expand(n, 2)
-    gait = GaitState.standing(n, cfg, base_xy_w=xy, base_yaw_w=torch.zeros(n),
-                              ground_z_w=grid.heightfield.height_at(xy))  # fmt: skip
-    cmd = torch.zeros(n, 3)
-    cmd[:, 0] = torch.tensor(speeds)
+    _, idx, cfg, gait, cmd = _flight_start(ccfg, TerrainType.STAIRS_DOWN, speeds)
+    n = len(speeds)
     jump, travel, prev = torch.zeros(n), [], None
     for k in range(int(round(seconds / 0.02))):
         ref = consistent_reference(cmd, gait, cfg, idx, ccfg)
@@ -370,10 +361,9 @@ def test_foot_model_defaults_to_the_paper_sole_point():
         ConsistencyConfig(foot_toe_m=-0.1)
 
 
-def _walk(ccfg: ConsistencyConfig, kind, speeds, seconds: float = 8.0, landing_noise_m=0.0):
-    """Stance-sole rise and advance after walking the reference with perfect tracking (every
-    swing foot lands on its target; with ``landing_noise_m``, off it along x by up to that,
-    uniform, on the terrain) from 0.3 m before a flight of ten 0.10 m risers, along +x."""
+def _flight_start(ccfg: ConsistencyConfig, kind, speeds):
+    """A tile with a flight of ten 0.10 m risers and standing gaits 0.3 m before it facing +x,
+    one per forward speed: ``(grid, index, cfg, gait, cmd)``."""
     tc = single_config(kind, size_m=10.0, step_height_m=(0.1, 0.1),
                        edge_margin_m=ccfg.foothold_margin_m)  # fmt: skip
     grid = generate(tc)
@@ -385,6 +375,15 @@ def _walk(ccfg: ConsistencyConfig, kind, speeds, seconds: float = 8.0, landing_n
                               ground_z_w=grid.heightfield.height_at(xy))  # fmt: skip
     cmd = torch.zeros(n, 3)
     cmd[:, 0] = torch.tensor(speeds)
+    return grid, idx, cfg, gait, cmd
+
+
+def _walk(ccfg: ConsistencyConfig, kind, speeds, seconds: float = 8.0, landing_noise_m=0.0):
+    """Stance-sole rise and advance after walking the reference with perfect tracking (every
+    swing foot lands on its target; with ``landing_noise_m``, off it along x by up to that,
+    uniform, on the terrain) from 0.3 m before a flight of ten 0.10 m risers, along +x."""
+    grid, idx, cfg, gait, cmd = _flight_start(ccfg, kind, speeds)
+    n = len(speeds)
     start = gait.stance_pos_w.clone()
     rng = torch.Generator().manual_seed(0)
     for _ in range(int(round(seconds / 0.02))):
