@@ -274,18 +274,14 @@ def footstep_com_shift(
     open ground; a landing that misses its footstep by ``m`` moves the next orbit by ``m / 2``.
 
     Args:
-        ref: The flat reference (its flat footstep, stance, lift-off, command, phase).
+        ref: The flat reference (its flat footsteps, stance, lift-off, phase).
         target_w: The projected footstep (sole). Shape: (B, 3).
         T: Step period (s).
 
     Returns:
         ``(shift (B, 2), shift rate (B, 2))`` in the world frame.
     """
-    u_b = ref.step_target_b
-    # The other foot's flat step: the same u_x, the lateral step mirrored about v_y T.
-    vy_T = ref.command[:, 1] * T
-    u_prev_b = torch.stack([u_b[:, 0], 2.0 * vy_T - u_b[:, 1]], dim=-1)
-    prev_flat_w = ref.swing_start_pos_w[:, :2] + rotate_xy(ref.swing_start_yaw_w, u_prev_b)
+    prev_flat_w = ref.swing_start_pos_w[:, :2] + rotate_xy(ref.swing_start_yaw_w, ref.other_step_b)
     e0 = -0.5 * (ref.stance_pos_w[:, :2] - prev_flat_w)
     e1 = 0.5 * (target_w[:, :2] - ref.step_target_pos_w[:, :2])
     s = (ref.phase_time / T)[:, None]

@@ -167,6 +167,9 @@ class Reference:
     """Desired touchdown yaw: stance yaw + omega T. Shape: (B,)."""
     step_target_b: torch.Tensor
     """Desired footstep u^d = [u_x, u_y] in the stance frame. Shape: (B, 2)."""
+    other_step_b: torch.Tensor
+    """The other foot's flat footstep at the same command, in its own stance frame: the step
+    that led to this stance when the command is held. Shape: (B, 2)."""
     stance_pos_w: torch.Tensor
     """Stance sole position. Shape: (B, 3)."""
     stance_yaw_w: torch.Tensor
@@ -236,6 +239,7 @@ def flat_reference(
     first = ~gait.stance_left[:, None]  # right stance: the step u1 (left foot swings left)
     x0 = torch.where(first, x1, x2)
     step_b = torch.where(first, u1, u2)
+    other_b = torch.where(first, u2, u1)
 
     p, v = cfg.lip.flow_pv(x0[:, :2], x0[:, 2:], t[:, None])
     com_h, com_h_rate, arm, arm_rate = _sinusoids(t, vx, cfg)
@@ -254,6 +258,7 @@ def flat_reference(
         step_target_pos_w=target_pos,
         step_target_yaw_w=target_yaw,
         step_target_b=step_b,
+        other_step_b=other_b,
         stance_pos_w=gait.stance_pos_w,
         stance_yaw_w=yaw_st,
         swing_start_pos_w=gait.swing_start_pos_w,
