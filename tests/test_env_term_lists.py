@@ -3,12 +3,15 @@ the observation vectors and their layouts all follow them."""
 
 from __future__ import annotations
 
+import math
+from types import SimpleNamespace
+
 import pytest
 import torch
 
 from torchref.exceptions import ConfigError
 from training import obs_terms, reward_terms
-from training.config import EnvConfig, TerrainSetup, env_reference
+from training.config import EnvConfig, RewardConfig, TerrainSetup, env_reference
 from training.env import G1Env
 from training.obs_terms import ObsTerm
 from training.reward_terms import RewardTerm
@@ -119,3 +122,33 @@ def test_layout_slice_finds_a_term_by_name_and_refuses_unknown_or_repeated_names
         layout_slice(entries, "d")
     with pytest.raises(ConfigError, match="'b' found 2 times"):
         layout_slice(entries + [{"name": "b", "size": 1}], "b")
+
+
+def _velocity_inputs(frame: str) -> SimpleNamespace:
+    """One robot yawed 90 deg left of its heading target (0), walking at 0.5 m/s along +x_w
+    with the command 0.5 m/s forward."""
+    rewards = RewardConfig(track_lin_vel_frame=frame, track_sigma=0.5)
+    half = math.pi / 4  # quaternion of a 90 deg yaw: (cos 45, 0, 0, sin 45)
+    out = SimpleNamespace(
+        base_quat_w=torch.tensor([[math.cos(half), 0.0, 0.0, math.sin(half)]]),
+        base_lin_vel_w=torch.tensor([[0.5, 0.0, 0.0]]),
+        base_ang_vel_b=torch.zeros(1, 3),
+    )
+    return SimpleNamespace(
+        out=out, command=torch.tensor([[0.5, 0.0, 0.0]]), heading_w=torch.zeros(1),
+        c=SimpleNamespace(cfg=SimpleNamespace(rewards=rewards)),
+    )  # fmt: skip
+
+
+def test_velocity_kernel_in_the_heading_frame_pays_progress_where_it_was_sent():
+    # Yaw frame: v = (0, -0.5) against (0.5, 0): exp(-(0.25 + 0.25) / 0.25) = exp(-2).
+    got_yaw = reward_terms.track_lin_vel(_velocity_inputs("yaw"))
+    torch.testing.assert_close(got_yaw, torch.tensor([math.exp(-2.0)]))
+    # Heading frame: v = (0.5, 0), the command: exp(0) = 1.
+    got_heading = reward_terms.track_lin_vel(_velocity_inputs("heading"))
+    torch.testing.assert_close(got_heading, torch.tensor([1.0]))
+
+
+def test_velocity_frame_is_validated():
+    with pytest.raises(ConfigError, match="track_lin_vel_frame"):
+        RewardConfig(track_lin_vel_frame="body")

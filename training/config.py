@@ -199,6 +199,10 @@ class RewardConfig:
     track_lin_vel: float = 0.0
     """Weight of ``exp(-||v_xy,yaw frame - cmd_xy||^2 / track_sigma^2)`` (0: the CLF pelvis
     objective alone tracks the command, as in the paper)."""
+    track_lin_vel_frame: str = "yaw"
+    """The frame the velocity kernel reads ``v_xy`` in: ``"yaw"`` (the pelvis yaw, legged_gym's)
+    or ``"heading"`` (the heading target ``heading_w``): a robot that turns away from where it
+    was sent and walks on at the commanded speed is paid in the yaw frame, not in this one."""
     track_yaw_rate: float = 0.0
     """Weight of ``exp(-(omega_z - cmd_wz)^2 / track_yaw_sigma^2)``."""
     track_sigma: float = 0.5
@@ -248,6 +252,13 @@ class RewardConfig:
     terms: tuple[RewardTerm, ...] = field(default_factory=reward_terms.default_terms)
     """The reward terms in summation order (:mod:`training.reward_terms`): names, weights (the
     fields above, by name) and functions; logs and episode sums follow this list."""
+
+    def __post_init__(self) -> None:
+        if self.track_lin_vel_frame not in ("yaw", "heading"):
+            raise ConfigError(
+                f"rewards.track_lin_vel_frame must be 'yaw' or 'heading', got "
+                f"{self.track_lin_vel_frame!r}"
+            )
 
 
 @dataclass

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING
 import torch
 
 from torchref import proprio
-from torchref.angles import wrap_to_pi
+from torchref.angles import rotate_xy, wrap_to_pi
 from torchref.robots import g1
 from training import rewards
 
@@ -216,9 +216,14 @@ def _phase_fraction(x: RewardInputs) -> torch.Tensor:
 
 
 def track_lin_vel(x: RewardInputs) -> torch.Tensor:
-    """Kernel of the yaw-frame xy velocity error against the command."""
-    v_yaw, _ = _velocity(x.out)
-    return rewards.kernel(v_yaw - x.command[:, :2], x.c.cfg.rewards.track_sigma)
+    """Kernel of the xy velocity error against the command, in the yaw frame or in the heading
+    target's (``RewardConfig.track_lin_vel_frame``)."""
+    rc = x.c.cfg.rewards
+    if rc.track_lin_vel_frame == "heading":
+        v_xy = rotate_xy(-x.heading_w, x.out.base_lin_vel_w[:, :2])
+    else:
+        v_xy, _ = _velocity(x.out)
+    return rewards.kernel(v_xy - x.command[:, :2], rc.track_sigma)
 
 
 def track_yaw_rate(x: RewardInputs) -> torch.Tensor:
