@@ -9,7 +9,6 @@ import ast
 from pathlib import Path
 
 import numpy as np
-import pytest
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
@@ -78,10 +77,6 @@ def test_the_deployment_package_imports_nothing_of_training():
     assert not {m: sorted(d) for m, d in deploy.items() if any(x.startswith("training") for x in d)}
 
 
-@pytest.mark.xfail(strict=True, reason="issue 29: the config holds the default term lists (it "
-                   "imports obs_terms / reward_terms) and the terms annotate their arguments with "
-                   "the config types (type-only imports back); breaking it needs the config to "
-                   "refer to terms by name")  # fmt: skip
 def test_no_import_loops_beyond_the_type_only_gait_reference_one():
     loops = [c for c in _strongly_connected(_graph()) if frozenset(c) not in ALLOWED_CYCLES]
     assert not loops, [sorted(c) for c in loops]

@@ -19,10 +19,8 @@ from torchref.exceptions import ConfigError
 from torchref.feedforward import FeedforwardConfig
 from torchref.reference import ReferenceConfig
 from torchref.robots import g1
-from training import obs_terms, reward_terms
-from training.function_refs import function_data
-from training.obs_terms import ObsTerm
-from training.reward_terms import RewardTerm
+from training.function_refs import function_data, resolve_function
+from training.terms import ObsTerm, RewardTerm
 
 ACTUATED_SETS: dict[str, tuple[str, ...]] = {
     "legs": (*g1.LEG_JOINTS[0], *g1.LEG_JOINTS[1]),
@@ -30,6 +28,16 @@ ACTUATED_SETS: dict[str, tuple[str, ...]] = {
     "all": g1.JOINT_NAMES,
 }
 """Joint names the policy drives, per ``EnvConfig.actuated_joints`` (MuJoCo hinge order)."""
+
+
+def built_in_terms(name: str) -> tuple:
+    """A built-in term list by its name in :mod:`training` (``"obs_terms:default_policy_terms"``).
+
+    The config holds the default lists by name, as a checkpoint holds terms
+    (:mod:`training.function_refs`), so this module does not import the term modules whose
+    functions read its types.
+    """
+    return resolve_function(f"training.{name}")()
 
 
 @dataclass
@@ -160,10 +168,14 @@ class ObservationConfig:
     """Ground-truth height scan grid (x, y) around the base for the critic."""
     height_scan_spacing: float = 0.1
     """Height scan spacing in metres."""
-    policy_terms: tuple[ObsTerm, ...] = field(default_factory=obs_terms.default_policy_terms)
+    policy_terms: tuple[ObsTerm, ...] = field(
+        default_factory=lambda: built_in_terms("obs_terms:default_policy_terms")
+    )
     """The actor's observation terms in order (:mod:`training.obs_terms`): the ``policy``
     vector, its layout in the ONNX sidecar and its mirror all follow this list."""
-    critic_terms: tuple[ObsTerm, ...] = field(default_factory=obs_terms.default_critic_terms)
+    critic_terms: tuple[ObsTerm, ...] = field(
+        default_factory=lambda: built_in_terms("obs_terms:default_critic_terms")
+    )
     """The critic's privileged terms, after the noise-free actor terms."""
 
 
@@ -249,7 +261,9 @@ class RewardConfig:
     half for the swing sole off it in the middle of the step (``swing_clear_window``)."""
     swing_clear_window: tuple[float, float] = (0.15, 0.85)
     """Phase fractions of the step between which the swing sole should be off the ground."""
-    terms: tuple[RewardTerm, ...] = field(default_factory=reward_terms.default_terms)
+    terms: tuple[RewardTerm, ...] = field(
+        default_factory=lambda: built_in_terms("reward_terms:default_terms")
+    )
     """The reward terms in summation order (:mod:`training.reward_terms`): names, weights (the
     fields above, by name) and functions; logs and episode sums follow this list."""
 
@@ -666,7 +680,7 @@ def cpu_terrain() -> TrainConfig:
     t.kind, t.columns, t.num_levels, t.max_init_level = "curriculum", TERRAIN_COLUMNS, 8, 1
     t.step_height_m, t.slope, t.rough_amplitude_m = (0.04, 0.18), (0.0, 0.35), (0.02, 0.08)
     e.sim.contacts = "feet_shins"
-    e.observations.policy_terms = obs_terms.terrain_policy_terms()
+    e.observations.policy_terms = built_in_terms("obs_terms:terrain_policy_terms")
     # Stairs are climbed forward. The second run (docs/training.md) walked backwards on 30 % of
     # its commands and turned along the flights; its curriculum stalled at 0.04-0.06 m risers.
     e.commands.vx, e.commands.vy, e.commands.wz = (0.0, 0.7), (-0.15, 0.15), (-0.4, 0.4)

@@ -11,7 +11,6 @@ of the observation vector is written once.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -23,8 +22,9 @@ from torchref.exceptions import ConfigError
 from torchref.robots import g1
 from torchref.terrain import scan
 from torchref.terrain.scan import HeightScanSpec
+from training.terms import ObsTerm
 
-if TYPE_CHECKING:  # annotations only: config.py imports this module
+if TYPE_CHECKING:  # annotations only
     from torchref.gait import GaitState
     from torchref.reference import Reference
     from training.config import EnvConfig, ObservationConfig
@@ -49,35 +49,6 @@ class ObsInputs:
     """SE(2) command. Shape: (B, 3)."""
     base: torch.Tensor
     """Zero-action joint targets. Shape: (B, 29)."""
-
-
-@dataclass(frozen=True)
-class ObsTerm:
-    """One observation term: ``scale * noised(func(inputs))`` (the noise on the actor only)."""
-
-    name: str
-    """Name in the layouts and the sidecar (the deployment loop computes it by this name)."""
-    func: Callable[[ObsInputs], torch.Tensor]
-    """The noise-free, unscaled value. Shape: (B, size)."""
-    size: int | str
-    """Width: a number, ``"actions"`` (the number of driven joints) or ``"height_scan"``."""
-    mirror: str
-    """How the left/right mirror maps it (:mod:`training.symmetry`; ``{nx},{ny}``: the height
-    scan's grid)."""
-    scale: float | str = 1.0
-    """Scale, or the :class:`~training.config.ObservationConfig` field that holds it."""
-    noise: str | float | None = None
-    """The uniform noise half range of the actor's copy (before scaling): a number, or the
-    :class:`~training.config.ObservationConfig` field that holds it; None: no noise (e.g.
-    computed values)."""
-    encoder_offset: bool = False
-    """The actor's copy carries the per-env joint-encoder offsets (randomisation)."""
-    when: Callable[[EnvConfig], bool] | None = None
-    """Present only where this holds (None: always)."""
-    frame: str = ""
-    """Frame of the value, for the sidecar."""
-    formula: str = ""
-    """How a deployment computes the noise-free value (``{T}``: the step period)."""
 
 
 def active(terms: tuple[ObsTerm, ...], cfg: EnvConfig) -> tuple[ObsTerm, ...]:

@@ -19,7 +19,7 @@ Add a term: a function at module level (a checkpoint stores it by its importable
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -29,8 +29,9 @@ from torchref import proprio
 from torchref.angles import rotate_xy, wrap_to_pi
 from torchref.robots import g1
 from training import rewards
+from training.terms import RewardTerm
 
-if TYPE_CHECKING:  # annotations only: config.py imports this module
+if TYPE_CHECKING:  # annotations only
     from torchref.clf import CLFTerms
     from torchref.gait import GaitState
     from torchref.reference import Reference
@@ -64,30 +65,6 @@ class RewardInputs:
     """Episode ended by a fall or tilt. Shape: (B,), bool."""
     clf: dict[str, CLFTerms]
     """The CLF terms of each objective (:meth:`torchref.clf.G1CLFReward.terms`)."""
-
-
-TermValue = torch.Tensor | dict[str, torch.Tensor]
-
-
-@dataclass(frozen=True)
-class RewardTerm:
-    """One reward term: ``weight * func(inputs)``, times the control period unless one-off."""
-
-    name: str
-    """Name in the logs (``/reward/<name>``) and the episode sums; a term returning a dict is
-    logged as ``<name>_<key>`` per entry."""
-    func: Callable[[RewardInputs], TermValue]
-    """The unweighted term: (B,), or a dict of (B,) (the CLF term: one per objective)."""
-    weight: float | str
-    """Weight per second, or the name of the :class:`~training.config.RewardConfig` field that
-    holds it."""
-    optional: bool = True
-    """Not computed (nor logged) while its weight is 0; the built-in regularisers, CLF and fall
-    terms are not optional, so a zeroed one still shows in the logs as a zero sum."""
-    per_second: bool = True
-    """Multiply by the control period (False: a one-off value such as the fall penalty)."""
-    per_clf_objective: bool = False
-    """``func`` returns one value per CLF objective (names ``<name>_<objective>``)."""
 
 
 def term_weight(term: RewardTerm, rc: RewardConfig) -> float:

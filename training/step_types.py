@@ -23,7 +23,7 @@ from torchref.terrain.heightfield import HeightField
 from torchref.terrain.index import FootholdIndex
 from training import commands as cmds
 
-if TYPE_CHECKING:  # config.py holds the term lists, whose functions read these types
+if TYPE_CHECKING:  # annotations only
     from training.config import EnvConfig
 
 
