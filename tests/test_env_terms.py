@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from torchref import proprio
+from torchref.exceptions import ConfigError
 from torchref.terrain import scan as terrain_scan
 from training import commands as cmds
 from training import curriculum, rewards, terminations
@@ -172,3 +174,27 @@ def test_gravity_gait_phase_and_scan():
     assert torch.allclose(pts, torch.tensor([[-0.5, 0.0], [0.0, 0.0], [0.5, 0.0]]))
     scan = terrain_scan.heights_below(None, torch.tensor([[1.0, 2.0, 0.8]]), torch.zeros(1), pts)
     assert torch.allclose(scan, torch.full((1, 3), 0.8))
+
+
+def test_heading_command_holds_a_world_heading_and_turns_back_toward_it():
+    cfg = CommandConfig(standing_fraction=0.1, position_fraction=0.2, heading_fraction=0.5)
+    # u_mode 0.5 in [0.3, 0.8) -> HEADING: v_x 0.25, v_y 0 at the midpoints, held yaw rate 0;
+    # the bearing draw 0.75 is its heading: -pi + 0.75 * 2 pi = pi / 2.
+    u = torch.tensor([[0.5, 0.5, 0.5, 0.5, 0.75, 0.0, 1.0]])
+    st = cmds.resampled(cmds.CommandState.zeros(1, "cpu"), torch.ones(1, dtype=torch.bool),
+                        torch.zeros(1, 2), cfg, u)  # fmt: skip
+    assert st.mode.tolist() == [cmds.HEADING]
+    assert torch.allclose(st.velocity, torch.tensor([[0.25, 0.0, 0.0]]))
+    assert torch.allclose(st.heading_w, torch.tensor([math.pi / 2]))
+    yaw = torch.tensor([math.pi / 2 - 0.4])
+    _, cmd = cmds.updated(st, 0.02, torch.zeros(1, 2), yaw, cfg, u)
+    # 0.5 * wrap(pi/2 - (pi/2 - 0.4)) = 0.2 rad/s back toward the heading; v_x, v_y held.
+    assert torch.allclose(cmd, torch.tensor([[0.25, 0.0, 0.2]]), atol=1e-6)
+    # Facing away (yaw = heading + pi - 0.1): 0.5 * wrap(-(pi - 0.1)) = -1.52, clipped to -0.8.
+    _, cmd = cmds.updated(st, 0.02, torch.zeros(1, 2), st.heading_w + math.pi - 0.1, cfg, u)
+    assert torch.allclose(cmd[:, 2], torch.tensor([-0.8]))
+
+
+def test_command_fractions_are_validated():
+    with pytest.raises(ConfigError, match="fractions"):
+        CommandConfig(standing_fraction=0.2, position_fraction=0.5, heading_fraction=0.5)

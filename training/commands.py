@@ -3,7 +3,9 @@ sampled target positions, and a standing fraction. All envs at once, masks inste
 
 Modes: ``VELOCITY`` holds a sampled ``[v_x, v_y, omega_z]``; ``POSITION`` recomputes the command
 every step from the error to a target point (``v = kp * e`` in the base frame, yaw rate toward the
-target's bearing), clipped to the velocity ranges; ``STAND`` is the zero command.
+target's bearing), clipped to the velocity ranges; ``STAND`` is the zero command; ``HEADING``
+holds a sampled ``[v_x, v_y]`` and a world heading, the yaw rate recomputed every step from the
+heading error (legged_gym's heading command).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import torch
 from torchref.angles import rotate_xy, wrap_to_pi
 from training.config import CommandConfig
 
-VELOCITY, POSITION, STAND = 0, 1, 2
+VELOCITY, POSITION, STAND, HEADING = 0, 1, 2, 3
 
 
 @dataclass
@@ -26,13 +28,15 @@ class CommandState:
     :func:`resampled`); only the set-up helper :func:`resample` writes one in place."""
 
     mode: torch.Tensor
-    """VELOCITY, POSITION or STAND. Shape: (B,), long."""
+    """VELOCITY, POSITION, STAND or HEADING. Shape: (B,), long."""
     velocity: torch.Tensor
     """Held velocity command [v_x, v_y, omega_z] (base frame). Shape: (B, 3)."""
     target_xy_w: torch.Tensor
     """Target position of POSITION commands, world frame. Shape: (B, 2)."""
     time_left: torch.Tensor
     """Seconds until the next resample. Shape: (B,)."""
+    heading_w: torch.Tensor
+    """Heading of HEADING commands, world yaw (rad). Shape: (B,)."""
 
     @staticmethod
     def zeros(num_envs: int, device) -> CommandState:
@@ -42,6 +46,7 @@ class CommandState:
             velocity=torch.zeros(num_envs, 3, device=device),
             target_xy_w=torch.zeros(num_envs, 2, device=device),
             time_left=z,
+            heading_w=z.clone(),
         )
 
 
@@ -74,15 +79,18 @@ def resampled(
         The updated state.
     """
     um, uvx, uvy, uwz, uang, udist, uhold = u.unbind(-1)
+    stand, position = cfg.standing_fraction, cfg.standing_fraction + cfg.position_fraction
+    heading = position + cfg.heading_fraction
     mode = torch.where(
-        um < cfg.standing_fraction,
+        um < stand,
         STAND,
-        torch.where(um < cfg.standing_fraction + cfg.position_fraction, POSITION, VELOCITY),
+        torch.where(um < position, POSITION, torch.where(um < heading, HEADING, VELOCITY)),
     )
-    vel = (
-        torch.stack([_lerp(*cfg.vx, uvx), _lerp(*cfg.vy, uvy), _lerp(*cfg.wz, uwz)], dim=-1)
-        * (mode == VELOCITY)[:, None]
-    )
+    held = torch.stack([_lerp(*cfg.vx, uvx), _lerp(*cfg.vy, uvy), _lerp(*cfg.wz, uwz)], dim=-1)
+    vel = held * (mode == VELOCITY)[:, None]
+    # The yaw rate of a heading command is recomputed each step (:func:`updated`).
+    vel = torch.where((mode == HEADING)[:, None], held * held.new_tensor([1.0, 1.0, 0.0]), vel)
+    # One draw: the bearing of a position target, the heading of a heading command.
     ang = _lerp(-math.pi, math.pi, uang)
     target = base_xy_w + _lerp(*cfg.target_distance_m, udist)[:, None] * torch.stack(
         [ang.cos(), ang.sin()], dim=-1
@@ -93,6 +101,7 @@ def resampled(
         velocity=torch.where(m[:, None], vel, state.velocity),
         target_xy_w=torch.where(m[:, None], target, state.target_xy_w),
         time_left=torch.where(m, _lerp(*cfg.resample_s, uhold), state.time_left),
+        heading_w=torch.where(m, ang, state.heading_w),
     )
 
 
@@ -119,6 +128,7 @@ def resample(
 def _assign(state: CommandState, new: CommandState) -> None:
     state.mode, state.velocity = new.mode, new.velocity
     state.target_xy_w, state.time_left = new.target_xy_w, new.time_left
+    state.heading_w = new.heading_w
 
 
 def position_command(
@@ -171,4 +181,17 @@ def updated(
     state = resampled(state, state.time_left <= 0, base_xy_w, cfg, u)
     pos = position_command(base_xy_w, base_yaw_w, state.target_xy_w, cfg)
     cmd = torch.where((state.mode == POSITION)[:, None], pos, state.velocity)
+    turn = heading_yaw_rate(base_yaw_w, state.heading_w, cfg)
+    cmd = torch.where(
+        (state.mode == HEADING)[:, None], torch.cat([state.velocity[:, :2], turn[:, None]], -1), cmd
+    )
     return state, cmd * (state.mode != STAND)[:, None]
+
+
+def heading_yaw_rate(
+    base_yaw_w: torch.Tensor, heading_w: torch.Tensor, cfg: CommandConfig
+) -> torch.Tensor:
+    """``clip(heading_command_kp wrap(heading - yaw), wz range)``: the yaw rate of a heading
+    command. Shape: (B,), (B,) -> (B,)."""
+    rate = cfg.heading_command_kp * wrap_to_pi(heading_w - base_yaw_w)
+    return rate.clamp(cfg.wz[0], cfg.wz[1])

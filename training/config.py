@@ -140,6 +140,21 @@ class CommandConfig:
     """Gain (1/s) of the PD position command: v = kp * error, clipped to the ranges."""
     heading_kp: float = 1.0
     """Gain (1/s) on the bearing to the target for the yaw-rate command."""
+    heading_fraction: float = 0.0
+    """Fraction of commands that hold a sampled world heading (legged_gym's heading command):
+    ``v_x, v_y`` as the velocity commands, ``omega_z = clip(heading_command_kp wrap(heading -
+    yaw))`` recomputed every step, so a robot turned away is asked to turn back."""
+    heading_command_kp: float = 0.5
+    """Gain (1/s) of the heading command's yaw rate (legged_gym's 0.5, as the evaluation's
+    ``--heading-gain``)."""
+
+    def __post_init__(self) -> None:
+        fractions = (self.standing_fraction, self.position_fraction, self.heading_fraction)
+        if min(fractions) < 0.0 or sum(fractions) > 1.0 + 1e-9:
+            raise ConfigError(
+                "commands: standing, position and heading fractions must be >= 0 and sum to "
+                f"<= 1, got {fractions}"
+            )
 
 
 @dataclass
