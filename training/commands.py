@@ -87,9 +87,9 @@ def resampled(
         torch.where(um < position, POSITION, torch.where(um < heading, HEADING, VELOCITY)),
     )
     held = torch.stack([_lerp(*cfg.vx, uvx), _lerp(*cfg.vy, uvy), _lerp(*cfg.wz, uwz)], dim=-1)
-    vel = held * (mode == VELOCITY)[:, None]
-    # The yaw rate of a heading command is recomputed each step (:func:`updated`).
-    vel = torch.where((mode == HEADING)[:, None], held * held.new_tensor([1.0, 1.0, 0.0]), vel)
+    # A heading command holds v_x, v_y; its yaw rate is recomputed each step (:func:`updated`).
+    walking = (mode == VELOCITY) | (mode == HEADING)
+    vel = held * torch.stack([walking, walking, mode == VELOCITY], dim=-1)
     # One draw: the bearing of a position target, the heading of a heading command.
     ang = _lerp(-math.pi, math.pi, uang)
     target = base_xy_w + _lerp(*cfg.target_distance_m, udist)[:, None] * torch.stack(
@@ -181,10 +181,13 @@ def updated(
     state = resampled(state, state.time_left <= 0, base_xy_w, cfg, u)
     pos = position_command(base_xy_w, base_yaw_w, state.target_xy_w, cfg)
     cmd = torch.where((state.mode == POSITION)[:, None], pos, state.velocity)
-    turn = heading_yaw_rate(base_yaw_w, state.heading_w, cfg)
-    cmd = torch.where(
-        (state.mode == HEADING)[:, None], torch.cat([state.velocity[:, :2], turn[:, None]], -1), cmd
-    )
+    if cfg.heading_fraction > 0.0:  # static: no heading work in a recipe without them
+        turn = heading_yaw_rate(base_yaw_w, state.heading_w, cfg)
+        cmd = torch.where(
+            (state.mode == HEADING)[:, None],
+            torch.cat([state.velocity[:, :2], turn[:, None]], -1),
+            cmd,
+        )
     return state, cmd * (state.mode != STAND)[:, None]
 
 
