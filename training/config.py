@@ -271,6 +271,11 @@ class RewardConfig:
     """Depth below the terrain that still counts as resting on it (m)."""
     toe_stub_depth_m: float = 0.05
     """Depth at which one point's stub term saturates at 1 (m)."""
+    climb_height: float = 0.0
+    """Reward per metre of terrain height the stance foot gains at a stance switch, on the
+    tiles whose spawn platform lies below their rim (``stairs_down`` and ``slope_down``: walking
+    out of them climbs; :func:`training.reward_terms.climb_height`). Signed, so an episode's sum
+    is the height climbed: stepping up and back down a riser earns nothing."""
     contact_schedule: float = 0.0
     """Weight of the gait's contact schedule: half for the stance sole touching the ground,
     half for the swing sole off it in the middle of the step (``swing_clear_window``)."""

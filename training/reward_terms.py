@@ -63,6 +63,8 @@ class RewardInputs:
     """The previous action. Shape: (B, n_a)."""
     failed: torch.Tensor
     """Episode ended by a fall or tilt. Shape: (B,), bool."""
+    switched: torch.Tensor
+    """The gait switched stance in this step (``gait`` holds the new stance). Shape: (B,), bool."""
     clf: dict[str, CLFTerms]
     """The CLF terms of each objective (:meth:`torchref.clf.G1CLFReward.terms`)."""
 
@@ -216,6 +218,24 @@ def track_heading(x: RewardInputs) -> torch.Tensor:
     return rewards.kernel(err, x.c.cfg.rewards.track_heading_sigma)
 
 
+def climb_height(x: RewardInputs) -> torch.Tensor:
+    """Terrain height gained from the old to the new stance foot at a stance switch (m), on
+    tiles whose spawn platform lies below the rim (every level's origin below z = 0 in the
+    env's column); 0 elsewhere and between switches.
+
+    The gait lands the swing foot where it is measured and the old stance foot becomes the
+    swing foot's start, so over an episode the sum telescopes to the terrain height under the
+    last stance foot minus the first's: it pays the flight climbed once, whatever the path.
+    """
+    c = x.c
+    if c.heightfield is None or c.origins_w is None:
+        return torch.zeros_like(x.failed, dtype=torch.float32)
+    climbing = (c.origins_w[:, c.cols, 2] < 0.0).any(dim=0)
+    new = proprio.ground_height(c.heightfield, x.gait.stance_pos_w[:, :2])
+    old = proprio.ground_height(c.heightfield, x.gait.swing_start_pos_w[:, :2])
+    return torch.where(x.switched & climbing, new - old, torch.zeros_like(new))
+
+
 def termination(x: RewardInputs) -> torch.Tensor:
     """1 at a fall (not at a timeout)."""
     return rewards.termination(x.failed)
@@ -224,7 +244,7 @@ def termination(x: RewardInputs) -> torch.Tensor:
 def default_terms() -> tuple[RewardTerm, ...]:
     """The built-in terms, weights from the :class:`~training.config.RewardConfig` fields of the
     same name (the CLF's from ``clf_scale``): regularisers, the paper's CLF rewards, the dense
-    stance and tracking kernels (off by default), the fall penalty."""
+    stance and tracking kernels and the climbing reward (off by default), the fall penalty."""
     per_second = (action_rate, torques, joint_limits, self_collision)
     dense = (
         stance_pos, stance_vel, swing_pos, swing_land, toe_stub, contact_schedule,
@@ -234,5 +254,6 @@ def default_terms() -> tuple[RewardTerm, ...]:
         *(RewardTerm(f.__name__, f, f.__name__, optional=False) for f in per_second),
         RewardTerm("clf", clf, "clf_scale", optional=False, per_clf_objective=True),
         *(RewardTerm(f.__name__, f, f.__name__) for f in dense),
+        RewardTerm("climb_height", climb_height, "climb_height", per_second=False),
         RewardTerm("termination", termination, "termination", optional=False, per_second=False),
     )

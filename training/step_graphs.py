@@ -232,7 +232,7 @@ def post_physics(
     with _section(timer, "rewards"):
         x = {"out": out, "ref": ref, "gait": gait, "command": command, "heading_w": heading,
              "targets": targets, "actions": actions, "last_actions": last_actions,
-             "failed": failed}  # fmt: skip
+             "failed": failed, "switched": switched}  # fmt: skip
         terms, clf = rewards_and_clf(c, s, x, qpos, qvel, has_prev)
     total = torch.stack(list(terms.values())).sum(0)
     reward = torch.where(bad, torch.zeros_like(total), torch.nan_to_num(total))
