@@ -58,12 +58,39 @@ from training.symmetry import G1Symmetry
 __all__ = ["G1Env"]
 
 
+def _state_field(name: str) -> property:
+    """An env attribute that reads and writes the field ``name`` of ``env.state``."""
+
+    def get(self):
+        return getattr(self.state, name)
+
+    def set_(self, value) -> None:
+        setattr(self.state, name, value)
+
+    return property(get, set_, doc=f"``state.{name}`` (:class:`StepState`).")
+
+
 class G1Env(VecEnv):
     """Batched G1 environment (see the module docstring).
 
     Args:
         cfg: Environment configuration.
     """
+
+    gait = _state_field("gait")
+    command_state = _state_field("command_state")
+    command = _state_field("command")
+    commanded_xy_w = _state_field("commanded_xy_w")
+    heading_w = _state_field("heading_w")
+    episode_length_buf = _state_field("episode_length")  # rsl-rl's name; it may assign it
+    V_prev = _state_field("V_prev")
+    has_prev = _state_field("has_prev")
+    episode_sums = _state_field("episode_sums")
+    spawn_xy = _state_field("spawn_xy")
+    actions = _state_field("actions")
+    last_actions = _state_field("last_actions")
+    joint_offset = _state_field("joint_offset")
+    push_timer = _state_field("push_timer")
 
     # The env's tensors are inference tensors (rsl-rl steps it in inference mode anyway): the
     # step graphs guard on it, and one kind throughout means they are traced once.
@@ -114,15 +141,6 @@ class G1Env(VecEnv):
         self.scan_points_b = scan.grid_points_b(
             oc.height_scan_size, oc.height_scan_spacing, dev, torch.float32
         )
-        # Buffers.
-        self.episode_length_buf = torch.zeros(B, dtype=torch.long, device=dev)
-        self.actions = torch.zeros(B, self.num_actions, **f32)
-        self.last_actions = torch.zeros_like(self.actions)
-        self.joint_offset = torch.zeros(B, model.nu, **f32)  # every hinge's encoder
-        self.push_timer = torch.zeros(B, **f32)
-        self.spawn_xy = torch.zeros(B, 2, **f32)
-        self.commanded_xy_w = torch.zeros(B, 2, **f32)
-        self.heading_w = torch.zeros(B, **f32)
         self.levels = torch.zeros(B, dtype=torch.long, device=dev)
         self.cols = torch.arange(B, device=dev) % max(1, self.num_cols)
         self._envs_by_type = self._envs_by_terrain_type()
@@ -135,15 +153,10 @@ class G1Env(VecEnv):
             self.level_floor = self.level_floor.clamp(max=self.grid.num_levels - 1)
             levels = torch.randint(0, top + 1, (B,), generator=self.gen, device=dev)
             self.levels = torch.maximum(levels, self.level_floor)
-        self.command_state = cmds.CommandState.zeros(B, dev)
-        self.command = torch.zeros(B, 3, **f32)
-        self.gait = GaitState.standing(B, cfg.reference, device=dev)
         self.ref: Reference | None = None
         self.kin = _kinematics(str(dev))
         clf_cfg = dataclasses.replace(cfg.rewards.clf, dt=self.dt)
         self.clf = G1CLFReward(clf_cfg, device=dev, dtype=torch.float32)
-        self.V_prev = {k: torch.zeros(B, **f32) for k in self.clf.objectives}
-        self.has_prev = torch.zeros(B, dtype=torch.bool, device=dev)
         self.bank = self._reference_bank() if cfg.init_on_reference else None
         self.depth_camera = None
         self._depth = self._depth_clean = None
@@ -191,7 +204,10 @@ class G1Env(VecEnv):
             held_shoulder_ids=self._held_shoulder_ids(),
             feedforward=cfg.feedforward if cfg.action_offset == "reference" else None,
         )
-        self.episode_sums = {k: torch.zeros(B, **f32) for k in self._reward_names()}
+        names = (tuple(self.clf.objectives), self._reward_names())
+        self.state = StepState.zeros(B, self.num_actions, cfg.reference, *names, dev)
+        """Every per-env buffer (gait, command, actions, episode sums, ...); the attributes of
+        the same names read and write it."""
         with torch.inference_mode(False):  # PPO's update differentiates through the mirror
             self.symmetry = self._symmetry()
         """Left/right mirror of every observation group and the actions (rsl-rl's symmetry
@@ -297,7 +313,8 @@ class G1Env(VecEnv):
     def observe(self) -> TensorDict:
         """The observation groups of the current state (fresh noise draws), as ``step`` would
         return them; the next step's zero-action targets follow its reference."""
-        return self._observations(self._out, self.ref)
+        obs, self.base_targets = self._observations(self._out, self.ref)
+        return obs
 
     @torch.inference_mode()
     def reset(self) -> TensorDict:
@@ -305,7 +322,7 @@ class G1Env(VecEnv):
         mask = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
         self._reset_envs(mask)
         self._refresh_after_reset()
-        self._obs = self._observations(self._out, self.ref)
+        self._obs, self.base_targets = self._observations(self._out, self.ref)
         return self._obs
 
     @torch.inference_mode()
@@ -324,10 +341,10 @@ class G1Env(VecEnv):
         timer = self._timed if (self.timing is not None and not cfg.compile) else None
         with self._timed("post_physics"):
             r = self._post_physics(
-                self.consts, self._step_state(), *self._raw(be.qpos, be.qvel, be.sensordata),
-                diverged, targets, self.actions, self.last_actions, u_cmd, timer,
+                self.consts, self.state, *self._raw(be.qpos, be.qvel, be.sensordata), diverged,
+                targets, u_cmd, timer,
             )  # fmt: skip
-        self._set_step_state(r.state)
+        self.state = r.state
         self._out, self.ref = r.out, r.ref
         self._track_sum += r.tracking_error.double()
         self._track_n += 1
@@ -342,7 +359,7 @@ class G1Env(VecEnv):
                 self._refresh_after_reset()
         extras["log"].update(r.step_log)
         with self._timed("observations"):
-            self._obs = self._observations(self._out, self.ref)
+            self._obs, self.base_targets = self._observations(self._out, self.ref)
         return self._obs, r.reward, r.dones, extras
 
     # --- internals ----------------------------------------------------------------------------
@@ -450,33 +467,30 @@ class G1Env(VecEnv):
                 cfg.curriculum.demote_fraction, self.level_floor,
             )  # fmt: skip
         r = self._reset_state(
-            self.consts, self._step_state(), mask, self.levels, self.spawn_xy, self.actions,
-            self.last_actions, self.joint_offset, self.push_timer,
-            self._uniforms(sg.RESET_UNIFORMS),
-        )  # fmt: skip
+            self.consts, self.state, mask, self.levels, self._uniforms(sg.RESET_UNIFORMS)
+        )
         self.backend.set_state(ids, r.qpos[ids].double(), r.qvel[ids].double())
         if len(self.backend.pool) > 1:
             n = len(self.backend.pool)
             var = torch.randint(0, n, (ids.numel(),), generator=self.gen, device=self.device)
             self.backend.set_model_variant(ids, var)
-        self._set_step_state(r.state)
-        self.spawn_xy, self.actions, self.last_actions = r.spawn_xy, r.actions, r.last_actions
-        self.joint_offset, self.push_timer = r.joint_offset, r.push_timer
+        self.state = r.state
         if getattr(self, "depth_camera", None) is not None:
             self.depth_camera.reset(ids)
 
-    def _observations(self, out: SimOutputs, ref: Reference) -> TensorDict:
+    def _observations(self, out: SimOutputs, ref: Reference) -> tuple[TensorDict, torch.Tensor]:
+        """The observation groups and the zero-action joint targets of the next step, both of
+        the policy's reference (every change of the reference passes here)."""
         u = self._uniforms(sum(obs_terms.noise_sizes(self.cfg, self.num_actions)))
-        # Every change of the reference passes here, so the next step's targets follow it.
         ref = self._policy_reference(self.consts, self.command, self.gait, ref)
-        self.base_targets = self._base_targets(self.consts, ref)
+        targets = self._base_targets(self.consts, ref)
         groups = self._observe(
             self.consts, out, ref, self.gait, self.actions, self.command, self.joint_offset, u,
-            self.base_targets,
+            targets,
         )  # fmt: skip
         if self.depth_camera is not None:
             groups["depth"], groups["depth_clean"] = self._render(out)
-        return TensorDict(groups, batch_size=[self.num_envs], device=self.device)
+        return TensorDict(groups, batch_size=[self.num_envs], device=self.device), targets
 
     def _uniforms(self, n: int) -> torch.Tensor:
         """Uniform [0, 1) draws for the pure step functions. Shape: (B, n)."""
@@ -488,25 +502,6 @@ class G1Env(VecEnv):
 
     def _reward_names(self) -> list[str]:
         return reward_terms.reward_names(self.cfg.rewards, tuple(self.clf.objectives))
-
-    def _step_state(self) -> StepState:
-        return StepState(
-            gait=self.gait,
-            command_state=self.command_state,
-            command=self.command,
-            commanded_xy_w=self.commanded_xy_w,
-            heading_w=self.heading_w,
-            episode_length=self.episode_length_buf,
-            V_prev=self.V_prev,
-            has_prev=self.has_prev,
-            episode_sums=self.episode_sums,
-        )
-
-    def _set_step_state(self, st: StepState) -> None:
-        self.gait, self.command_state, self.command = st.gait, st.command_state, st.command
-        self.commanded_xy_w, self.episode_length_buf = st.commanded_xy_w, st.episode_length
-        self.heading_w = st.heading_w
-        self.V_prev, self.has_prev, self.episode_sums = st.V_prev, st.has_prev, st.episode_sums
 
     def _refresh_after_reset(self) -> None:
         be = self.backend

@@ -199,8 +199,6 @@ def post_physics(
     sensordata: torch.Tensor,
     diverged: torch.Tensor,
     targets: torch.Tensor,
-    actions: torch.Tensor,
-    last_actions: torch.Tensor,
     u_cmd: torch.Tensor,
     timer: Callable | None = None,
 ) -> PostPhysics:
@@ -208,11 +206,10 @@ def post_physics(
 
     Args:
         c: Step constants.
-        s: Buffers before the step.
+        s: Buffers before the step (``s.actions`` the action of this step, applied).
         qpos, qvel, sensordata: Backend state after the physics (any float dtype).
         diverged: Backend's divergence flags. Shape: (B,), bool.
         targets: Joint position targets of the step. Shape: (B, 29).
-        actions, last_actions: This and the previous action. Shape: (B, n_a).
         u_cmd: Uniform draws for command resampling. Shape: (B, COMMAND_UNIFORMS).
         timer: ``timer(name)`` context manager for per-section timings (eager only):
             ``outputs``, ``reference`` (gait, commands, reference), ``rewards`` (FK, CLF and
@@ -231,7 +228,7 @@ def post_physics(
     has_prev = s.has_prev & ~switched
     with _section(timer, "rewards"):
         x = {"out": out, "ref": ref, "gait": gait, "command": command, "heading_w": heading,
-             "targets": targets, "actions": actions, "last_actions": last_actions,
+             "targets": targets, "actions": s.actions, "last_actions": s.last_actions,
              "failed": failed, "switched": switched}  # fmt: skip
         terms, clf = rewards_and_clf(c, s, x, qpos, qvel, has_prev)
     total = torch.stack(list(terms.values())).sum(0)
@@ -239,7 +236,8 @@ def post_physics(
     sums = {k: (s.episode_sums[k] + v).contiguous() for k, v in terms.items()}
     n_done = dones.to(torch.float32).sum().clamp(min=1.0)
     err = step_logs.tracking_errors(out, ref, gait).mean(0)
-    state = StepState(
+    state = dataclasses.replace(
+        s,
         gait=gait,
         command_state=cstate,
         command=command,
@@ -318,23 +316,16 @@ def reset_state(
     s: StepState,
     mask: torch.Tensor,
     levels: torch.Tensor,
-    spawn_xy: torch.Tensor,
-    actions: torch.Tensor,
-    last_actions: torch.Tensor,
-    joint_offset: torch.Tensor,
-    push_timer: torch.Tensor,
     u: torch.Tensor,
 ) -> ResetResult:
     """Restart the envs where ``mask`` is True: spawn on their terrain tile at a random pose, on
     the reference (a bank state at its phase and command) or standing; fresh gait, command,
-    randomised joint offsets and push timer; cleared episode sums and CLF history.
+    randomised joint offsets and push timer; zero actions, cleared episode sums and CLF history.
 
     Args:
         c: Step constants. s: Buffers before the reset.
         mask: Envs to reset. Shape: (B,), bool.
         levels: Terrain level of each env (after the curriculum update). Shape: (B,), long.
-        spawn_xy, actions, last_actions, joint_offset, push_timer: Per-env buffers (see
-            :class:`ResetResult`).
         u: Uniform draws. Shape: (B, RESET_UNIFORMS).
     """
     cfg, B = c.cfg, mask.shape[0]
@@ -364,31 +355,16 @@ def reset_state(
         )
     command = torch.where(mask[:, None], cstate.velocity, s.command)
     command = command * (cstate.mode != cmds.STAND)[:, None]
-    m1, r = mask[:, None], cfg.randomization
+    restarted = {}
+    r = cfg.randomization
     if r.enabled:
-        joint_offset = torch.where(
-            m1, (2.0 * d["joint_offset"] - 1.0) * r.joint_offset, joint_offset
-        )
         lo, hi = r.push_interval_s
-        push_timer = torch.where(mask, lo + (hi - lo) * d["push"][:, 0], push_timer)
-    state = StepState(
-        gait=s.gait.reset(mask, fresh),
-        command_state=cstate,
-        command=command,
-        commanded_xy_w=torch.where(mask[:, None], 0.0, s.commanded_xy_w),
-        heading_w=torch.where(mask, proprio.base_yaw(qpos[:, 3:7]), s.heading_w),
-        episode_length=torch.where(mask, 0, s.episode_length),
-        V_prev=s.V_prev,
-        has_prev=s.has_prev & ~mask,
-        episode_sums={k: torch.where(mask, 0.0, v) for k, v in s.episode_sums.items()},
-    )
-    return ResetResult(
-        state=state,
-        qpos=qpos,
-        qvel=qvel,
-        spawn_xy=torch.where(m1, xy, spawn_xy),
-        actions=torch.where(m1, 0.0, actions),
-        last_actions=torch.where(m1, 0.0, last_actions),
-        joint_offset=joint_offset,
-        push_timer=push_timer,
-    )
+        restarted["joint_offset"] = (2.0 * d["joint_offset"] - 1.0) * r.joint_offset
+        restarted["push_timer"] = lo + (hi - lo) * d["push"][:, 0]
+    state = s.reset_where(
+        mask, gait=fresh, commanded_xy_w=0.0, heading_w=proprio.base_yaw(qpos[:, 3:7]),
+        episode_length=0, has_prev=False, episode_sums=0.0, spawn_xy=xy, actions=0.0,
+        last_actions=0.0, **restarted,
+    )  # fmt: skip
+    state = dataclasses.replace(state, command_state=cstate, command=command)
+    return ResetResult(state=state, qpos=qpos, qvel=qvel)

@@ -7,6 +7,8 @@ Plain dataclasses of tensors, so the step functions of :mod:`training.step_graph
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -17,7 +19,7 @@ from torchref.consistency import ConsistencyConfig
 from torchref.feedforward import FeedforwardConfig
 from torchref.gait import GaitState
 from torchref.kinematics import G1Kinematics
-from torchref.reference import Reference
+from torchref.reference import Reference, ReferenceConfig
 from torchref.robots import g1
 from torchref.terrain.heightfield import HeightField
 from torchref.terrain.index import FootholdIndex
@@ -120,7 +122,8 @@ class StepConstants:
 
 @dataclass
 class StepState:
-    """The env buffers one control step reads and replaces."""
+    """Every per-env buffer of the env: what one control step reads and replaces, and what a
+    reset restarts by mask (:meth:`reset_where`)."""
 
     gait: GaitState
     """Gait phase and feet."""
@@ -143,6 +146,82 @@ class StepState:
     """Whether ``V_prev`` is valid. Shape: (B,), bool."""
     episode_sums: dict
     """Per-term reward sums of the running episodes. Shape: (B,) each."""
+    spawn_xy: torch.Tensor
+    """Spawn point of the running episode (the curriculum measures the walk from it). Shape:
+    (B, 2)."""
+    actions: torch.Tensor
+    """The action of the last step (clipped). Shape: (B, n_a)."""
+    last_actions: torch.Tensor
+    """The action before it. Shape: (B, n_a)."""
+    joint_offset: torch.Tensor
+    """Joint-encoder offsets of the episode (randomisation). Shape: (B, 29)."""
+    push_timer: torch.Tensor
+    """Seconds to the next push. Shape: (B,)."""
+
+    @staticmethod
+    def zeros(
+        num_envs: int,
+        num_actions: int,
+        reference: ReferenceConfig,
+        clf_objectives: Sequence[str],
+        reward_names: Sequence[str],
+        device: torch.device | str,
+    ) -> StepState:
+        """The buffers before the first reset: standing gaits, zero commands and actions."""
+        B = num_envs
+        f32 = {"dtype": torch.float32, "device": device}
+        return StepState(
+            gait=GaitState.standing(B, reference, device=device),
+            command_state=cmds.CommandState.zeros(B, device),
+            command=torch.zeros(B, 3, **f32),
+            commanded_xy_w=torch.zeros(B, 2, **f32),
+            heading_w=torch.zeros(B, **f32),
+            episode_length=torch.zeros(B, dtype=torch.long, device=device),
+            V_prev={k: torch.zeros(B, **f32) for k in clf_objectives},
+            has_prev=torch.zeros(B, dtype=torch.bool, device=device),
+            episode_sums={k: torch.zeros(B, **f32) for k in reward_names},
+            spawn_xy=torch.zeros(B, 2, **f32),
+            actions=torch.zeros(B, num_actions, **f32),
+            last_actions=torch.zeros(B, num_actions, **f32),
+            joint_offset=torch.zeros(B, g1.NU, **f32),
+            push_timer=torch.zeros(B, **f32),
+        )
+
+    def reset_where(self, mask: torch.Tensor, **fresh) -> StepState:
+        """A copy in which the envs where ``mask`` is True take the ``fresh`` values.
+
+        Args:
+            mask: Envs to restart. Shape: (B,), bool.
+            **fresh: Field name -> new value: a tensor of the field's shape, a scalar, or (for
+                the dict and dataclass fields) a dict or dataclass of those; every other field
+                is kept whole.
+        """
+        return dataclasses.replace(
+            self, **{k: masked_where(mask, v, getattr(self, k)) for k, v in fresh.items()}
+        )
+
+
+def masked_where(mask: torch.Tensor, new, old):
+    """``new`` where ``mask`` is True, ``old`` elsewhere, through dicts and dataclasses of
+    tensors (``new`` may be a scalar, also for every entry of a dict or dataclass).
+
+    Args:
+        mask: Shape: (B,), bool; broadcast over the trailing dimensions of each tensor.
+    """
+    if isinstance(old, torch.Tensor):
+        return torch.where(mask.view(-1, *([1] * (old.dim() - 1))), new, old)
+    if isinstance(old, dict):
+        return {k: masked_where(mask, new[k] if isinstance(new, dict) else new, v)
+                for k, v in old.items()}  # fmt: skip
+    if dataclasses.is_dataclass(old):
+        return dataclasses.replace(old, **{
+            f.name: masked_where(
+                mask, new if isinstance(new, (int, float)) else getattr(new, f.name),
+                getattr(old, f.name),
+            )
+            for f in dataclasses.fields(old)
+        })  # fmt: skip
+    raise TypeError(f"masked_where takes tensors, dicts and dataclasses, got {type(old)}")
 
 
 @dataclass
@@ -181,16 +260,6 @@ class ResetResult:
     """Start positions (the backend takes those of the reset envs). Shape: (B, 36)."""
     qvel: torch.Tensor
     """Start velocities. Shape: (B, 35)."""
-    spawn_xy: torch.Tensor
-    """Spawn positions (curriculum). Shape: (B, 2)."""
-    actions: torch.Tensor
-    """Actions (zero for the reset envs). Shape: (B, n_a)."""
-    last_actions: torch.Tensor
-    """Previous actions (zero for the reset envs). Shape: (B, n_a)."""
-    joint_offset: torch.Tensor
-    """Joint-encoder offsets. Shape: (B, 29)."""
-    push_timer: torch.Tensor
-    """Seconds to the next push. Shape: (B,)."""
 
 
 def read_outputs(
