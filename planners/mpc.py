@@ -224,6 +224,37 @@ class NavMPC:
         """The current (inflated) obstacles."""
         return list(self._obstacles)
 
+    @property
+    def has_warm_start(self) -> bool:
+        """Whether the next solve starts from the previous plan (False after :meth:`reset`, a
+        stop or a failed solve)."""
+        return self._prev is not None
+
+    @property
+    def slot_ids(self) -> list[int]:
+        """The index in :attr:`obstacles` of the obstacle each constraint slot held in the last
+        solve (-1: unused); a slot keeps its obstacle while it stays among the nearest, so its
+        duals warm-start the next solve."""
+        return list(self._slot_ids)
+
+    def distance_bounds(self, path_w: np.ndarray) -> np.ndarray:
+        """Lower bounds on the distance of every obstacle to a path, the slots' ranking:
+        ellipses ``min_t |p_t - c| - max(a, b)``, half-planes ``min_t (n^T p_t - b) / |n|``.
+
+        Args:
+            path_w: Planar path. Shape: (T, 2).
+
+        Returns:
+            Shape: (len(obstacles),).
+        """
+        path_w = np.ascontiguousarray(path_w, dtype=np.float64)
+        if path_w.ndim != 2 or path_w.shape[1] != 2:
+            raise ShapeError(f"path_w must have shape (T, 2), got {path_w.shape}")
+        dist = np.empty(len(self._obstacles))
+        _distance_bounds(path_w, self._ell_c, self._ell_r, self._ell_idx, self._hp_n,
+                         self._hp_b, self._hp_idx, dist)  # fmt: skip
+        return dist
+
     def set_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
         """Replace the obstacles; the warm start is kept (slots are re-matched)."""
         if isinstance(obstacles, (Ellipse, HalfPlane)):
@@ -295,13 +326,7 @@ class NavMPC:
         if len(obs) == K:
             chosen = list(range(K))
         else:
-            # Lower bounds on the distance of every obstacle to the path (a numba loop):
-            # ellipses |p - c| - max(a, b), half-planes (n^T p - b) / |n|.
-            dist = np.empty(len(obs))
-            _distance_bounds(np.ascontiguousarray(path_w, dtype=np.float64), self._ell_c,
-                             self._ell_r, self._ell_idx, self._hp_n, self._hp_b, self._hp_idx,
-                             dist)  # fmt: skip
-            chosen = np.argsort(dist, kind="stable")[:K].tolist()
+            chosen = np.argsort(self.distance_bounds(path_w), kind="stable")[:K].tolist()
         old = self._slot_ids
         if sorted(chosen) == sorted(i for i in old if i >= 0) and len(chosen) == K:
             # The same obstacles as before (the common case): every slot keeps its obstacle.

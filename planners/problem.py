@@ -282,6 +282,26 @@ class NavProblem:
         """Row blocks: init, dynamics, dcbf, input, slack, heading (trust region on theta_1..N)."""
         return self._rows
 
+    @property
+    def constraint_csc_order(self) -> np.ndarray:
+        """For each stored entry of ``A`` in CSC order, its position in the COO value vector
+        the linearisation fills (``[init 3, dynamics 13 N, dcbf 5 N K, input 3 N, slack and
+        heading 2 N]``): ``A.data = coo[constraint_csc_order]``. Shape: (nnz(A),), int64."""
+        return self._perm
+
+    @property
+    def hessian_block_index(self) -> np.ndarray:
+        """Variable indices ``(theta_k, v_par_k, v_perp_k)`` of the Hessian's 3 x 3 coupling
+        block of each step k (the rest is diagonal). Shape: (N, 3), int64."""
+        return self._h_idx
+
+    @property
+    def hessian_csc_order(self) -> np.ndarray:
+        """For each stored entry of the upper-triangular Hessian in CSC order, its position in
+        ``[diagonal n, (theta, v_par) N, (theta, v_perp) N, (v_par, v_perp) N]``. Shape:
+        (nnz(H),), int64."""
+        return self._hperm
+
     def _row_blocks(self) -> dict[str, slice]:
         N, K = self.config.horizon, self.num_slots
         r0 = 3

@@ -3,8 +3,8 @@
 These are :mod:`planners.problem`'s functions as they were before they moved into the numba
 kernels of :mod:`planners.kernels` (vectorised numpy, one array op per term), written as free
 functions of the :class:`~planners.problem.NavProblem`. The linearisation builds its own
-COO buffers in the order of ``NavProblem._build_structure`` and permutes them with
-``pb._perm``, exactly as the method did.
+COO buffers in the order ``NavProblem.constraint_csc_order`` documents and permutes them with
+it, exactly as the method did.
 """
 
 from __future__ import annotations
@@ -95,7 +95,7 @@ def linearise(pb: NavProblem, z_bar, v_bar, z0, goal, M, w, c0, v_ref=None) -> d
     coo = np.ones(3 + n_dyn + n_cbf + 3 * N + 2 * N)
     coo[3 : 3 + n_dyn] = dyn.ravel()
     coo[3 + n_dyn : 3 + n_dyn + n_cbf] = cb.ravel()
-    A_data = coo[pb._perm]
+    A_data = coo[pb.constraint_csc_order]
 
     rb = pb.rows
     l, u = np.empty(pb.m), np.empty(pb.m)
@@ -128,7 +128,7 @@ def hessian(pb: NavProblem, z_bar, v_bar, y_dyn, diag, floor):
     vp, vq = v_bar[:, 0], v_bar[:, 1]
     fx, fy = dt * (c * vp - s * vq), dt * (s * vp + c * vq)
     lx, ly = y_dyn[:, 0], y_dyn[:, 1]
-    idx = pb._h_idx
+    idx = pb.hessian_block_index
     B = np.zeros((th.size, 3, 3))
     B[:, 0, 0] = diag[idx[:, 0]] + lx * fx + ly * fy
     B[:, 1, 1] = diag[idx[:, 1]]
@@ -139,14 +139,14 @@ def hessian(pb: NavProblem, z_bar, v_bar, y_dyn, diag, floor):
     B = (V * np.maximum(w, floor)[:, None, :]) @ V.transpose(0, 2, 1)
     d = diag.copy()
     d[idx[:, 0]], d[idx[:, 1]], d[idx[:, 2]] = B[:, 0, 0], B[:, 1, 1], B[:, 2, 2]
-    data = np.concatenate([d, B[:, 0, 1], B[:, 0, 2], B[:, 1, 2]])[pb._hperm]
+    data = np.concatenate([d, B[:, 0, 1], B[:, 0, 2], B[:, 1, 2]])[pb.hessian_csc_order]
     return data, d, B
 
 
 def hessian_matvec(pb: NavProblem, d, blocks, x) -> np.ndarray:
     """``H x`` for the Hessian of :func:`hessian`. Shape: ``(n,) -> (n,)``."""
     out = d * x
-    idx = pb._h_idx
+    idx = pb.hessian_block_index
     xb = x[idx]
     off = blocks.copy()
     off[:, [0, 1, 2], [0, 1, 2]] = 0.0

@@ -160,7 +160,7 @@ def test_switching_terrain_and_mode_mid_animation(dash):
     first = dash.rollout.stance_pos_w[:, 0, :2]
     np.testing.assert_allclose(np.linalg.norm(first - dash.starts_xy_w, axis=1), 0.12, atol=1e-9)
     assert dash.errors == []
-    assert dash._threads[0].is_alive()
+    assert dash.running
 
 
 def test_terrain_heights_under_footsteps(dash):

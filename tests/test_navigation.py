@@ -104,7 +104,7 @@ def test_the_replay_view_poses_the_robot(short_run, tmp_path):
         t_mid = float(short_run.result.t[len(short_run.result.t) // 2])
         dash.set_time(t_mid)
         k = int(np.searchsorted(short_run.result.t, t_mid))
-        pelvis = dash._robot_g1.frames["pelvis"].position
+        pelvis = dash.robot_view.frames["pelvis"].position
         np.testing.assert_allclose(pelvis, short_run.qpos[k, :3], atol=1e-5)
         assert "MuJoCo run" in dash.gui_status.content
         assert dash.gui_run.disabled

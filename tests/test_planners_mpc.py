@@ -241,13 +241,13 @@ def test_deadline_and_obstacle_slots():
     assert plan.status in ("max_iter", "solved", "infeasible_recovered")
     assert np.all(np.isfinite(plan.v))
     # the near block is among the 2 slots (it is avoided), the far ones are not
-    assert near in [mpc.obstacles[i] for i in mpc._slot_ids]
+    assert near in [mpc.obstacles[i] for i in mpc.slot_ids]
     full = NavMPC(far + [near], max_obstacles=2, **PAPER)
     p = full.solve(np.zeros(3), np.array([6.0, 0.0, 0.0]))
     assert _dense_h_min([near], p.z) >= 0.0
-    ids = list(full._slot_ids)
+    ids = full.slot_ids
     full.solve(p.z[2], np.array([6.0, 0.0, 0.0]))
-    assert full._slot_ids == ids  # same nearby obstacles keep their slots (dual warm start)
+    assert full.slot_ids == ids  # same nearby obstacles keep their slots (dual warm start)
 
 
 def test_ipopt_has_a_wall_clock_cap():
@@ -294,7 +294,7 @@ def test_shift_duals_moves_every_block_and_reslots_the_dcbf_duals():
 
 def test_compiled_helpers_match_their_numpy_statements():
     """The NavMPC / SQP loops against the numpy expressions they replaced."""
-    from planners.mpc import _distance_bounds, _translated
+    from planners.mpc import _translated
     from planners.osqp_sqp import _largest_step_multiplier
     from planners.problem import obstacle_quadratic
 
@@ -313,13 +313,14 @@ def test_compiled_helpers_match_their_numpy_statements():
 
     mpc = NavMPC([ob for ob in obs if ob is not None])
     path = rng.normal(size=(26, 2)) * 3.0
-    dist = np.empty(3)
-    _distance_bounds(path, mpc._ell_c, mpc._ell_r, mpc._ell_idx, mpc._hp_n, mpc._hp_b,
-                     mpc._hp_idx, dist)  # fmt: skip
-    d_ell = np.linalg.norm(path[None] - mpc._ell_c[:, None], axis=-1) - mpc._ell_r[:, None]
-    d_hp = (path @ mpc._hp_n.T - mpc._hp_b).T
-    np.testing.assert_allclose(dist[mpc._ell_idx], d_ell.min(axis=1), rtol=1e-12)
-    np.testing.assert_allclose(dist[mpc._hp_idx], d_hp.min(axis=1), rtol=1e-12)
+    dist = mpc.distance_bounds(path)  # the numba loop, against numpy from the obstacles
+    for i, ob in enumerate(mpc.obstacles):
+        if isinstance(ob, Ellipse):
+            want = np.linalg.norm(path - np.asarray(ob.center), axis=1) - max(ob.semi_axes)
+        else:
+            n = np.asarray(ob.normal)
+            want = (path @ n - ob.offset) / np.linalg.norm(n)
+        np.testing.assert_allclose(dist[i], want.min(), rtol=1e-12)
 
     N, K, r0 = 5, 3, 4
     y = rng.normal(size=r0 + N * K + 2)

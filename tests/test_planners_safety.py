@@ -381,7 +381,7 @@ def test_stop_and_backoff_plans_are_valid_and_trackable():
     # the warm start is dropped after a stop: the next solve is a cold one
     mpc = NavMPC(DEAD_AHEAD, safety=no_repair)
     mpc.solve(z0, goal)
-    assert mpc._prev is None
+    assert not mpc.has_warm_start
 
 
 def test_repair_budget_and_ipopt_wall_clock_are_honoured():

@@ -30,6 +30,7 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
+from typing import TYPE_CHECKING
 
 import numpy as np
 import viser
@@ -48,6 +49,9 @@ from viz.dashboard_server import (
     wait_until_interrupted,
 )
 from viz.playback import Playback
+
+if TYPE_CHECKING:  # annotations only: the stand-in view needs no meshes
+    from viz.dashboard_robot import RobotView
 
 ROOT = "/navigation"
 """Scene path of everything this view draws."""
@@ -479,6 +483,11 @@ class NavigationDashboard(Playback):
             f"path {r.path_length_m:.1f} m, min clearance {r.min_clearance_m:.2f} m  \n"
             f"{len(r.solve_times_s)} MPC solves, median {solve_ms:.1f} ms"
         )
+
+    @property
+    def robot_view(self) -> RobotView | None:
+        """The G1 drawn from a MuJoCo replay's poses (None before one is loaded)."""
+        return self._robot_g1
 
     def _build_gui(self) -> None:
         gui = self.server.gui

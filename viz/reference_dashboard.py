@@ -298,6 +298,12 @@ class ReferenceDashboard(Playback):
                 self._work.wait(left)
         return True
 
+    @property
+    def running(self) -> bool:
+        """Whether the animation and pose threads are alive (False after :meth:`close`)."""
+        threads = getattr(self, "_threads", ())
+        return bool(threads) and all(t.is_alive() for t in threads)
+
     def close(self) -> None:
         """Stop the animation and pose threads (the server is the caller's to stop)."""
         self._stop.set()
