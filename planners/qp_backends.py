@@ -38,13 +38,39 @@ from scipy.linalg import solve_triangular
 from torchref.exceptions import ConfigError
 
 if TYPE_CHECKING:
-    from .osqp_sqp import OsqpSqpSettings
     from .problem import NavProblem
 
 __all__ = [
-    "QP_BACKENDS", "Condenser", "QPBackend", "QPInstance", "QPSolution", "kkt_residuals",
-    "make_backend", "sparse_matrices",
+    "QP_BACKENDS", "BackendSettings", "Condenser", "QPBackend", "QPInstance", "QPSolution",
+    "kkt_residuals", "make_backend", "sparse_matrices",
 ]  # fmt: skip
+
+
+class BackendSettings(Protocol):
+    """The settings a back end reads (:class:`planners.osqp_sqp.OsqpSqpSettings` has them
+    all); a protocol, so the back ends do not depend on the SQP that drives them."""
+
+    eps_abs: float
+    """OSQP's absolute tolerance."""
+    eps_rel: float
+    """OSQP's relative tolerance."""
+    osqp_max_iter: int
+    """OSQP's ADMM iteration cap on an elastic QP."""
+    slack_free_admm_max_iter: int
+    """OSQP's ADMM iteration cap on a slack-free QP."""
+    polishing: bool
+    """Whether OSQP polishes its solution."""
+    check_termination: int
+    """ADMM iterations between OSQP's termination checks."""
+    admm_rho: float
+    """OSQP's initial ADMM step size."""
+    adaptive_rho_interval: int
+    """ADMM iterations between OSQP's step-size updates."""
+    active_set_max_steps: int
+    """Warm active-set steps before the fallback solves the QP (0: the fallback only)."""
+    active_dual_tol: float
+    """A warm dual beyond this marks its row active in a working-set warm start (DAQP)."""
+
 
 PROXQP_EPS_ABS = 1e-6
 """ProxQP's absolute tolerance: OSQP's 1e-4 is followed by polishing (exact steps), so the
@@ -131,7 +157,7 @@ class OsqpBackend:
 
     name = "osqp"
 
-    def __init__(self, problem: NavProblem, settings: OsqpSqpSettings) -> None:
+    def __init__(self, problem: NavProblem, settings: BackendSettings) -> None:
         self.problem, self.settings = problem, settings
         self._solver: osqp.OSQP | None = None
         self._limit: int | None = None
@@ -184,7 +210,7 @@ class ActiveSetBackend:
 
     name = "active_set"
 
-    def __init__(self, problem: NavProblem, settings: OsqpSqpSettings, fallback=None) -> None:
+    def __init__(self, problem: NavProblem, settings: BackendSettings, fallback=None) -> None:
         from .active_set import ActiveSetSettings, ActiveSetSolver
 
         self._fallback = fallback or OsqpBackend(problem, settings)
@@ -210,7 +236,7 @@ class ActiveSetBackend:
         return sol
 
 
-def _active_set_daqp(problem: NavProblem, settings: OsqpSqpSettings) -> ActiveSetBackend:
+def _active_set_daqp(problem: NavProblem, settings: BackendSettings) -> ActiveSetBackend:
     """Our active set, DAQP where it does not converge."""
     return ActiveSetBackend(problem, settings, DaqpBackend(problem, settings))
 
@@ -358,7 +384,7 @@ class _CondensedBackend:
     exact = False
     """The solver's solutions are exact (an active set), not to an iterative tolerance."""
 
-    def __init__(self, problem: NavProblem, settings: OsqpSqpSettings) -> None:
+    def __init__(self, problem: NavProblem, settings: BackendSettings) -> None:
         self._condenser = Condenser(problem)
         self.settings = settings
 
@@ -393,7 +419,7 @@ class DaqpBackend(_CondensedBackend):
     name = "daqp"
     exact = True
 
-    def __init__(self, problem: NavProblem, settings: OsqpSqpSettings) -> None:
+    def __init__(self, problem: NavProblem, settings: BackendSettings) -> None:
         try:
             import daqp  # noqa: F401
         except ImportError as err:  # pragma: no cover - a dependency of the project
@@ -420,7 +446,7 @@ class ProxQPBackend(_CondensedBackend):
 
     name = "proxqp"
 
-    def __init__(self, problem: NavProblem, settings: OsqpSqpSettings) -> None:
+    def __init__(self, problem: NavProblem, settings: BackendSettings) -> None:
         try:
             import proxsuite  # noqa: F401
         except ImportError as err:  # pragma: no cover - a dependency of the project
@@ -460,7 +486,7 @@ class ProxQPBackend(_CondensedBackend):
 
 # --- registry and checks ------------------------------------------------------------------
 
-QP_BACKENDS: dict[str, Callable[[NavProblem, OsqpSqpSettings], QPBackend]] = {
+QP_BACKENDS: dict[str, Callable[[NavProblem, BackendSettings], QPBackend]] = {
     "active_set": ActiveSetBackend,
     "active_set_daqp": _active_set_daqp,
     "osqp": OsqpBackend,
@@ -471,7 +497,7 @@ QP_BACKENDS: dict[str, Callable[[NavProblem, OsqpSqpSettings], QPBackend]] = {
 names one."""
 
 
-def make_backend(name: str, problem: NavProblem, settings: OsqpSqpSettings) -> QPBackend:
+def make_backend(name: str, problem: NavProblem, settings: BackendSettings) -> QPBackend:
     """The back end registered as ``name`` for ``problem``."""
     if name not in QP_BACKENDS:
         raise ConfigError(f"unknown qp_backend {name!r}; one of {sorted(QP_BACKENDS)}")

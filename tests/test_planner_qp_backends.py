@@ -4,13 +4,21 @@ plans the same on each; a new solver plugs into NavMPC by registration alone."""
 
 from __future__ import annotations
 
+from typing import get_type_hints
+
 import numpy as np
 import pytest
 
 from planners import NavConfig, NavMPC, NavProblem, OsqpSqpSettings, register_plan_solver
 from planners.course import random_scene
 from planners.osqp_sqp import OsqpSqpSolver
-from planners.qp_backends import QP_BACKENDS, Condenser, kkt_residuals, make_backend
+from planners.qp_backends import (
+    QP_BACKENDS,
+    BackendSettings,
+    Condenser,
+    kkt_residuals,
+    make_backend,
+)
 from planners.qp_record import QPRecording, replay
 from planners.simulation import SimConfig, run_closed_loop
 from planners.solvers import make_plan_solver, plan_solver_names, unregister_plan_solver
@@ -118,3 +126,12 @@ def test_registry_errors_and_a_registered_solver_plugs_in():
     assert "counting_sqp" not in plan_solver_names()
     assert plan.status == "solved" and plan.solver == "counting_sqp" and calls
     assert settings == [None, legacy]
+
+
+def test_the_sqp_settings_carry_every_field_a_back_end_reads():
+    # The back ends read their settings through a protocol (no import of the SQP module).
+    hints = get_type_hints(BackendSettings)
+    assert len(hints) == 10
+    st = OsqpSqpSettings()
+    for name, kind in hints.items():
+        assert isinstance(getattr(st, name), kind), name
