@@ -13,6 +13,7 @@ import time
 import numpy as np
 import pytest
 
+from tests.viser_scene import scene_node_names
 from torchref.exceptions import ConfigError
 from torchref.reference import ReferenceConfig
 from viz.dashboard_rollout import ReferenceMode, RolloutConfig
@@ -42,7 +43,7 @@ def dash():
 
 
 def _scene_names(server) -> set[str]:
-    return set(server.scene._handle_from_node_name)
+    return scene_node_names(server)
 
 
 def test_server_on_free_port_and_shutdown_leaks_nothing():

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from planners.obstacles import HalfPlane
+from tests.viser_scene import scene_node_names
 from torchref.exceptions import ConfigError
 from viz.dashboard_server import start_server, stop_server
 from viz.navigation_dashboard import (
@@ -48,7 +49,7 @@ def test_prism_mesh_is_closed_on_top_and_sides():
 
 
 def test_scene_nodes_and_plan_follow_the_time(nav):
-    names = set(nav.server.scene._handle_from_node_name)
+    names = scene_node_names(nav.server)
     for key in ("obstacles/inflated", "waypoints", "path_full", "path_done", "plan", "robot"):
         assert f"{ROOT}/{key}" in names, key
     assert any(n.startswith(f"{ROOT}/obstacles/ellipse") for n in names)

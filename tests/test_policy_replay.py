@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import viz.dashboard_robot
+from tests.viser_scene import scene_node_names
 from torchref.deploy import EvalReport, Recording
 from torchref.exceptions import CheckpointError, ConfigError
 from torchref.robots.g1 import SOLE_OFFSET_B
@@ -119,7 +120,7 @@ def test_view_frames_command_sets_and_footprints(replays, monkeypatch):
     view = None
     try:
         view = PolicyReplayView(server, replays)
-        names = set(server.scene._handle_from_node_name)
+        names = scene_node_names(server)
         assert {f"{ROOT}/pelvis_path", f"{ROOT}/footprints_left", f"{ROOT}/ground"} <= names
         assert view.command_set == "walk" and view.num_frames == 50
         assert view.set_frame(10) == 10
