@@ -1,5 +1,5 @@
-"""The climbing reward on a synthetic flight: golden values, and the sum over an episode is the
-height climbed whatever the path (stepping up and back down earns nothing)."""
+"""The climbing and descending rewards on a synthetic flight: golden values, and the sum over an
+episode is the height climbed whatever the path (stepping up and back down earns nothing)."""
 
 from __future__ import annotations
 
@@ -26,10 +26,8 @@ def _flight() -> HeightField:
 
 
 def _consts(hf: HeightField | None) -> SimpleNamespace:
-    # Env 0 on a climbing column (its origins below the rim), env 1 on a level one.
-    origins = torch.zeros(2, 2, 3)
-    origins[:, 0, 2] = torch.tensor([-0.2, -0.4])
-    return SimpleNamespace(heightfield=hf, origins_w=origins, cols=torch.tensor([0, 1]))
+    # Env 0 on a climbing tile (its platform the lowest level), env 1 on level ground.
+    return SimpleNamespace(heightfield=hf, platform_side=torch.tensor([-1.0, 0.0]))
 
 
 def _gait(stance_x: float) -> GaitState:
@@ -91,3 +89,17 @@ def test_an_episode_sums_to_the_height_climbed_whatever_the_path():
         gait, r = _step(c, gait, TREADS_X[k])
         total += r
     torch.testing.assert_close(total, torch.zeros(2), atol=1e-6, rtol=0.0)
+
+
+def test_the_descending_term_mirrors_the_climbing_one_on_tiles_above_the_rim():
+    c = _consts(_flight())
+    c.platform_side[1] = 1.0  # env 1's platform the highest level: a descending tile
+    gait = _gait(TREADS_X[2])
+    landing = torch.tensor([[TREADS_X[1], -0.1, 0.0]] * 2)
+    new = gait.advance(DT, ReferenceConfig(T=T), landing, torch.zeros(2))
+    x = SimpleNamespace(c=c, gait=new, switched=torch.ones(2, dtype=torch.bool),
+                        failed=torch.zeros(2, dtype=torch.bool))  # fmt: skip
+    # Down one riser (0.2 -> 0.1): the climbing tile (env 0) pays -0.1 to the climbing term
+    # and nothing to this one; the descending tile (env 1) pays 0.2 - 0.1 = 0.1 here only.
+    torch.testing.assert_close(reward_terms.descend_height(x), torch.tensor([0.0, 0.1]))
+    torch.testing.assert_close(reward_terms.climb_height(x), torch.tensor([-0.1, 0.0]))

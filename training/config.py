@@ -273,9 +273,13 @@ class RewardConfig:
     """Depth at which one point's stub term saturates at 1 (m)."""
     climb_height: float = 0.0
     """Reward per metre of terrain height the stance foot gains at a stance switch, on the
-    tiles whose spawn platform lies below their rim (``stairs_down`` and ``slope_down``: walking
+    tiles whose spawn platform is their lowest level (``stairs_down`` and ``slope_down``: walking
     out of them climbs; :func:`training.reward_terms.climb_height`). Signed, so an episode's sum
     is the height climbed: stepping up and back down a riser earns nothing."""
+    descend_height: float = 0.0
+    """Reward per metre of terrain height the stance foot loses at a stance switch, on the tiles
+    whose spawn platform is their highest level (``stairs_up`` and ``slope_up``: walking off them
+    descends; :func:`training.reward_terms.descend_height`): the mirror of ``climb_height``."""
     contact_schedule: float = 0.0
     """Weight of the gait's contact schedule: half for the stance sole touching the ground,
     half for the swing sole off it in the middle of the step (``swing_clear_window``)."""

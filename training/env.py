@@ -198,6 +198,7 @@ class G1Env(VecEnv):
             standing_height=float(self.info.standing_height),
             origins_w=self.origins_w if self.grid is not None else None,
             cols=self.cols,
+            platform_side=self._platform_side(),
             bank=self.bank,
             actuated_ids=self.actuated_ids,
             action_scale=self.action_scale,
@@ -265,6 +266,16 @@ class G1Env(VecEnv):
             if envs.numel():
                 out[name] = envs
         return out
+
+    def _platform_side(self) -> torch.Tensor | None:
+        """-1 / +1 / 0 per env: its tile's platform is the lowest / highest level / level
+        ground (:attr:`StepConstants.platform_side`)."""
+        if self.grid is None:
+            return None
+        side = {tgen.TerrainType.STAIRS_DOWN: -1.0, tgen.TerrainType.SLOPE_DOWN: -1.0,
+                tgen.TerrainType.STAIRS_UP: 1.0, tgen.TerrainType.SLOPE_UP: 1.0}  # fmt: skip
+        per_col = [side.get(t, 0.0) for t in self.grid.config.columns]
+        return torch.tensor(per_col, device=self.device)[self.cols]
 
     def _make_backend(self, pool):
         s = self.cfg.sim

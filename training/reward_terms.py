@@ -218,22 +218,36 @@ def track_heading(x: RewardInputs) -> torch.Tensor:
     return rewards.kernel(err, x.c.cfg.rewards.track_heading_sigma)
 
 
-def climb_height(x: RewardInputs) -> torch.Tensor:
+def _height_gained(x: RewardInputs, platform_side: float) -> torch.Tensor:
     """Terrain height gained from the old to the new stance foot at a stance switch (m), on
-    tiles whose spawn platform lies below the rim (every level's origin below z = 0 in the
-    env's column); 0 elsewhere and between switches.
+    the tiles whose spawn platform is their lowest (``platform_side`` -1) or highest (+1) level
+    (:attr:`~training.step_types.StepConstants.platform_side`); 0 elsewhere and between
+    switches.
 
     The gait lands the swing foot where it is measured and the old stance foot becomes the
     swing foot's start, so over an episode the sum telescopes to the terrain height under the
-    last stance foot minus the first's: it pays the flight climbed once, whatever the path.
+    last stance foot minus the first's, whatever the path.
     """
     c = x.c
-    if c.heightfield is None or c.origins_w is None:
+    if c.heightfield is None or c.platform_side is None:
         return torch.zeros_like(x.failed, dtype=torch.float32)
-    climbing = (c.origins_w[:, c.cols, 2] < 0.0).any(dim=0)
     new = proprio.ground_height(c.heightfield, x.gait.stance_pos_w[:, :2])
     old = proprio.ground_height(c.heightfield, x.gait.swing_start_pos_w[:, :2])
-    return torch.where(x.switched & climbing, new - old, torch.zeros_like(new))
+    paid = x.switched & (c.platform_side == platform_side)
+    return torch.where(paid, new - old, torch.zeros_like(new))
+
+
+def climb_height(x: RewardInputs) -> torch.Tensor:
+    """Height climbed at a stance switch on the tiles whose platform is their lowest level
+    (walking out of them climbs; :func:`_height_gained`): it pays the flight climbed once."""
+    return _height_gained(x, -1.0)
+
+
+def descend_height(x: RewardInputs) -> torch.Tensor:
+    """Height descended at a stance switch on the tiles whose platform is their highest level
+    (walking off them descends; :func:`_height_gained`, negated): the mirror of
+    :func:`climb_height`, so that going down a flight is paid as going up one is."""
+    return -_height_gained(x, 1.0)
 
 
 def termination(x: RewardInputs) -> torch.Tensor:
@@ -244,7 +258,8 @@ def termination(x: RewardInputs) -> torch.Tensor:
 def default_terms() -> tuple[RewardTerm, ...]:
     """The built-in terms, weights from the :class:`~training.config.RewardConfig` fields of the
     same name (the CLF's from ``clf_scale``): regularisers, the paper's CLF rewards, the dense
-    stance and tracking kernels and the climbing reward (off by default), the fall penalty."""
+    stance and tracking kernels and the climbing and descending rewards (off by default), the
+    fall penalty."""
     per_second = (action_rate, torques, joint_limits, self_collision)
     dense = (
         stance_pos, stance_vel, swing_pos, swing_land, toe_stub, contact_schedule,
@@ -255,5 +270,6 @@ def default_terms() -> tuple[RewardTerm, ...]:
         RewardTerm("clf", clf, "clf_scale", optional=False, per_clf_objective=True),
         *(RewardTerm(f.__name__, f, f.__name__) for f in dense),
         RewardTerm("climb_height", climb_height, "climb_height", per_second=False),
+        RewardTerm("descend_height", descend_height, "descend_height", per_second=False),
         RewardTerm("termination", termination, "termination", optional=False, per_second=False),
     )

@@ -105,6 +105,10 @@ class StepConstants:
     """Spawn origin of each terrain tile. Shape: (levels, columns, 3); None on the plane."""
     cols: torch.Tensor
     """Terrain column of each env. Shape: (B,), long."""
+    platform_side: torch.Tensor | None
+    """Where each env's spawn platform lies in its tile: -1 its lowest level (``stairs_down``,
+    ``slope_down``: walking out climbs), +1 its highest (``stairs_up``, ``slope_up``), 0 level
+    ground (flat, rough, stones); None on the plane. Shape: (B,)."""
     actuated_ids: torch.Tensor
     """Indices of the policy-driven joints among the 29 hinges. Shape: (n_a,), long."""
     action_scale: torch.Tensor
