@@ -9,8 +9,9 @@ import pytest
 import torch
 
 from torchref.gait import GaitState
+from torchref.masking import masked_where
 from torchref.reference import ReferenceConfig
-from training.step_types import StepState, masked_where
+from training.step_types import StepState
 
 B, N_A = 3, 4
 

@@ -11,13 +11,14 @@ paper's first lateral step ``u_{y,1} = v_y T + w`` (the left foot swings to the 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import torch
 
 from torchref.angles import rotate_xy
 from torchref.exceptions import ConfigError, ShapeError
+from torchref.masking import masked_where
 
 if TYPE_CHECKING:
     from torchref.reference import ReferenceConfig
@@ -154,12 +155,7 @@ class GaitState:
         """
         if mask.shape != (self.num_envs,) or mask.dtype != torch.bool:
             raise ShapeError(f"mask must be a bool tensor of shape ({self.num_envs},)")
-        out = {}
-        for f in fields(self):
-            old, new = getattr(self, f.name), getattr(fresh, f.name)
-            m = mask.view(-1, *([1] * (old.dim() - 1)))
-            out[f.name] = torch.where(m, new, old)
-        return GaitState(**out)
+        return masked_where(mask, fresh, self)
 
 
 def swing_of(pair: torch.Tensor, stance_left: torch.Tensor) -> torch.Tensor:

@@ -19,6 +19,7 @@ from torchref.consistency import ConsistencyConfig
 from torchref.feedforward import FeedforwardConfig
 from torchref.gait import GaitState
 from torchref.kinematics import G1Kinematics
+from torchref.masking import masked_where
 from torchref.reference import Reference, ReferenceConfig
 from torchref.robots import g1
 from torchref.terrain.heightfield import HeightField
@@ -203,29 +204,6 @@ class StepState:
         return dataclasses.replace(
             self, **{k: masked_where(mask, v, getattr(self, k)) for k, v in fresh.items()}
         )
-
-
-def masked_where(mask: torch.Tensor, new, old):
-    """``new`` where ``mask`` is True, ``old`` elsewhere, through dicts and dataclasses of
-    tensors (``new`` may be a scalar, also for every entry of a dict or dataclass).
-
-    Args:
-        mask: Shape: (B,), bool; broadcast over the trailing dimensions of each tensor.
-    """
-    if isinstance(old, torch.Tensor):
-        return torch.where(mask.view(-1, *([1] * (old.dim() - 1))), new, old)
-    if isinstance(old, dict):
-        return {k: masked_where(mask, new[k] if isinstance(new, dict) else new, v)
-                for k, v in old.items()}  # fmt: skip
-    if dataclasses.is_dataclass(old):
-        return dataclasses.replace(old, **{
-            f.name: masked_where(
-                mask, new if isinstance(new, (int, float)) else getattr(new, f.name),
-                getattr(old, f.name),
-            )
-            for f in dataclasses.fields(old)
-        })  # fmt: skip
-    raise TypeError(f"masked_where takes tensors, dicts and dataclasses, got {type(old)}")
 
 
 @dataclass
