@@ -602,9 +602,11 @@ def cpu_walk() -> TrainConfig:
     terms and velocity-tracking kernels, no fall penalty (positive rewards make living longer
     pay) and early termination of hopeless episodes, smaller networks, milder pushes, half the
     starts standing; actions are residuals on the reference's leg IK, the turning signal is
-    the integrated heading, and PPO mirrors its batches with rsl-rl's mirror loss. The
-    experiments that chose these settings: :mod:`training.experiments`; the stages of the
-    shipped run: docs/training.md, "The second long run".
+    the integrated heading, and PPO mirrors its batches with rsl-rl's mirror loss.
+
+    Every field is set once, to its final value; the comments say which stage of the shipped
+    run (docs/training.md, "The second long run") found it. The short runs that compare these
+    settings one at a time are the named changes of :mod:`training.experiments`.
     """
     cfg = TrainConfig(variant="cpu_walk", max_iterations=3000)
     e = cfg.env
@@ -622,56 +624,38 @@ def cpu_walk() -> TrainConfig:
     e.commands.vx, e.commands.vy, e.commands.wz = (-0.4, 0.8), (-0.3, 0.3), (-0.6, 0.6)
     e.randomization.push_velocity = 0.3
     e.randomization.push_interval_s = (3.0, 6.0)
-    r = e.rewards
-    r.clf = scaled_clf_config()
-    r.termination = 0.0
-    r.stance_pos, r.stance_vel = 4.0, 2.0
-    # Stage 2 of the shipped run (docs/training.md): at 1.0 / 0.5 with sigma 0.5 the policy
-    # learned to stand and step in place (0.00 m/s achieved at 0.3 commanded after 5M steps).
-    r.track_lin_vel, r.track_yaw_rate = 2.0, 1.0
-    r.track_sigma = r.track_yaw_sigma = 0.25
-    # Stage 3: the self-scaled swing-foot r_V paid 0.85 for a foot left on the ground (10 cm
-    # below its apex) and the policy stood still; eta_max 0.1 pays 0.37 there, and the contact
-    # schedule pays for lifting the swing foot at all.
-    r.clf.swing_foot.eta_max = 0.1
-    r.contact_schedule = 2.0
-    # Stage 4: at 2.0 the swing sole still never left the ground (4 mm in 4 s): lifting it in
-    # mid-swing now pays 6 x 0.5 per second, and a planted stance foot pays less.
-    r.contact_schedule, r.stance_pos = 6.0, 2.0
-    r.joint_limits = -1.0
-    # After the four stages the policy still shuffled: actions are now residuals on the
-    # reference's leg IK, so a zero action steps (the feet rise 5-6 cm at once) and the policy
+    # The policy shuffled after four stages of rewards from the default pose: as residuals on
+    # the reference's leg IK a zero action steps (the feet rise 5-6 cm at once), and the policy
     # learns the corrections that balance it (docs/training.md, "Feedforward").
     e.action_offset = "reference"
-    # Stage 2 of the feedforward run: after 4.6M steps it survived 10 s episodes but the
-    # instantaneous errors (0.5 m/s, 1.3 rad/s: the LIP sway and the stepping yaw wobble are in
-    # them) put both sigma-0.25 kernels at exp(-4) and exp(-27), no signal; at 0.5 / 1.0 they pay
-    # exp(-1) and exp(-1.7) there.
-    r.track_sigma, r.track_yaw_sigma = 0.5, 1.0
-    # Stage 3: at 7M steps it survived 12 s but walked backwards (-0.06 m/s at 0.3 commanded)
-    # and turned left at 0.5-0.7 rad/s whatever the command: the reference re-anchors on the
-    # feet, so only the velocity kernels see drift, and they were small beside the contact
-    # schedule (6). Tracking now weighs more than contact timing, and the mirror augmentation
-    # removes the one-sided turn (a symmetric policy cannot prefer a side at zero command).
-    r.track_lin_vel, r.track_yaw_rate = 5.0, 3.0
-    r.track_sigma, r.track_yaw_sigma = 0.5, 0.5
+    r = e.rewards
+    r.clf = scaled_clf_config()
+    # The self-scaled swing-foot r_V paid 0.85 for a foot left on the ground (10 cm below its
+    # apex) and the policy stood still; eta_max 0.1 pays 0.37 there.
+    r.clf.swing_foot.eta_max = 0.1
+    r.termination = 0.0
+    r.joint_limits = -1.0
+    r.stance_pos, r.stance_vel = 2.0, 2.0
+    # Lifting the sole in mid-swing has to pay (it never left the ground at 0 and 2.0), but
+    # beside the velocity kernels, not above them: at 6.0 the policy walked backwards and
+    # turned one way whatever the command.
     r.contact_schedule = 3.0
-    # Stage 4: it now walks forward (0.15 / 0.33 m/s at 0.3 / 0.6 commanded) but spins left at
-    # 0.8 rad/s at every command: the stepping wobble puts the instantaneous yaw-rate error at
-    # 1.3 rad/s, where the kernel is flat. The integrated heading sees the drift.
+    # Sigma 0.5: the instantaneous errors carry the LIP sway and the stepping yaw wobble
+    # (0.5 m/s, 1.3 rad/s), where sigma-0.25 kernels pay exp(-4) and exp(-27), no signal.
+    r.track_lin_vel, r.track_sigma = 5.0, 0.5
+    r.track_yaw_rate, r.track_yaw_sigma = 1.0, 0.5
+    # The stepping wobble hides a steady spin from the yaw-rate kernel; the integrated heading
+    # sees it (the policy spun at 0.8 rad/s at every command without it).
     r.track_heading, r.track_heading_sigma = 4.0, 0.25
-    r.track_yaw_rate = 1.0
     p = cfg.policy
     p.actor_hidden, p.critic_hidden = (256, 128, 64), (256, 128, 64)
     p.init_std = 0.5
     # 256 x 24 = 6,144 samples per iteration in 2 mini-batches: the update's fixed Python cost
     # per gradient step is amortised (4 x 5 small steps took 40 % of each CPU iteration).
     cfg.ppo.num_learning_epochs, cfg.ppo.num_mini_batches = 4, 2
-    cfg.ppo.symmetry = True
-    # Stage 5: after 2.4M steps with augmentation the actions at mirrored states still differed
-    # from the mirrored actions by as much as the actions themselves (the policy spun left at
-    # 0.6 rad/s at every command): see PPOConfig.mirror_loss_coeff.
-    cfg.ppo.mirror_loss_coeff = 1.0
+    # Mirror augmentation alone left a policy that spun at 0.6 rad/s at every command: the
+    # mirrored samples carry no gradient (PPOConfig.mirror_loss_coeff); the mirror loss does.
+    cfg.ppo.symmetry, cfg.ppo.mirror_loss_coeff = True, 1.0
     return cfg
 
 
@@ -830,6 +814,51 @@ def env_reference(e: EnvConfig) -> ReferenceConfig:
     c = e.commands
     lo, hi = (c.vx[0], c.vy[0], c.wz[0]), (c.vx[1], c.vy[1], c.wz[1])
     return dataclasses.replace(e.reference, cmd_min=lo, cmd_max=hi)
+
+
+def get_path(cfg, path: str):
+    """The value of the dotted field ``path`` (``"env.rewards.track_sigma"``) of a config.
+
+    Raises:
+        ConfigError: A section or field of the path does not exist.
+    """
+    return _walk(cfg, path)[-1][0]
+
+
+def set_path(cfg, path: str, value) -> None:
+    """Set the dotted field ``path`` of a config to ``value``; a frozen section on the way (e.g.
+    ``env.consistency``) is replaced by a copy with the field set, which runs its validation.
+
+    Raises:
+        ConfigError: A section or field of the path does not exist.
+    """
+    steps = _walk(cfg, path)
+    _set_field([obj for obj, _ in steps[:-1]], [name for _, name in steps[1:]], value)
+
+
+def _walk(cfg, path: str) -> list:
+    """``[(cfg, None), (section, name), ..., (leaf value, leaf name)]`` along ``path``:
+    each pair is an object and the name it has in the one before it."""
+    names = path.strip().split(".")
+    steps = [(cfg, None)]
+    for i, name in enumerate(names):
+        parent = steps[-1][0]
+        if not dataclasses.is_dataclass(parent) or not hasattr(parent, name):
+            what = "field" if i == len(names) - 1 else "config section"
+            raise ConfigError(f"no {what} {name!r} in {path!r} ({type(parent).__name__})")
+        steps.append((getattr(parent, name), name))
+    return steps
+
+
+def _set_field(chain: list, names: list[str], value) -> None:
+    """Sets ``names[-1]`` on ``chain[-1]``, replacing frozen sections up the chain."""
+    obj, leaf = chain[-1], names[-1]
+    if dataclasses.is_dataclass(obj) and obj.__dataclass_params__.frozen:
+        _set_field(chain[:-1], names[:-1], dataclasses.replace(obj, **{leaf: value}))
+        return
+    setattr(obj, leaf, value)
+    if hasattr(obj, "__post_init__"):
+        obj.__post_init__()
 
 
 def to_dict(cfg) -> dict:

@@ -1,86 +1,117 @@
 """The short, comparable runs that chose the CPU walking recipe (docs/training.md table).
 
-Each experiment is a change applied to :func:`training.config.cpu_walk`; every run gets the
-same env-step budget and seed, so the table compares settings, not luck or run length::
+Each experiment is a named change of its parent's config: the fields it lists and nothing
+else (tests/test_experiments.py holds every one to that). The chain starts from the recipe
+with its rewards, action offset and PPO extensions set back to the package defaults
+(``paper_rewards``: Bryson-scaled CLF, -10 at a fall, 29 driven joints, init std 1.0) and adds
+one change per step until it is :func:`training.config.cpu_walk` again (``mirror_loss``, the
+recipe itself). Physics, commands, pushes and networks are the recipe's in every run, and every
+run gets the same env-step budget and seed, so the table compares settings, not luck or run
+length::
 
     torchref-train --variant cpu_walk --experiment paper_rewards --max-iterations 120 \
         --log-dir logs/exp
     python -m training.experiments --runs logs/exp   # the table from the runs' scalars
-
-The order builds the recipe up one change at a time, from the paper's rewards as they were
-(Bryson-scaled CLF, -10 at a fall, 29 driven joints, init std 1.0) to the recipe.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
-from collections.abc import Callable
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-from torchref.clf import CLFConfig
-from training.config import TrainConfig
+from torchref.clf import CLFConfig, scaled_clf_config
+from torchref.exceptions import ConfigError
+from training.config import TrainConfig, cpu_walk, set_path
 from training.run_scalars import export_scalars
 
 
-def paper_rewards(cfg: TrainConfig) -> None:
-    """The rewards as before the recipe: fixed CLF sigmas, -10 at a fall, no stance or velocity
-    terms, all 29 joints driven with init std 1.0 (physics and networks as in the recipe)."""
-    scaled_clf(cfg)
-    cfg.env.rewards.clf, cfg.env.rewards.termination = CLFConfig(), -10.0
+@dataclass(frozen=True)
+class Experiment:
+    """A named change of a parent experiment's config (or of the recipe's)."""
+
+    name: str
+    """The run's name (``--experiment NAME``, its log folder)."""
+    parent: str | None
+    """The experiment this one changes; None: :func:`training.config.cpu_walk` itself."""
+    changes: Mapping[str, Any]
+    """Dotted config field -> its value in this experiment (a copy is set, so a dataclass
+    value is never shared between configs)."""
+    summary: str
+    """What the change is, for the docs table."""
+
+    def apply(self, cfg: TrainConfig) -> None:
+        """Change ``cfg`` (the recipe's config) into this experiment's, parents first."""
+        if self.parent is not None:
+            EXPERIMENTS[self.parent].apply(cfg)
+        for path, value in self.changes.items():
+            set_path(cfg, path, copy.deepcopy(value))
+
+    def __call__(self, cfg: TrainConfig) -> None:
+        self.apply(cfg)
+
+    def config(self) -> TrainConfig:
+        """This experiment's config, built from the recipe."""
+        cfg = cpu_walk()
+        self.apply(cfg)
+        return cfg
 
 
-def scaled_clf(cfg: TrainConfig) -> None:
-    """+ CLF rewards scaled by each Lyapunov function's size, no fall penalty."""
-    stance_legs(cfg)
-    cfg.env.rewards.stance_pos = cfg.env.rewards.stance_vel = 0.0
-    cfg.env.actuated_joints, cfg.policy.init_std = "all", 1.0
+_R = "env.rewards."
+_CHAIN = (
+    Experiment("paper_rewards", None, {
+        _R + "clf": CLFConfig(), _R + "termination": -10.0, _R + "joint_limits": -5.0,
+        _R + "stance_pos": 0.0, _R + "stance_vel": 0.0, _R + "contact_schedule": 0.0,
+        _R + "track_lin_vel": 0.0, _R + "track_yaw_rate": 0.0, _R + "track_heading": 0.0,
+        "env.actuated_joints": "all", "env.action_offset": "default", "policy.init_std": 1.0,
+        "ppo.symmetry": False, "ppo.mirror_loss_coeff": 0.0,
+    }, "the package's reward defaults (Bryson-scaled CLF, -10 at a fall, no stance, contact or "
+       "velocity terms), 29 joints from the default pose, std 1.0, no mirror"),
+    Experiment("scaled_clf", "paper_rewards", {
+        _R + "clf": scaled_clf_config(), _R + "termination": 0.0,
+    }, "+ self-scaled CLF, no fall penalty"),
+    Experiment("stance_legs", "scaled_clf", {
+        _R + "stance_pos": 2.0, _R + "stance_vel": 2.0, "env.actuated_joints": "legs",
+        "policy.init_std": 0.5,
+    }, "+ stance-foot terms, 12 legs driven, std 0.5"),
+    Experiment("symmetry", "stance_legs", {"ppo.symmetry": True},
+               "+ mirror augmentation of the PPO batches"),
+    Experiment("velocity_terms", "symmetry", {
+        _R + "track_lin_vel": 5.0, _R + "track_yaw_rate": 1.0,
+    }, "+ velocity kernels (v_xy 5.0, yaw rate 1.0, sigma 0.5)"),
+    Experiment("swing_lift", "velocity_terms", {
+        _R + "contact_schedule": 3.0, _R + "clf.swing_foot.eta_max": 0.1,
+        _R + "joint_limits": -1.0,
+    }, "+ contact schedule 3.0, swing-foot eta_max 0.1, joint-limit penalty -1"),
+    Experiment("feedforward", "swing_lift", {"env.action_offset": "reference"},
+               "+ actions as residuals on the reference's leg IK"),
+    Experiment("heading", "feedforward", {_R + "track_heading": 4.0},
+               "+ integrated-heading kernel (4.0, sigma 0.25)"),
+    Experiment("mirror_loss", "heading", {"ppo.mirror_loss_coeff": 1.0},
+               "+ rsl-rl's mirror loss (1.0): the recipe, `cpu_walk`"),
+)  # fmt: skip
+
+EXPERIMENTS: dict[str, Experiment] = {x.name: x for x in _CHAIN}
+"""Experiment name -> :class:`Experiment`, in the order they build the recipe up."""
+
+RECIPE_EXPERIMENT = "mirror_loss"
+"""The experiment whose config is :func:`training.config.cpu_walk`."""
 
 
-def stance_legs(cfg: TrainConfig) -> None:
-    """+ stance-foot terms, the 12 legs driven (waist and arms held), init std 0.5."""
-    cfg.env.rewards.track_lin_vel = cfg.env.rewards.track_yaw_rate = 0.0
+def experiment(name: str) -> Experiment:
+    """The named experiment.
 
+    Raises:
+        ConfigError: An unknown name.
+    """
+    if name not in EXPERIMENTS:
+        raise ConfigError(f"unknown experiment {name!r}; one of {list(EXPERIMENTS)}")
+    return EXPERIMENTS[name]
 
-def symmetry(cfg: TrainConfig) -> None:
-    """``stance_legs`` + left/right mirror augmentation of the PPO batches."""
-    stance_legs(cfg)
-    cfg.ppo.symmetry = True
-
-
-def velocity_terms(cfg: TrainConfig) -> None:
-    """``stance_legs`` + velocity-tracking kernels beside the CLF pelvis objective at the first
-    stage's weights (v_xy 1.0, yaw rate 0.5, sigma 0.5); :func:`training.config.cpu_walk` now
-    uses the second stage's sharper ones (docs/training.md, "The long run")."""
-    r = cfg.env.rewards
-    r.track_lin_vel, r.track_yaw_rate, r.track_sigma, r.track_yaw_sigma = 1.0, 0.5, 0.5, 0.5
-
-
-def long_run_recipe(cfg: TrainConfig) -> None:
-    """The recipe the four-stage long run ended with (contact schedule 6.0, stance hold 2.0,
-    swing-foot ``eta_max`` 0.1, velocity kernels at sigma 0.25), actions offset from the
-    default pose."""
-    cfg.env.action_offset = "default"
-    cfg.env.rewards.track_sigma = cfg.env.rewards.track_yaw_sigma = 0.25
-
-
-def feedforward(cfg: TrainConfig) -> None:
-    """``long_run_recipe`` + actions offset from the reference's leg IK
-    (``action_offset="reference"``), which the policy also observes."""
-    long_run_recipe(cfg)
-    cfg.env.action_offset = "reference"
-
-
-EXPERIMENTS: dict[str, Callable[[TrainConfig], None]] = {
-    "paper_rewards": paper_rewards,
-    "scaled_clf": scaled_clf,
-    "stance_legs": stance_legs,
-    "symmetry": symmetry,
-    "velocity_terms": velocity_terms,
-    "long_run_recipe": long_run_recipe,
-    "feedforward": feedforward,
-}
-"""Experiment name -> change of the ``cpu_walk`` config."""
 
 TABLE_TAGS = {
     "clf_r_per_step": "/clf/r_per_step",
@@ -135,11 +166,25 @@ def table(runs_root: Path) -> str:
     return "\n".join(lines)
 
 
+def definitions() -> str:
+    """Markdown table of the experiments: name, parent and the fields each one changes."""
+    lines = [
+        "| experiment | parent | change | fields (`env.rewards.` left out) |",
+        "| --- | --- | --- | --- |",
+    ]
+    for x in EXPERIMENTS.values():
+        fields = ", ".join(f"`{p.removeprefix(_R)}`" for p in x.changes)
+        lines.append(f"| `{x.name}` | {x.parent or '(recipe)'} | {x.summary} | {fields} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
-    """Print the experiments table of a runs folder."""
+    """Print the experiments table of a runs folder (or, with --list, their definitions)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=Path, default=Path("logs/exp"))
-    print(table(ap.parse_args().runs))
+    ap.add_argument("--list", action="store_true", help="print the definitions instead")
+    args = ap.parse_args()
+    print(definitions() if args.list else table(args.runs))
 
 
 if __name__ == "__main__":

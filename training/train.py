@@ -13,7 +13,6 @@ Examples::
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import io
 import json
 import os
@@ -28,7 +27,14 @@ from torchref.cli import run_cli
 from torchref.exceptions import CheckpointError, ConfigError
 from torchref.terrain.generator import TerrainType
 from training import checkpoint
-from training.config import TrainConfig, rsl_rl_train_cfg, to_dict, variant
+from training.config import (
+    TrainConfig,
+    get_path,
+    rsl_rl_train_cfg,
+    set_path,
+    to_dict,
+    variant,
+)
 from training.env import G1Env
 from training.run_logger import RunLogger
 
@@ -186,11 +192,9 @@ def configure(args: TrainArgs) -> TrainConfig:
         cfg.ppo.num_steps_per_env = args.num_steps_per_env
     cfg.max_iterations = args.max_iterations
     if args.experiment is not None:
-        from training.experiments import EXPERIMENTS
+        from training.experiments import experiment
 
-        if args.experiment not in EXPERIMENTS:
-            raise ConfigError(f"unknown experiment {args.experiment!r}; one of {list(EXPERIMENTS)}")
-        EXPERIMENTS[args.experiment](cfg)
+        experiment(args.experiment).apply(cfg)
         cfg.env.__post_init__()
     for item in args.set:
         apply_override(cfg, item)
@@ -233,22 +237,16 @@ def check_resumable(cfg: TrainConfig, ckpt: dict) -> None:
 
 
 def apply_override(cfg: TrainConfig, item: str) -> None:
-    """Set ``a.b.c=value`` on a config (value a Python literal, else the raw string); a frozen
-    section (e.g. ``env.consistency``) is replaced by a copy with the field set, which runs its
-    validation."""
+    """Set ``a.b.c=value`` on a config (value a Python literal, else the raw string) with
+    :func:`training.config.set_path`."""
     path, sep, raw = item.partition("=")
     if not sep or not path:
         raise ConfigError(f"--set expects path=value, got {item!r}")
-    *parents, leaf = path.strip().split(".")
-    chain = [cfg]
-    for name in parents:
-        obj = getattr(chain[-1], name, None)
-        if obj is None:
-            raise ConfigError(f"--set: no config section {name!r} in {path!r}")
-        chain.append(obj)
-    if not hasattr(chain[-1], leaf):
-        raise ConfigError(f"--set: {type(chain[-1]).__name__} has no field {leaf!r}")
-    _set_field(chain, [*parents, leaf], _parse_value(raw, getattr(chain[-1], leaf), path))
+    try:
+        current = get_path(cfg, path)
+    except ConfigError as err:
+        raise ConfigError(f"--set: {err}") from err
+    set_path(cfg, path, _parse_value(raw, current, path))
 
 
 _BOOL_WORDS = {"true": True, "false": False}
@@ -276,17 +274,6 @@ def _parse_value(raw: str, current, path: str):
         elif isinstance(value, float):
             raise ConfigError(f"--set {path}: expects an integer, got {raw!r}")
     return value
-
-
-def _set_field(chain: list, names: list[str], value) -> None:
-    """Sets ``names[-1]`` on ``chain[-1]``, replacing frozen sections up the chain."""
-    obj, leaf = chain[-1], names[-1]
-    if dataclasses.is_dataclass(obj) and obj.__dataclass_params__.frozen:
-        _set_field(chain[:-1], names[:-1], dataclasses.replace(obj, **{leaf: value}))
-        return
-    setattr(obj, leaf, value)
-    if hasattr(obj, "__post_init__"):
-        obj.__post_init__()
 
 
 def train(
