@@ -24,9 +24,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from torchref.clf import CLFConfig, scaled_clf_config
+from torchref.clf import scaled_clf_config
 from torchref.exceptions import ConfigError
-from training.config import TrainConfig, cpu_walk, set_path
+from training.config import TrainConfig, cpu_walk, get_path, set_path
 from training.run_scalars import export_scalars
 
 
@@ -51,9 +51,6 @@ class Experiment:
         for path, value in self.changes.items():
             set_path(cfg, path, copy.deepcopy(value))
 
-    def __call__(self, cfg: TrainConfig) -> None:
-        self.apply(cfg)
-
     def config(self) -> TrainConfig:
         """This experiment's config, built from the recipe."""
         cfg = cpu_walk()
@@ -62,14 +59,22 @@ class Experiment:
 
 
 _R = "env.rewards."
+
+
+def _package_defaults(*paths: str) -> dict[str, Any]:
+    """The fields' values in a default :class:`~training.config.TrainConfig`."""
+    base = TrainConfig()
+    return {path: get_path(base, path) for path in paths}
+
+
 _CHAIN = (
-    Experiment("paper_rewards", None, {
-        _R + "clf": CLFConfig(), _R + "termination": -10.0, _R + "joint_limits": -5.0,
-        _R + "stance_pos": 0.0, _R + "stance_vel": 0.0, _R + "contact_schedule": 0.0,
-        _R + "track_lin_vel": 0.0, _R + "track_yaw_rate": 0.0, _R + "track_heading": 0.0,
-        "env.actuated_joints": "all", "env.action_offset": "default", "policy.init_std": 1.0,
-        "ppo.symmetry": False, "ppo.mirror_loss_coeff": 0.0,
-    }, "the package's reward defaults (Bryson-scaled CLF, -10 at a fall, no stance, contact or "
+    Experiment("paper_rewards", None, _package_defaults(
+        *(_R + f for f in ("clf", "termination", "joint_limits", "stance_pos", "stance_vel",
+                           "contact_schedule", "track_lin_vel", "track_yaw_rate",
+                           "track_heading")),
+        "env.actuated_joints", "env.action_offset", "policy.init_std", "ppo.symmetry",
+        "ppo.mirror_loss_coeff",
+    ), "the package's reward defaults (Bryson-scaled CLF, -10 at a fall, no stance, contact or "
        "velocity terms), 29 joints from the default pose, std 1.0, no mirror"),
     Experiment("scaled_clf", "paper_rewards", {
         _R + "clf": scaled_clf_config(), _R + "termination": 0.0,
