@@ -180,5 +180,66 @@ def test_reset_draws_split_the_draw_vector_by_name_in_order():
     d = reset_draws(u)
     assert list(d) == [name for name, _ in RESET_DRAWS]
     assert torch.equal(d["xy"], torch.tensor([[0.0, 1.0]]))  # the first two columns
-    assert torch.equal(d["wide"], torch.tensor([[RESET_UNIFORMS - 1.0]]))  # the last one
+    assert torch.equal(d["wide"], torch.tensor([[RESET_UNIFORMS - 2.0]]))
+    assert torch.equal(d["aligned"], torch.tensor([[RESET_UNIFORMS - 1.0]]))  # the last one
     assert torch.equal(torch.cat(list(d.values()), dim=-1), u)  # nothing dropped or repeated
+
+
+def test_aligned_yaw_picks_a_tile_axis_and_an_offset_from_one_draw():
+    from training.resets import aligned_yaw
+
+    u = torch.tensor([0.0, 0.125, 0.375, 0.625, 0.875, 0.99])
+    # k = floor(4u) = 0, 0, 1, 2, 3, 3; offset (2 (4u - k) - 1) 0.1 = -0.1, 0, 0, 0, 0, 0.092;
+    # the fourth axis is -pi/2, not 3 pi/2, so every yaw lies within pi + 0.1 of zero.
+    want = torch.tensor([-0.1, 0.0, math.pi / 2, math.pi, -math.pi / 2, -math.pi / 2 + 0.092])
+    assert torch.allclose(aligned_yaw(u, 0.1), want, atol=1e-5)
+    axes = torch.tensor([0.0, 0.0, math.pi / 2, math.pi, -math.pi / 2, -math.pi / 2])
+    assert torch.allclose(aligned_yaw(u, 0.0), axes)
+
+
+def test_held_heading_sets_the_runner_command_where_asked_only():
+    from training import commands as cmds
+
+    s = cmds.CommandState.zeros(3, "cpu")
+    mask = torch.tensor([True, False, True])
+    new = cmds.held_heading(s, mask, torch.tensor([0.5, 0.6, -1.0]), torch.full((3,), 0.4), 20.0)
+    assert new.mode.tolist() == [cmds.HEADING, cmds.STAND, cmds.HEADING]
+    assert torch.equal(new.velocity, torch.tensor([[0.4, 0.0, 0.0], [0.0] * 3, [0.4, 0.0, 0.0]]))
+    assert new.time_left.tolist() == [20.0, 0.0, 20.0]
+    assert torch.allclose(new.heading_w, torch.tensor([0.5, 0.0, -1.0]))
+    # Its yaw rate is the heading command's (k wrap(heading - yaw)), recomputed each step.
+    _, cmd = cmds.updated(new, 0.02, torch.zeros(3, 2), torch.zeros(3), cpu_terrain().env.commands,
+                          torch.full((3, cmds.COMMAND_UNIFORMS), 0.5), headings=True)  # fmt: skip
+    assert torch.allclose(cmd[:, 2], torch.tensor([0.25, 0.0, -0.4]))  # 0.5 * 0.5; -0.5 clipped
+
+
+def test_aligned_starts_stand_on_the_platform_facing_an_axis_with_the_heading_held():
+    from training import commands as cmds
+    from training.env import G1Env
+
+    e = cpu_terrain().env
+    e.num_envs, e.sim.num_model_variants, e.sim.nthread, e.reference_bank_size = 8, 1, 2, 2
+    e.compile = False
+    e.curriculum.aligned_start_fraction = 1.0
+    env = G1Env(e)
+    try:
+        s, c = env.state, env.consts
+        yaw = s.heading_w  # the reset's base yaw
+        axis = torch.round(yaw / (math.pi / 2)) * (math.pi / 2)
+        assert ((yaw - axis).abs() <= 0.1 + 1e-6).all(), yaw
+        cs = s.command_state
+        assert (cs.mode == cmds.HEADING).all()
+        turn = torch.remainder(cs.heading_w - yaw + math.pi, 2 * math.pi) - math.pi
+        assert torch.allclose(turn, torch.zeros(8), atol=1e-5)  # facing its heading
+        assert ((cs.velocity[:, 0] >= 0.3) & (cs.velocity[:, 0] <= 0.6)).all()
+        assert torch.equal(cs.velocity[:, 1:], torch.zeros(8, 2))
+        assert (cs.time_left > e.episode_s - 0.1).all()  # held for the episode
+        origin = c.origins_w[env.levels, c.cols][:, :2]
+        assert ((s.spawn_xy - origin).abs() <= e.curriculum.spawn_half_range_m + 1e-6).all()
+        assert torch.equal(s.gait.phase_time, torch.zeros(8))  # standing starts
+    finally:
+        env.close()
+    with pytest.raises(ConfigError, match="aligned_start_fraction"):
+        dataclasses.replace(e.curriculum, aligned_vx=(0.6, 0.3))
+    with pytest.raises(ConfigError, match="aligned_yaw_noise_rad"):
+        dataclasses.replace(e.curriculum, aligned_yaw_noise_rad=1.0)

@@ -125,6 +125,33 @@ def resample(
     _assign(state, resampled(state, mask, base_xy_w, cfg, u))
 
 
+def held_heading(
+    state: CommandState,
+    mask: torch.Tensor,
+    heading_w: torch.Tensor,
+    vx: torch.Tensor,
+    hold_s: float,
+) -> CommandState:
+    """A HEADING command ``(v_x, 0)`` on world heading ``heading_w`` where ``mask`` is True,
+    held for ``hold_s`` seconds: the sim-to-sim runner's command (pure).
+
+    Args:
+        state: Command buffers.
+        mask: Envs to set. Shape: (B,), bool.
+        heading_w: World heading (rad). Shape: (B,).
+        vx: Forward speed (m/s). Shape: (B,).
+        hold_s: Seconds until the next resample (an episode's length holds it throughout).
+    """
+    vel = torch.stack([vx, torch.zeros_like(vx), torch.zeros_like(vx)], dim=-1)
+    return CommandState(
+        mode=torch.where(mask, HEADING, state.mode),
+        velocity=torch.where(mask[:, None], vel, state.velocity),
+        target_xy_w=state.target_xy_w,
+        time_left=torch.where(mask, torch.full_like(state.time_left, hold_s), state.time_left),
+        heading_w=torch.where(mask, heading_w, state.heading_w),
+    )
+
+
 def _assign(state: CommandState, new: CommandState) -> None:
     state.mode, state.velocity = new.mode, new.velocity
     state.target_xy_w, state.time_left = new.target_xy_w, new.time_left
@@ -170,9 +197,12 @@ def updated(
     base_yaw_w: torch.Tensor,
     cfg: CommandConfig,
     u: torch.Tensor,
+    headings: bool | None = None,
 ) -> tuple[CommandState, torch.Tensor]:
     """Advance hold timers, resample expired commands from ``u`` (Shape: (B, COMMAND_UNIFORMS))
-    and return the new state and the current commands (pure).
+    and return the new state and the current commands (pure). ``headings`` (static; default:
+    ``cfg.heading_fraction > 0``) says whether any env may hold a HEADING command, so a recipe
+    without them does no heading work.
 
     Returns:
         ``(state, command)``; command [v_x, v_y, omega_z] per env (base frame). Shape: (B, 3).
@@ -181,7 +211,9 @@ def updated(
     state = resampled(state, state.time_left <= 0, base_xy_w, cfg, u)
     pos = position_command(base_xy_w, base_yaw_w, state.target_xy_w, cfg)
     cmd = torch.where((state.mode == POSITION)[:, None], pos, state.velocity)
-    if cfg.heading_fraction > 0.0:  # static: no heading work in a recipe without them
+    if headings is None:
+        headings = cfg.heading_fraction > 0.0
+    if headings:  # static
         turn = heading_yaw_rate(base_yaw_w, state.heading_w, cfg)
         cmd = torch.where(
             (state.mode == HEADING)[:, None],

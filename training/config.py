@@ -11,6 +11,7 @@ boundary (:func:`rsl_rl_train_cfg`). The paper's three ablation variants:
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 from torchref.clf import CLFConfig, scaled_clf_config
@@ -356,6 +357,19 @@ class CurriculumConfig:
     floor_level: int = 3
     """Lowest level of the floored envs (with ``cpu_terrain``'s risers 0.04 + 0.02 * level m:
     3 is 0.10 m)."""
+    aligned_start_fraction: float = 0.0
+    """Fraction of resets (drawn per reset) that start as the sim-to-sim runner's episodes do
+    (:mod:`torchref.deploy.terrain_eval`): standing, in the narrow spawn square on the tile's
+    platform, facing one of the tile's four axes (a pyramid tile's flights run along them)
+    within ``aligned_yaw_noise_rad``, with a heading command on that axis at a forward speed in
+    ``aligned_vx`` held for the whole episode. The curriculum then promotes these envs on the
+    walk the runner measures, across a flight from its foot or top with the heading held,
+    instead of on any walk from anywhere (probe 19: levels 4 both ways, most runner flights
+    failed)."""
+    aligned_vx: tuple[float, float] = (0.3, 0.6)
+    """Forward speed range of an aligned start's command (m/s; the runner's 0.3-0.6)."""
+    aligned_yaw_noise_rad: float = 0.1
+    """Half range of an aligned start's yaw about its axis (rad; the runner's 0.1)."""
 
     def __post_init__(self) -> None:
         if not (self.spawn_half_range_m > 0 and self.spawn_clearance_m >= 0):
@@ -372,6 +386,17 @@ class CurriculumConfig:
             raise ConfigError(
                 "floor_fraction must be in [0, 1] and floor_level >= 0, got "
                 f"{self.floor_fraction}, {self.floor_level}"
+            )
+        lo, hi = self.aligned_vx
+        if not (0.0 <= self.aligned_start_fraction <= 1.0 and 0.0 <= lo <= hi):
+            raise ConfigError(
+                "aligned_start_fraction must be in [0, 1] and aligned_vx an ordered range of "
+                f"speeds >= 0, got {self.aligned_start_fraction}, {self.aligned_vx}"
+            )
+        if not 0.0 <= self.aligned_yaw_noise_rad < math.pi / 4:
+            raise ConfigError(
+                "aligned_yaw_noise_rad must be in [0, pi/4) (an axis, not a diagonal), got "
+                f"{self.aligned_yaw_noise_rad}"
             )
 
 

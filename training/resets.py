@@ -22,10 +22,20 @@ def place_bank_state(bank: dict, k, xy, yaw, ground):
     return qpos, qvel
 
 
-def start_pose(c: StepConstants, xy, yaw, ground, u_bank, phase, side, u_stand):
+def aligned_yaw(u: torch.Tensor, noise_rad: float) -> torch.Tensor:
+    """One of the four tile axes, ``k pi/2`` with ``k = floor(4u)``, plus a uniform offset of
+    half range ``noise_rad`` from the draw's remainder ``4u - k`` (one draw, two numbers).
+    Shape: (B,) -> (B,), in [-pi/2 - noise, pi + noise)."""
+    k = torch.floor(4.0 * u).clamp(max=3.0)
+    axis = k * (0.5 * torch.pi) - torch.where(k == 3.0, 2.0 * torch.pi, 0.0)
+    return axis + (2.0 * (4.0 * u - k) - 1.0) * noise_rad
+
+
+def start_pose(c: StepConstants, xy, yaw, ground, u_bank, phase, side, u_stand, standing=None):
     """Start qpos/qvel, gait phase/side and the bank's command with where it applies: a bank
     state, or the nominal standing pose at phase 0 for ``standing_start_fraction`` of the
-    resets (and always without a bank, then at the sampled phase; the command is None)."""
+    resets and where ``standing`` (Shape: (B,), bool) is True (and always without a bank, then
+    at the sampled phase; the command is None)."""
     stand_q, stand_v = _standing_pose(c, xy, yaw, ground)
     if c.bank is None:
         return stand_q, stand_v, phase, side, None, None
@@ -33,6 +43,8 @@ def start_pose(c: StepConstants, xy, yaw, ground, u_bank, phase, side, u_stand):
     k = (u_bank * n).long().clamp(max=n - 1)
     qpos, qvel = place_bank_state(c.bank, k, xy, yaw, ground)
     on_bank = u_stand >= c.cfg.standing_start_fraction  # standing starts keep their command
+    if standing is not None:
+        on_bank = on_bank & ~standing
     return (
         torch.where(on_bank[:, None], qpos, stand_q),
         torch.where(on_bank[:, None], qvel, stand_v),

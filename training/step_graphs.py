@@ -37,7 +37,7 @@ from torchref.reference import Reference, flat_reference
 from torchref.robots import g1
 from training import commands as cmds
 from training import obs_terms, reward_terms, step_logs, terminations
-from training.resets import start_pose
+from training.resets import aligned_yaw, start_pose
 from training.step_types import (
     PostPhysics,
     ResetResult,
@@ -58,6 +58,7 @@ RESET_DRAWS: tuple[tuple[str, int], ...] = (
     ("push", 1),  # time to the first push
     ("stand", 1),  # standing start or a start on the reference
     ("wide", 1),  # narrow or wide spawn square
+    ("aligned", 1),  # a start as the runner's or not
 )
 """Named uniform draws per env of a reset and their sizes, in the order of the draw vector."""
 RESET_UNIFORMS = sum(n for _, n in RESET_DRAWS)
@@ -109,6 +110,7 @@ def _advance(c: StepConstants, s: StepState, out: SimOutputs, u_cmd: torch.Tenso
     gait = s.gait.advance(cfg.control_dt, cfg.reference, swing_pos, swing_yaw)
     cstate, command = cmds.updated(
         s.command_state, cfg.control_dt, out.base_pos_w[:, :2], yaw, cfg.commands, u_cmd,
+        headings=cfg.commands.heading_fraction > 0 or cfg.curriculum.aligned_start_fraction > 0,
     )  # fmt: skip
     # A vector, not a path length: commands that turn back or reverse ask for less distance
     # from the spawn, and the curriculum compares that distance with the one walked.
@@ -335,12 +337,20 @@ def reset_state(
     else:
         origin_xy = torch.zeros(B, 2, dtype=u.dtype, device=u.device)
     spawn = cfg.curriculum
-    xy = origin_xy + (2.0 * d["xy"] - 1.0) * spawn_half_range(spawn, d["wide"])
-    yaw = (2.0 * d["yaw"][:, 0] - 1.0) * math.pi
+    aligned = d["aligned"][:, 0] < spawn.aligned_start_fraction
+    half = torch.where(
+        aligned[:, None], spawn.spawn_half_range_m, spawn_half_range(spawn, d["wide"])
+    )
+    xy = origin_xy + (2.0 * d["xy"] - 1.0) * half
+    yaw = torch.where(
+        aligned,
+        aligned_yaw(d["yaw"][:, 0], spawn.aligned_yaw_noise_rad),
+        (2.0 * d["yaw"][:, 0] - 1.0) * math.pi,
+    )
     ground = spawn_height(c.heightfield, xy, spawn.spawn_clearance_m)
     qpos, qvel, phase, side, bank_cmd, on_bank = start_pose(
         c, xy, yaw, ground, d["bank"][:, 0], d["phase"][:, 0] * (0.999 * cfg.reference.T),
-        d["side"][:, 0] < 0.5, d["stand"][:, 0],
+        d["side"][:, 0] < 0.5, d["stand"][:, 0], standing=aligned,
     )  # fmt: skip
     fresh = GaitState.standing(B, cfg.reference, base_xy_w=xy, base_yaw_w=yaw, ground_z_w=ground,
                                stance_left=side, phase_time=phase, device=u.device)  # fmt: skip
@@ -353,6 +363,10 @@ def reset_state(
             mode=torch.where(take, cmds.VELOCITY, cstate.mode),
             velocity=torch.where(take[:, None], bank_cmd, cstate.velocity),
         )
+    if spawn.aligned_start_fraction > 0:  # static
+        lo, hi = spawn.aligned_vx
+        vx = lo + (hi - lo) * d["command"][:, 1]  # the v_x draw: resampled's is replaced here
+        cstate = cmds.held_heading(cstate, mask & aligned, yaw, vx, cfg.episode_s)
     command = torch.where(mask[:, None], cstate.velocity, s.command)
     command = command * (cstate.mode != cmds.STAND)[:, None]
     restarted = {}
