@@ -2,10 +2,11 @@
 
 Each case is one 10 m tile of the terrain generator with fixed parameters (a flight of >= 8
 steps needs more than the 8 m training tiles): flat ground, 15 degree slopes up and down, rough
-ground, and flights of ten 0.10 m or 0.15 m risers on 0.30 m treads, up and down. The robot
-starts standing at the tile centre (the middle of the 3 m platform, 1.5 m from the first riser
-or the start of the slope), facing +x within +-0.1 rad, and is commanded a constant forward
-speed from 0.3 to 0.6 m/s (spread evenly over the episodes). The deployment is
+ground, and flights of ten 0.30 m treads (eleven 0.10 m or 0.15 m risers with the platform's),
+up and down. The robot starts standing at the tile centre (the middle of the 3 m platform,
+1.5 m from the first riser or the start of the slope), facing +x within +-0.1 rad, and is
+commanded a constant forward speed from 0.3 to 0.6 m/s (spread evenly over the episodes).
+The deployment is
 :class:`~torchref.deploy.Deployment` (the sidecar alone, full contacts), with the
 tile's terrain as its :class:`~torchref.deploy.SceneTerrain` (height scan, terrain-consistent
 reference, standing start and fall height all read it).
