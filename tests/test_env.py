@@ -103,6 +103,7 @@ def test_time_outs_and_falls():
         assert not dones.any(), i
     _, _, dones, extras = env.step(torch.zeros(2, 29))
     assert dones.all() and extras["time_outs"].all()
+    assert float(extras["log"]["/episode/fall_fraction"]) == 0.0  # two time-outs
     # A fallen robot (lying on its side, pelvis 0.15 m up) terminates with the penalty and is
     # no time-out.
     qpos = env.backend.qpos.clone()
@@ -112,6 +113,7 @@ def test_time_outs_and_falls():
     _, rew, dones, extras = env.step(torch.zeros(2, 29))
     assert dones.tolist() == [True, False] and not extras["time_outs"].any()
     assert rew[0] < cfg.rewards.termination * 0.9
+    assert float(extras["log"]["/episode/fall_fraction"]) == 1.0  # the one episode ended fell
     env.close()
 
 

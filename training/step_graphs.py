@@ -260,7 +260,11 @@ def post_physics(
         time_outs=time_outs,
         bad=bad,
         tracking_error=err,
-        episode_log={f"/reward/{k}": (v * dones).sum() / n_done for k, v in sums.items()},
+        episode_log={
+            **{f"/reward/{k}": (v * dones).sum() / n_done for k, v in sums.items()},
+            # Whatever the termination weight (0 in cpu_walk, where no reward shows the falls).
+            "/episode/fall_fraction": (failed & dones).to(torch.float32).sum() / n_done,
+        },
         step_log=step_logs.step_log(out, command, bad, clf, err),
     )
 
