@@ -214,6 +214,7 @@ def test_held_heading_sets_the_runner_command_where_asked_only():
 
 
 def test_aligned_starts_stand_on_the_platform_facing_an_axis_with_the_heading_held():
+    from torchref.angles import wrap_to_pi
     from training import commands as cmds
     from training.env import G1Env
 
@@ -229,7 +230,7 @@ def test_aligned_starts_stand_on_the_platform_facing_an_axis_with_the_heading_he
         assert ((yaw - axis).abs() <= 0.1 + 1e-6).all(), yaw
         cs = s.command_state
         assert (cs.mode == cmds.HEADING).all()
-        turn = torch.remainder(cs.heading_w - yaw + math.pi, 2 * math.pi) - math.pi
+        turn = wrap_to_pi(cs.heading_w - yaw)
         assert torch.allclose(turn, torch.zeros(8), atol=1e-5)  # facing its heading
         assert ((cs.velocity[:, 0] >= 0.3) & (cs.velocity[:, 0] <= 0.6)).all()
         assert torch.equal(cs.velocity[:, 1:], torch.zeros(8, 2))

@@ -11,9 +11,9 @@ facing a tile axis, heading held, 0.3-0.6 m/s), the curriculum off, one episode 
 Where the two agree the gap is not the cause; where the training env succeeds on a smaller
 tile and fails on the runner's, the flight's length is.
 
-Success is the runner's: the pelvis 0.3 m past the end of the flight (a Chebyshev distance
-from the tile centre of ``size_m / 2 - 0.2``: the last riser stands at the 0.5 m flat ring
-inside the tile's edge) before the episode ends, without a fall first.
+Success is the runner's (:attr:`~torchref.deploy.terrain_eval.TerrainCase.goal_m`, as a
+Chebyshev distance from the tile centre: the pelvis 0.3 m past the last riser, which stands at
+the 0.5 m flat ring inside the tile's edge) before the episode ends, without a fall first.
 
     python -m training.flight_check policies/g1_terrain_scan/probe20/model.pt --size-m 10 8
 """
@@ -21,38 +21,31 @@ inside the tile's edge) before the episode ends, without a fall first.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
 
+from torchref.deploy.terrain_eval import TERRAIN_CASES
 from torchref.exceptions import ConfigError
 from training import checkpoint
 from training.config import TerrainSetup
 from training.env import G1Env
 from training.policy_io import actor_for_env, config_from_checkpoint
 
-FLIGHTS: dict[str, tuple[str, float]] = {
-    "stairs_up_0.10": ("stairs_down", 0.10),
-    "stairs_up_0.15": ("stairs_down", 0.15),
-    "stairs_down_0.10": ("stairs_up", 0.10),
-    "stairs_down_0.15": ("stairs_up", 0.15),
-}
-"""Case name (the runner's: the direction walked) -> (generator kind, riser m). Walking out of
-a ``stairs_down`` tile (a pit) climbs, out of a ``stairs_up`` tile (a pyramid) descends."""
-
-SUCCESS_MARGIN_M = 0.2
-"""Success when the pelvis is this far inside the tile's edge: the 0.5 m flat ring starts
-0.5 m inside it, so this is 0.3 m past the last riser (the runner's rule)."""
+FLIGHTS: tuple[str, ...] = tuple(n for n in TERRAIN_CASES if n.startswith("stairs_"))
+"""The runner's flights (:data:`torchref.deploy.terrain_eval.TERRAIN_CASES`: named for the
+direction walked; its case holds the generator kind, the riser and the success distance)."""
 
 
 @dataclass(frozen=True)
 class FlightResult:
-    """One case of :func:`training_env_flights`."""
+    """One case of :func:`run_flight`."""
 
     case: str
-    """Case name (:data:`FLIGHTS`)."""
+    """Case name (one of :data:`FLIGHTS`)."""
     size_m: float
     """Tile side (m): 10 is the runner's flight (eleven risers from a 3 m platform), 8 the
     training tiles' (seven from a 3.4 m one)."""
@@ -86,7 +79,7 @@ def run_flight(
 
     Args:
         path: Checkpoint written by ``torchref-train``.
-        case: A key of :data:`FLIGHTS`.
+        case: One of :data:`FLIGHTS`.
         size_m: Tile side (m); the platform is 3 m, the treads the config's.
         episodes: Envs, one episode each.
         randomize: Keep the checkpoint's randomisation and observation noise.
@@ -94,12 +87,12 @@ def run_flight(
     """
     if case not in FLIGHTS:
         raise ConfigError(f"unknown flight {case!r}; choose from {sorted(FLIGHTS)}")
-    kind, riser = FLIGHTS[case]
+    spec = dataclasses.replace(TERRAIN_CASES[case], size_m=size_m)
     ckpt = checkpoint.load(path)
     cfg = config_from_checkpoint(ckpt)
     if episode_s is not None:
         cfg.env.episode_s = episode_s
-    env = _flight_env(cfg, kind, riser, size_m, episodes, randomize)
+    env = _flight_env(cfg, spec.kind, spec.step_height_m, size_m, episodes, randomize)
     try:
         actor = actor_for_env(ckpt, cfg, env, "cpu")
         centre = env.consts.origins_w[env.levels, env.consts.cols][:, :2]
@@ -110,7 +103,7 @@ def run_flight(
             for _ in range(env.max_episode_length + 1):
                 obs, _, dones, extras = env.step(actor(obs))
                 base = env.backend.qpos[:, :2].to(centre)
-                ok |= ~done & ((base - centre).abs().amax(-1) >= size_m / 2 - SUCCESS_MARGIN_M)
+                ok |= ~done & ((base - centre).abs().amax(-1) >= spec.goal_m)
                 # An env that ended this step was reset: its pelvis above is the new spawn.
                 ended = dones.cpu() & ~done
                 fell |= ended & ~extras["time_outs"].cpu() & ~ok

@@ -263,7 +263,7 @@ def post_physics(
         episode_log={
             **{f"/reward/{k}": (v * dones).sum() / n_done for k, v in sums.items()},
             # Whatever the termination weight (0 in cpu_walk, where no reward shows the falls).
-            "/episode/fall_fraction": (failed & dones).to(torch.float32).sum() / n_done,
+            "/episode/fall_fraction": failed.to(torch.float32).sum() / n_done,
         },
         step_log=step_logs.step_log(out, command, bad, clf, err),
     )
