@@ -131,6 +131,26 @@ def test_a_level_floor_stops_demotion_and_bounds_the_past_top_draw():
     assert set(draws.tolist()) == {5, 6, 7}
 
 
+def test_chebyshev_promotion_needs_the_walk_along_a_tile_axis():
+    g = torch.Generator().manual_seed(0)
+    # A 4 m diagonal walk (2.83 m along each axis), 4.2 m along x, and 1.5 m back the same way.
+    disp = torch.tensor([[2.83, 2.83], [4.2, 0.1], [-1.5, -0.2]])
+    cheb = curriculum.promotion_distance(disp, "chebyshev")
+    euc = curriculum.promotion_distance(disp, "euclidean")
+    assert torch.allclose(cheb, torch.tensor([2.83, 4.2, 1.5]))
+    levels, commanded = torch.full((3,), 4), torch.full((3,), 4.0)
+    mask = torch.ones(3, dtype=torch.bool)
+    by_norm = curriculum.update_levels(levels, euc, commanded, mask, 8.0, 8, g)
+    by_axis = curriculum.update_levels(levels, euc, commanded, mask, 8.0, 8, g,
+                                       promote_walked_m=cheb)  # fmt: skip
+    # Half an 8 m tile is 4 m: the diagonal's 4.0 m norm promotes, its 2.83 m along an axis
+    # does not; neither stays under 0.5 * 4 m commanded, so it keeps level 4. The 1.51 m walk
+    # demotes by its Euclidean norm either way.
+    assert by_norm.tolist() == [5, 5, 3] and by_axis.tolist() == [4, 5, 3]
+    with pytest.raises(ValueError):
+        curriculum.promotion_distance(disp, "manhattan")
+
+
 def test_floor_levels_take_the_same_rows_of_every_column():
     floor = curriculum.floor_levels(20, 4, 0.4, 3, "cpu")
     # 20 envs in 4 columns are 5 rows; 0.4 of them are rows 0-1: envs 0-7.

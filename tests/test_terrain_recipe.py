@@ -244,3 +244,40 @@ def test_aligned_starts_stand_on_the_platform_facing_an_axis_with_the_heading_he
         dataclasses.replace(e.curriculum, aligned_vx=(0.6, 0.3))
     with pytest.raises(ConfigError, match="aligned_yaw_noise_rad"):
         dataclasses.replace(e.curriculum, aligned_yaw_noise_rad=1.0)
+    with pytest.raises(ConfigError, match="promotion_metric"):
+        dataclasses.replace(e.curriculum, promotion_metric="manhattan")
+
+
+def test_outcomes_are_logged_per_episode_and_terrain_type():
+    from training.env import G1Env
+
+    e = cpu_terrain().env
+    e.num_envs, e.sim.num_model_variants, e.sim.nthread, e.reference_bank_size = 8, 1, 2, 2
+    e.compile, e.episode_s = False, 0.1  # 5 control steps of 0.02 s
+    e.randomization.enabled = False
+    env = G1Env(e)
+    try:
+        levels = env.levels.clone()
+        zero = torch.zeros(8, env.num_actions)
+        for _ in range(4):
+            env.step(zero)
+        # Env 0 falls (on its side, pelvis 0.6 m lower) in the step the others time out.
+        qpos = env.backend.qpos.clone()
+        qpos[0, 2] -= 0.6
+        qpos[0, 3:7] = torch.tensor([0.7071068, 0.7071068, 0.0, 0.0], dtype=qpos.dtype)
+        env.backend.set_state(torch.tensor([0]), qpos[:1], env.backend.qvel[:1].clone())
+        _, _, dones, extras = env.step(zero)
+        assert dones.all() and extras["time_outs"].tolist() == [False] + [True] * 7
+        log = extras["log"]
+        types = env._envs_by_type
+        for name, envs in types.items():
+            falls = log[f"/episode/fall_{name}"]
+            assert falls.shape == (envs.numel(),)  # one entry per ended episode of the type
+            assert falls.tolist() == [float(i == 0) for i in envs.tolist()]
+            # Each type's episodes, in env order, with their own level change (none past the top).
+            change = log[f"/curriculum/level_change_{name}"]
+            assert change.tolist() == (env.levels - levels)[envs].float().tolist()
+        moved = torch.cat([log[f"/curriculum/level_change_{n}"] for n in types])
+        assert set(moved.tolist()) <= {-1.0, 0.0, 1.0} and moved.numel() == 8
+    finally:
+        env.close()

@@ -336,6 +336,11 @@ class CurriculumConfig:
     """Level up when the robot walked farther than this fraction of a sub-terrain side."""
     demote_fraction: float = 0.5
     """Level down when it walked less than this fraction of the commanded distance."""
+    promotion_metric: str = "euclidean"
+    """Norm of the spawn displacement the promotion compares with ``promote_fraction`` of a
+    tile (:func:`training.curriculum.promotion_distance`): ``"euclidean"`` (the public rule)
+    or ``"chebyshev"`` (along the farther tile axis, so a diagonal walk that crossed 4 of a
+    flight's 7 risers does not promote). Demotion stays Euclidean."""
     spawn_half_range_m: float = 0.5
     """Envs spawn uniformly in the square of this half side around their tile's centre (m);
     beyond the 1.7 m platform of a stairs tile they start on the flight itself."""
@@ -392,6 +397,11 @@ class CurriculumConfig:
             raise ConfigError(
                 "aligned_start_fraction must be in [0, 1] and aligned_vx an ordered range of "
                 f"speeds >= 0, got {self.aligned_start_fraction}, {self.aligned_vx}"
+            )
+        if self.promotion_metric not in ("euclidean", "chebyshev"):
+            raise ConfigError(
+                "promotion_metric must be 'euclidean' or 'chebyshev', got "
+                f"{self.promotion_metric!r}"
             )
         if not 0.0 <= self.aligned_yaw_noise_rad < math.pi / 4:
             raise ConfigError(

@@ -9,11 +9,38 @@ planar velocity rotated by the robot's yaw, integrated over the episode), not th
 path length: with commands resampled every few seconds (turns, reversals) a robot that tracks
 them perfectly ends far less than its path length from the spawn, and the path-length rule
 demoted it (the first ``cpu_terrain`` run's levels fell on flat ground, docs/training.md).
+
+"Walked" is the Euclidean displacement from the spawn by default. A pyramid tile's flights run
+along its axes, so a diagonal walk of half a tile crosses only ~60 % of the risers from the
+platform to the edge (4 of an 8 m tile's 7); :func:`promotion_distance` with ``"chebyshev"``
+measures the displacement along the farther tile axis instead, so a promotion means the robot
+crossed the flight whichever way it walked.
 """
 
 from __future__ import annotations
 
 import torch
+
+PROMOTION_METRICS = ("euclidean", "chebyshev")
+"""Norms of the spawn displacement the promotion rule can compare with half a tile."""
+
+
+def promotion_distance(disp_xy_w: torch.Tensor, metric: str) -> torch.Tensor:
+    """Distance the promotion rule compares with ``promote_fraction * sub_size_m``.
+
+    Args:
+        disp_xy_w: Displacement from the spawn in the world (= tile) axes (m). Shape: (B, 2).
+        metric: ``"euclidean"`` (the public rule) or ``"chebyshev"`` (the larger of
+            ``|dx|`` and ``|dy|``: the walk along one tile axis).
+
+    Returns:
+        Distance (m). Shape: (B,).
+    """
+    if metric == "euclidean":
+        return disp_xy_w.norm(dim=-1)
+    if metric == "chebyshev":
+        return disp_xy_w.abs().amax(dim=-1)
+    raise ValueError(f"metric must be one of {PROMOTION_METRICS}, got {metric!r}")
 
 
 def update_levels(
@@ -27,6 +54,7 @@ def update_levels(
     promote_fraction: float = 0.5,
     demote_fraction: float = 0.5,
     min_level: torch.Tensor | int = 0,
+    promote_walked_m: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """New terrain levels of the envs in ``mask`` (others unchanged).
 
@@ -42,11 +70,15 @@ def update_levels(
         demote_fraction: Level down below ``demote_fraction * commanded_m``.
         min_level: Lowest level of each env (:func:`floor_levels`); envs past the top level
             draw from ``min_level..num_levels - 1``. Shape: (B,), long, or one int.
+        promote_walked_m: Distance the promotion rule reads (:func:`promotion_distance`);
+            ``None``: ``walked_m``. The demotion rule always reads ``walked_m``, the norm the
+            commanded displacement is measured in. Shape: (B,).
 
     Returns:
         Levels. Shape: (B,), long.
     """
-    up = mask & (walked_m > promote_fraction * sub_size_m)
+    promote_m = walked_m if promote_walked_m is None else promote_walked_m
+    up = mask & (promote_m > promote_fraction * sub_size_m)
     down = mask & ~up & (walked_m < demote_fraction * commanded_m)
     new = levels + up.long() - down.long()
     floor = torch.as_tensor(min_level, device=levels.device).clamp(0, num_levels - 1)

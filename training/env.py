@@ -366,7 +366,9 @@ class G1Env(VecEnv):
                 extras["log"]["/curriculum/level"] = self.levels.float().mean()
                 for name, envs in self._envs_by_type.items():
                     extras["log"][f"/curriculum/level_{name}"] = self.levels[envs].float().mean()
+                before = self.levels
                 self._reset_envs(r.dones)
+                extras["log"].update(self._outcomes_by_type(r.dones, r.time_outs, before))
                 self._refresh_after_reset()
         extras["log"].update(r.step_log)
         with self._timed("observations"):
@@ -465,17 +467,40 @@ class G1Env(VecEnv):
         self.backend.set_state(ids, qpos, qvel)
         self.push_timer[ids] = dr.scale_range(ids.numel(), r.push_interval_s, self.gen, self.device)
 
+    def _outcomes_by_type(
+        self, dones: torch.Tensor, time_outs: torch.Tensor, levels_before: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
+        """Per terrain type, one entry per episode that ended this step: whether it ended other
+        than by its time-out (a fall) and its level change (-1, 0, +1; past the top: a draw).
+
+        rsl-rl's logger concatenates a key's tensors over the iteration's steps before the
+        mean, so each logged value is a per-episode mean over the iteration, however few of a
+        type end in one step (the mean level alone hid that probe 20 fell in 94 % of them).
+        """
+        log = {}
+        for name, envs in self._envs_by_type.items():
+            ended = envs[dones[envs]]
+            if ended.numel() == 0:
+                continue
+            log[f"/episode/fall_{name}"] = (~time_outs[ended]).float()
+            log[f"/curriculum/level_change_{name}"] = (
+                self.levels[ended] - levels_before[ended]
+            ).float()
+        return log
+
     def _reset_envs(self, mask: torch.Tensor) -> None:
         ids = mask.nonzero().flatten()
         if ids.numel() == 0:
             return
         cfg = self.cfg
         if self.grid is not None and cfg.curriculum.enabled and self.ref is not None:
-            walked = (self._out.base_pos_w[:, :2] - self.spawn_xy).norm(dim=-1)
+            c = cfg.curriculum
+            disp = self._out.base_pos_w[:, :2] - self.spawn_xy
             self.levels = curriculum.update_levels(
-                self.levels, walked, self.commanded_xy_w.norm(dim=-1), mask, cfg.terrain.size_m,
-                self.grid.num_levels, self.gen, cfg.curriculum.promote_fraction,
-                cfg.curriculum.demote_fraction, self.level_floor,
+                self.levels, disp.norm(dim=-1), self.commanded_xy_w.norm(dim=-1), mask,
+                cfg.terrain.size_m, self.grid.num_levels, self.gen, c.promote_fraction,
+                c.demote_fraction, self.level_floor,
+                curriculum.promotion_distance(disp, c.promotion_metric),
             )  # fmt: skip
         r = self._reset_state(
             self.consts, self.state, mask, self.levels, self._uniforms(sg.RESET_UNIFORMS)
