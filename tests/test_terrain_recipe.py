@@ -279,5 +279,41 @@ def test_outcomes_are_logged_per_episode_and_terrain_type():
             assert change.tolist() == (env.levels - levels)[envs].float().tolist()
         moved = torch.cat([log[f"/curriculum/level_change_{n}"] for n in types])
         assert set(moved.tolist()) <= {-1.0, 0.0, 1.0} and moved.numel() == 8
+        assert not any(k.startswith("/aligned/") for k in log)  # no aligned starts here
+    finally:
+        env.close()
+
+
+def test_aligned_starts_are_remembered_and_logged_apart():
+    from training.env import G1Env
+
+    e = cpu_terrain().env
+    e.num_envs, e.sim.num_model_variants, e.sim.nthread, e.reference_bank_size = 16, 1, 2, 2
+    e.compile, e.episode_s = False, 0.1
+    e.randomization.enabled = False
+    e.curriculum.aligned_start_fraction = 0.5
+    env = G1Env(e)
+    try:
+        aligned = env.state.aligned_start.clone()
+        assert aligned.dtype == torch.bool and 0 < int(aligned.sum()) < 16
+        # The aligned envs face a tile axis (the others any yaw).
+        yaw = env.state.heading_w
+        off_axis = (yaw - torch.round(yaw / (math.pi / 2)) * (math.pi / 2)).abs()
+        assert (off_axis[aligned] <= 0.1 + 1e-6).all()
+        levels = env.levels.clone()
+        zero = torch.zeros(16, env.num_actions)
+        for _ in range(5):
+            _, _, dones, extras = env.step(zero)
+        assert dones.all()
+        log = extras["log"]
+        for name, envs in env._envs_by_type.items():
+            mine = envs[aligned[envs]]
+            assert (f"/aligned/fall_{name}" in log) == (mine.numel() > 0)
+            if mine.numel():
+                assert log[f"/aligned/fall_{name}"].tolist() == [0.0] * mine.numel()  # timed out
+                change = log[f"/aligned/level_change_{name}"]
+                assert change.tolist() == (env.levels - levels)[mine].float().tolist()
+        # The new episodes drew their own starts.
+        assert not torch.equal(env.state.aligned_start, aligned)
     finally:
         env.close()

@@ -366,9 +366,9 @@ class G1Env(VecEnv):
                 extras["log"]["/curriculum/level"] = self.levels.float().mean()
                 for name, envs in self._envs_by_type.items():
                     extras["log"][f"/curriculum/level_{name}"] = self.levels[envs].float().mean()
-                before = self.levels
+                before, aligned = self.levels, self.state.aligned_start
                 self._reset_envs(r.dones)
-                extras["log"].update(self._outcomes_by_type(r.dones, r.time_outs, before))
+                extras["log"].update(self._outcomes_by_type(r.dones, r.time_outs, before, aligned))
                 self._refresh_after_reset()
         extras["log"].update(r.step_log)
         with self._timed("observations"):
@@ -468,10 +468,15 @@ class G1Env(VecEnv):
         self.push_timer[ids] = dr.scale_range(ids.numel(), r.push_interval_s, self.gen, self.device)
 
     def _outcomes_by_type(
-        self, dones: torch.Tensor, time_outs: torch.Tensor, levels_before: torch.Tensor
+        self,
+        dones: torch.Tensor,
+        time_outs: torch.Tensor,
+        levels_before: torch.Tensor,
+        aligned: torch.Tensor,
     ) -> dict[str, torch.Tensor]:
         """Per terrain type, one entry per episode that ended this step: whether it ended other
-        than by its time-out (a fall) and its level change (-1, 0, +1; past the top: a draw).
+        than by its time-out (a fall) and its level change (-1, 0, +1; past the top: a draw);
+        and the same two of the aligned starts alone (``/aligned/``: the runner's episodes).
 
         rsl-rl's logger concatenates a key's tensors over the iteration's steps before the
         mean, so each logged value is a per-episode mean over the iteration, however few of a
@@ -482,10 +487,14 @@ class G1Env(VecEnv):
             ended = envs[dones[envs]]
             if ended.numel() == 0:
                 continue
-            log[f"/episode/fall_{name}"] = (~time_outs[ended]).float()
-            log[f"/curriculum/level_change_{name}"] = (
-                self.levels[ended] - levels_before[ended]
-            ).float()
+            fell = (~time_outs[ended]).float()
+            change = (self.levels[ended] - levels_before[ended]).float()
+            log[f"/episode/fall_{name}"] = fell
+            log[f"/curriculum/level_change_{name}"] = change
+            runner_like = aligned[ended]
+            if bool(runner_like.any()):
+                log[f"/aligned/fall_{name}"] = fell[runner_like]
+                log[f"/aligned/level_change_{name}"] = change[runner_like]
         return log
 
     def _reset_envs(self, mask: torch.Tensor) -> None:

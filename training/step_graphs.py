@@ -382,7 +382,7 @@ def reset_state(
     state = s.reset_where(
         mask, gait=fresh, commanded_xy_w=0.0, heading_w=proprio.base_yaw(qpos[:, 3:7]),
         episode_length=0, has_prev=False, episode_sums=0.0, spawn_xy=xy, actions=0.0,
-        last_actions=0.0, **restarted,
+        last_actions=0.0, aligned_start=aligned, **restarted,
     )  # fmt: skip
     state = dataclasses.replace(state, command_state=cstate, command=command)
     return ResetResult(state=state, qpos=qpos, qvel=qvel)

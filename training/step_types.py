@@ -162,6 +162,9 @@ class StepState:
     """Joint-encoder offsets of the episode (randomisation). Shape: (B, 29)."""
     push_timer: torch.Tensor
     """Seconds to the next push. Shape: (B,)."""
+    aligned_start: torch.Tensor
+    """The running episode started as the sim-to-sim runner's do
+    (:attr:`~training.config.CurriculumConfig.aligned_start_fraction`). Shape: (B,), bool."""
 
     @staticmethod
     def zeros(
@@ -190,6 +193,7 @@ class StepState:
             last_actions=torch.zeros(B, num_actions, **f32),
             joint_offset=torch.zeros(B, g1.NU, **f32),
             push_timer=torch.zeros(B, **f32),
+            aligned_start=torch.zeros(B, dtype=torch.bool, device=device),
         )
 
     def reset_where(self, mask: torch.Tensor, **fresh) -> StepState:
