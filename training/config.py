@@ -20,6 +20,7 @@ from torchref.exceptions import ConfigError
 from torchref.feedforward import FeedforwardConfig
 from torchref.reference import ReferenceConfig
 from torchref.robots import g1
+from training.curriculum import PROMOTION_METRICS
 from training.function_refs import function_data, resolve_function
 from training.terms import ObsTerm, RewardTerm
 
@@ -398,9 +399,9 @@ class CurriculumConfig:
                 "aligned_start_fraction must be in [0, 1] and aligned_vx an ordered range of "
                 f"speeds >= 0, got {self.aligned_start_fraction}, {self.aligned_vx}"
             )
-        if self.promotion_metric not in ("euclidean", "chebyshev"):
+        if self.promotion_metric not in PROMOTION_METRICS:
             raise ConfigError(
-                "promotion_metric must be 'euclidean' or 'chebyshev', got "
+                f"promotion_metric must be one of {PROMOTION_METRICS}, got "
                 f"{self.promotion_metric!r}"
             )
         if not 0.0 <= self.aligned_yaw_noise_rad < math.pi / 4:
