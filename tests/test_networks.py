@@ -122,3 +122,27 @@ def test_ppo_resolves_models_by_class_name():
     alg = PPO.construct_algorithm(obs, _Env(), cfg, "cpu")
     assert isinstance(alg.get_policy(), CrossAttentionModel)
     assert alg.act(obs).shape == (4, 29)
+
+
+def test_max_std_caps_a_resumed_std_and_stops_its_entropy_gradient():
+    from training.config import TrainConfig, rsl_rl_train_cfg
+
+    cfg = TrainConfig()
+    cfg.policy.max_std = 1.5
+    dist = rsl_rl_train_cfg(cfg)["actor"]["distribution_cfg"]
+    m = DepthMLPModel(_obs(), GROUPS, "actor", 3, hidden_dims=[8], distribution_cfg=dist)
+    with torch.no_grad():  # A resumed checkpoint's std: one joint under the cap, two above it.
+        m.distribution.std_param.copy_(torch.tensor([0.5, 4.0, 10.0]))
+    m(_obs(), stochastic_output=True)
+    assert torch.allclose(m.output_std, torch.tensor([0.5, 1.5, 1.5]).expand(4, 3))
+    m.output_entropy.sum().backward()
+    # d(entropy)/d(std) = 1 / std per joint under the cap (4 rows: 4 / 0.5 = 8), 0 at the cap.
+    assert torch.allclose(m.distribution.std_param.grad, torch.tensor([8.0, 0.0, 0.0]))
+
+
+def test_max_std_below_init_std_is_an_error():
+    from torchref.exceptions import ConfigError
+    from training.config import PolicyConfig
+
+    with pytest.raises(ConfigError, match="max_std"):
+        PolicyConfig(init_std=1.0, max_std=0.5)

@@ -549,8 +549,20 @@ class PolicyConfig:
     """Activation (rsl-rl name)."""
     init_std: float = 1.0
     """Initial action standard deviation (in action units, times ``action_scale`` in rad)."""
+    max_std: float | None = None
+    """Upper clamp on the action standard deviation (action units), or None for none. The
+    entropy bonus grows the std of joints whose noise the clip and the PD hide: without a cap
+    the terrain runs' ankle-roll std reached 10 (2.5 rad of noise, beyond the joint's range)."""
     obs_normalization: bool = True
     """Running observation normalisation in actor and critic."""
+
+    def __post_init__(self) -> None:
+        if self.init_std <= 0.0:
+            raise ConfigError(f"init_std must be > 0, got {self.init_std}")
+        if self.max_std is not None and not self.max_std >= self.init_std:
+            raise ConfigError(
+                f"max_std must be None or >= init_std ({self.init_std}), got {self.max_std}"
+            )
 
 
 @dataclass
@@ -788,6 +800,8 @@ def rsl_rl_train_cfg(cfg: TrainConfig, depth: bool = True) -> dict:
     """The rsl-rl ``train_cfg`` dict of a run (the only place configs become dicts)."""
     p, o = cfg.policy, cfg.ppo
     dist = {"class_name": "GaussianDistribution", "init_std": p.init_std, "std_type": "scalar"}
+    if p.max_std is not None:
+        dist["std_range"] = (1e-6, p.max_std)
     if p.actor == "mlp":
         actor = {
             "class_name": "training.networks:DepthMLPModel",
