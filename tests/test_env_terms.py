@@ -151,6 +151,23 @@ def test_chebyshev_promotion_needs_the_walk_along_a_tile_axis():
         curriculum.promotion_distance(disp, "manhattan")
 
 
+def test_a_fall_demotes_and_never_promotes():
+    g = torch.Generator().manual_seed(0)
+    levels = torch.full((4,), 4)
+    # A 6 m tumble down a flight, a 3 m fall, a 6 m timeout, a 3 m timeout; 4 m commanded.
+    walked = torch.tensor([6.0, 3.0, 6.0, 3.0])
+    fell = torch.tensor([True, True, False, False])
+    commanded, mask = torch.full((4,), 4.0), torch.ones(4, dtype=torch.bool)
+    by_distance = curriculum.update_levels(levels, walked, commanded, mask, 8.0, 8, g)
+    with_falls = curriculum.update_levels(levels, walked, commanded, mask, 8.0, 8, g, fell=fell)
+    # Distance alone: 6 > 4 promotes, 3 is neither > 4 nor < 0.5 * 4 = 2 (stays). With falls
+    # both fallen episodes go down one; the timeouts keep the distance rule.
+    assert by_distance.tolist() == [5, 4, 5, 4] and with_falls.tolist() == [3, 3, 5, 4]
+    # An env not being reset keeps its level whatever its fall flag says.
+    kept = curriculum.update_levels(levels, walked, commanded, ~mask, 8.0, 8, g, fell=fell)
+    assert kept.tolist() == [4, 4, 4, 4]
+
+
 def test_floor_levels_take_the_same_rows_of_every_column():
     floor = curriculum.floor_levels(20, 4, 0.4, 3, "cpu")
     # 20 envs in 4 columns are 5 rows; 0.4 of them are rows 0-1: envs 0-7.

@@ -317,3 +317,36 @@ def test_aligned_starts_are_remembered_and_logged_apart():
         assert not torch.equal(env.state.aligned_start, aligned)
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("fall_demotes", [False, True])
+def test_fall_demotes_wires_the_env_falls_into_the_curriculum(fall_demotes):
+    from training.env import G1Env
+
+    e = cpu_terrain().env
+    e.num_envs, e.sim.num_model_variants, e.sim.nthread, e.reference_bank_size = 4, 1, 2, 2
+    e.compile, e.episode_s = False, 0.1  # 5 control steps of 0.02 s
+    e.randomization.enabled = False
+    e.curriculum.fall_demotes = fall_demotes
+    env = G1Env(e)
+    try:
+        zero = torch.zeros(4, env.num_actions)
+        for _ in range(4):
+            env.step(zero)
+        env.levels = torch.full_like(env.levels, 4)
+        env.level_floor = torch.zeros_like(env.levels)
+        qpos = env.backend.qpos.clone()  # env 0 on its side, 0.6 m lower: a fall...
+        qpos[0, 2] -= 0.6
+        qpos[0, 3:7] = torch.tensor([0.7071068, 0.7071068, 0.0, 0.0], dtype=qpos.dtype)
+        env.backend.set_state(torch.tensor([0]), qpos[:1], env.backend.qvel[:1].clone())
+        # ... 6 m along x from its spawn, more than half the 8 m tile: the distance rule
+        # promotes it.
+        spawn = env.spawn_xy.clone()
+        spawn[0] = qpos[0, :2].to(spawn.dtype) - torch.tensor([6.0, 0.0])
+        env.spawn_xy = spawn
+        _, _, dones, extras = env.step(zero)
+        assert dones.all() and extras["time_outs"].tolist() == [False, True, True, True]
+        assert env.levels[0] == (3 if fall_demotes else 5)
+        assert (env.levels[1:] <= 4).all()  # the timeouts walked ~0 m: never up
+    finally:
+        env.close()

@@ -55,6 +55,7 @@ def update_levels(
     demote_fraction: float = 0.5,
     min_level: torch.Tensor | int = 0,
     promote_walked_m: torch.Tensor | None = None,
+    fell: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """New terrain levels of the envs in ``mask`` (others unchanged).
 
@@ -73,6 +74,9 @@ def update_levels(
         promote_walked_m: Distance the promotion rule reads (:func:`promotion_distance`);
             ``None``: ``walked_m``. The demotion rule always reads ``walked_m``, the norm the
             commanded displacement is measured in. Shape: (B,).
+        fell: Envs whose episode ended in a fall; ``None``: the distance rule alone. A fall
+            never promotes and always demotes, so a robot that tumbles down a flight (far
+            from its spawn) does not rise a level for it. Shape: (B,), bool.
 
     Returns:
         Levels. Shape: (B,), long.
@@ -80,6 +84,9 @@ def update_levels(
     promote_m = walked_m if promote_walked_m is None else promote_walked_m
     up = mask & (promote_m > promote_fraction * sub_size_m)
     down = mask & ~up & (walked_m < demote_fraction * commanded_m)
+    if fell is not None:
+        up = up & ~fell
+        down = mask & (down | fell)
     new = levels + up.long() - down.long()
     floor = torch.as_tensor(min_level, device=levels.device).clamp(0, num_levels - 1)
     floor = floor.expand_as(levels)

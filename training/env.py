@@ -367,7 +367,7 @@ class G1Env(VecEnv):
                 for name, envs in self._envs_by_type.items():
                     extras["log"][f"/curriculum/level_{name}"] = self.levels[envs].float().mean()
                 before, aligned = self.levels, self.state.aligned_start
-                self._reset_envs(r.dones)
+                self._reset_envs(r.dones, r.dones & ~r.time_outs)
                 extras["log"].update(self._outcomes_by_type(r.dones, r.time_outs, before, aligned))
                 self._refresh_after_reset()
         extras["log"].update(r.step_log)
@@ -497,7 +497,7 @@ class G1Env(VecEnv):
                 log[f"/aligned/level_change_{name}"] = change[runner_like]
         return log
 
-    def _reset_envs(self, mask: torch.Tensor) -> None:
+    def _reset_envs(self, mask: torch.Tensor, fell: torch.Tensor | None = None) -> None:
         ids = mask.nonzero().flatten()
         if ids.numel() == 0:
             return
@@ -510,6 +510,7 @@ class G1Env(VecEnv):
                 cfg.terrain.size_m, self.grid.num_levels, self.gen, c.promote_fraction,
                 c.demote_fraction, self.level_floor,
                 curriculum.promotion_distance(disp, c.promotion_metric),
+                fell if c.fall_demotes else None,
             )  # fmt: skip
         r = self._reset_state(
             self.consts, self.state, mask, self.levels, self._uniforms(sg.RESET_UNIFORMS)
