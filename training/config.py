@@ -345,7 +345,7 @@ class CurriculumConfig:
     fall_demotes: bool = False
     """A fall demotes one level and never promotes (:func:`training.curriculum.update_levels`'s
     ``fell``). The public rule reads the distance alone, so a tumble down a flight promotes:
-    probe 26's descending tiles rose to level 5.6 while 83 % of their episodes fell."""
+    probe 26's descending tiles rose to level 5.4 while 80 % of their episodes fell."""
     spawn_half_range_m: float = 0.5
     """Envs spawn uniformly in the square of this half side around their tile's centre (m);
     beyond the 1.7 m platform of a stairs tile they start on the flight itself."""
