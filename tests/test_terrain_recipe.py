@@ -248,6 +248,15 @@ def test_aligned_starts_stand_on_the_platform_facing_an_axis_with_the_heading_he
         dataclasses.replace(e.curriculum, promotion_metric="manhattan")
 
 
+def _knock_over_env_0(env) -> torch.Tensor:
+    """Env 0 on its side with the pelvis 0.6 m lower (a fall at the next step); its qpos."""
+    qpos = env.backend.qpos.clone()
+    qpos[0, 2] -= 0.6
+    qpos[0, 3:7] = torch.tensor([0.7071068, 0.7071068, 0.0, 0.0], dtype=qpos.dtype)
+    env.backend.set_state(torch.tensor([0]), qpos[:1], env.backend.qvel[:1].clone())
+    return qpos[0]
+
+
 def test_outcomes_are_logged_per_episode_and_terrain_type():
     from training.env import G1Env
 
@@ -262,10 +271,7 @@ def test_outcomes_are_logged_per_episode_and_terrain_type():
         for _ in range(4):
             env.step(zero)
         # Env 0 falls (on its side, pelvis 0.6 m lower) in the step the others time out.
-        qpos = env.backend.qpos.clone()
-        qpos[0, 2] -= 0.6
-        qpos[0, 3:7] = torch.tensor([0.7071068, 0.7071068, 0.0, 0.0], dtype=qpos.dtype)
-        env.backend.set_state(torch.tensor([0]), qpos[:1], env.backend.qvel[:1].clone())
+        _knock_over_env_0(env)
         _, _, dones, extras = env.step(zero)
         assert dones.all() and extras["time_outs"].tolist() == [False] + [True] * 7
         log = extras["log"]
@@ -335,14 +341,11 @@ def test_fall_demotes_wires_the_env_falls_into_the_curriculum(fall_demotes):
             env.step(zero)
         env.levels = torch.full_like(env.levels, 4)
         env.level_floor = torch.zeros_like(env.levels)
-        qpos = env.backend.qpos.clone()  # env 0 on its side, 0.6 m lower: a fall...
-        qpos[0, 2] -= 0.6
-        qpos[0, 3:7] = torch.tensor([0.7071068, 0.7071068, 0.0, 0.0], dtype=qpos.dtype)
-        env.backend.set_state(torch.tensor([0]), qpos[:1], env.backend.qvel[:1].clone())
+        qpos = _knock_over_env_0(env)  # a fall...
         # ... 6 m along x from its spawn, more than half the 8 m tile: the distance rule
         # promotes it.
         spawn = env.spawn_xy.clone()
-        spawn[0] = qpos[0, :2].to(spawn.dtype) - torch.tensor([6.0, 0.0])
+        spawn[0] = qpos[:2].to(spawn.dtype) - torch.tensor([6.0, 0.0])
         env.spawn_xy = spawn
         _, _, dones, extras = env.step(zero)
         assert dones.all() and extras["time_outs"].tolist() == [False, True, True, True]

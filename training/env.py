@@ -367,8 +367,9 @@ class G1Env(VecEnv):
                 for name, envs in self._envs_by_type.items():
                     extras["log"][f"/curriculum/level_{name}"] = self.levels[envs].float().mean()
                 before, aligned = self.levels, self.state.aligned_start
-                self._reset_envs(r.dones, r.dones & ~r.time_outs)
-                extras["log"].update(self._outcomes_by_type(r.dones, r.time_outs, before, aligned))
+                fell = r.dones & ~r.time_outs
+                self._reset_envs(r.dones, fell)
+                extras["log"].update(self._outcomes_by_type(r.dones, fell, before, aligned))
                 self._refresh_after_reset()
         extras["log"].update(r.step_log)
         with self._timed("observations"):
@@ -470,13 +471,14 @@ class G1Env(VecEnv):
     def _outcomes_by_type(
         self,
         dones: torch.Tensor,
-        time_outs: torch.Tensor,
+        fell: torch.Tensor,
         levels_before: torch.Tensor,
         aligned: torch.Tensor,
     ) -> dict[str, torch.Tensor]:
-        """Per terrain type, one entry per episode that ended this step: whether it ended other
-        than by its time-out (a fall) and its level change (-1, 0, +1; past the top: a draw);
-        and the same two of the aligned starts alone (``/aligned/``: the runner's episodes).
+        """Per terrain type, one entry per episode that ended this step: whether it fell
+        (``fell``: ended other than by its time-out) and its level change (-1, 0, +1; past
+        the top: a draw); and the same two of the aligned starts alone (``/aligned/``: the
+        runner's episodes).
 
         rsl-rl's logger concatenates a key's tensors over the iteration's steps before the
         mean, so each logged value is a per-episode mean over the iteration, however few of a
@@ -487,13 +489,13 @@ class G1Env(VecEnv):
             ended = envs[dones[envs]]
             if ended.numel() == 0:
                 continue
-            fell = (~time_outs[ended]).float()
+            falls = fell[ended].float()
             change = (self.levels[ended] - levels_before[ended]).float()
-            log[f"/episode/fall_{name}"] = fell
+            log[f"/episode/fall_{name}"] = falls
             log[f"/curriculum/level_change_{name}"] = change
             runner_like = aligned[ended]
             if bool(runner_like.any()):
-                log[f"/aligned/fall_{name}"] = fell[runner_like]
+                log[f"/aligned/fall_{name}"] = falls[runner_like]
                 log[f"/aligned/level_change_{name}"] = change[runner_like]
         return log
 
