@@ -344,8 +344,9 @@ class CurriculumConfig:
     flight's 7 risers does not promote). Demotion stays Euclidean."""
     fall_demotes: bool = False
     """A fall demotes one level and never promotes (:func:`training.curriculum.update_levels`'s
-    ``fell``). The public rule reads the distance alone, so a tumble down a flight promotes:
-    probe 26's descending tiles rose to level 5.4 while 80 % of their episodes fell."""
+    ``fell``). The public rule reads the distance alone, so an episode that walked half a tile
+    and then fell promotes: probe 26's pit tiles rose to level 5.4 while 80 % of their
+    episodes fell."""
     spawn_half_range_m: float = 0.5
     """Envs spawn uniformly in the square of this half side around their tile's centre (m);
     beyond the 1.7 m platform of a stairs tile they start on the flight itself."""
@@ -556,7 +557,9 @@ class PolicyConfig:
     max_std: float | None = None
     """Upper clamp on the action standard deviation (action units), or None for none. The
     entropy bonus grows the std of joints whose noise the clip and the PD hide: without a cap
-    the terrain runs' ankle-roll std reached 10 (2.5 rad of noise, beyond the joint's range)."""
+    the terrain runs' ankle-roll std reached 10 (2.5 rad of noise, beyond the joint's range).
+    Clamped in the forward pass (rsl-rl's ``std_range``), so a parameter above the cap gets no
+    gradient and that joint explores at exactly the cap for the whole run (run 9)."""
     obs_normalization: bool = True
     """Running observation normalisation in actor and critic."""
 
