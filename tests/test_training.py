@@ -195,3 +195,15 @@ def test_a_lambda_term_is_refused_before_training_starts(tmp_path):
     with pytest.raises(ConfigError, match="no importable name"):
         train(cfg, tmp_path, quiet=True, progress=False)
     assert not list(tmp_path.glob("model_*.pt"))
+
+
+def test_max_std_projects_the_std_parameter_so_it_can_fall_again(tmp_path):
+    # A clamp in the forward pass alone leaves a parameter pushed above the cap with no
+    # gradient for the rest of the run; the projection after every optimiser step keeps it at
+    # most the cap. A heavy entropy bonus pushes every joint's std up each step.
+    cfg = _tiny(cpu_walk())
+    cfg.policy.init_std, cfg.policy.max_std = 0.5, 0.5
+    cfg.ppo.entropy_coef = 1.0
+    train(cfg, tmp_path, quiet=True, progress=False)
+    std = checkpoint.load(tmp_path / "model_1.pt")["actor_state_dict"]["distribution.std_param"]
+    assert float(std.max()) <= 0.5

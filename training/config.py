@@ -558,8 +558,10 @@ class PolicyConfig:
     """Upper clamp on the action standard deviation (action units), or None for none. The
     entropy bonus grows the std of joints whose noise the clip and the PD hide: without a cap
     the terrain runs' ankle-roll std reached 10 (2.5 rad of noise, beyond the joint's range).
-    Clamped in the forward pass (rsl-rl's ``std_range``), so a parameter above the cap gets no
-    gradient and that joint explores at exactly the cap for the whole run (run 9)."""
+    Clamped in the forward pass (rsl-rl's ``std_range``) and the parameter projected under it
+    after every optimiser step (:func:`training.train.project_std_after_steps`): a clamp alone
+    gives a parameter above the cap no gradient, so run 9's clamped joints explored at exactly
+    the cap for the whole run."""
     obs_normalization: bool = True
     """Running observation normalisation in actor and critic."""
 

@@ -319,6 +319,8 @@ def train(
         runner.load(str(path))
     elif init_from is not None:
         _warm_start(runner, cfg, init_from)
+    if cfg.policy.max_std is not None:
+        project_std_after_steps(runner, cfg.policy.max_std)
     start = runner.current_learning_iteration
     bar = None
     if progress:
@@ -380,6 +382,29 @@ def train(
         runner.logger.writer.close()
     env.close()
     return summary
+
+
+def project_std_after_steps(runner: OnPolicyRunner, max_std: float) -> None:
+    """Keep the actor's std parameter at most ``max_std`` by projecting it after every optimiser
+    step (and now, for a loaded one above it).
+
+    rsl-rl's ``std_range`` clamps the std in the forward pass only: a parameter above the cap
+    gets no gradient, so the joint explores at the cap for the rest of the run (run 9,
+    docs/training.md). Projected, the parameter sits at the cap and the surrogate's gradient
+    can lower it.
+    """
+    params = [p for name, p in runner.alg.actor.named_parameters()
+              if name.endswith("distribution.std_param")]  # fmt: skip
+    if not params:
+        raise ConfigError("policy.max_std needs the actor's std parameter (std_type 'scalar')")
+
+    def project(*_) -> None:
+        with torch.no_grad():
+            for p in params:
+                p.clamp_(max=max_std)
+
+    project()
+    runner.alg.optimizer.register_step_post_hook(project)
 
 
 def _warm_start(runner: TorchrefRunner, cfg: TrainConfig, init_from) -> None:
