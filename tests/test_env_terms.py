@@ -154,7 +154,7 @@ def test_chebyshev_promotion_needs_the_walk_along_a_tile_axis():
 def test_a_fall_demotes_and_never_promotes():
     g = torch.Generator().manual_seed(0)
     levels = torch.full((4,), 4)
-    # A 6 m tumble down a flight, a 3 m fall, a 6 m timeout, a 3 m timeout; 4 m commanded.
+    # A 6 m walk that ended in a fall, a 3 m fall, a 6 m timeout, a 3 m timeout; 4 m commanded.
     walked = torch.tensor([6.0, 3.0, 6.0, 3.0])
     fell = torch.tensor([True, True, False, False])
     commanded, mask = torch.full((4,), 4.0), torch.ones(4, dtype=torch.bool)

@@ -75,8 +75,8 @@ def update_levels(
             ``None``: ``walked_m``. The demotion rule always reads ``walked_m``, the norm the
             commanded displacement is measured in. Shape: (B,).
         fell: Envs whose episode ended in a fall; ``None``: the distance rule alone. A fall
-            never promotes and always demotes, so a robot that tumbles down a flight (far
-            from its spawn) does not rise a level for it. Shape: (B,), bool.
+            never promotes and always demotes, so a robot that walked half a tile and then
+            fell does not rise a level for it. Shape: (B,), bool.
 
     Returns:
         Levels. Shape: (B,), long.
