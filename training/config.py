@@ -560,7 +560,7 @@ class PolicyConfig:
     the terrain runs' ankle-roll std reached 10 (2.5 rad of noise, beyond the joint's range).
     Clamped in the forward pass (rsl-rl's ``std_range``) and the parameter projected under it
     after every optimiser step (:func:`training.train.project_std_after_steps`): a clamp alone
-    gives a parameter above the cap no gradient, so run 9's clamped joints explored at exactly
+    gives a parameter above the cap no gradient, so run 10's clamped joints explored at exactly
     the cap for the whole run."""
     obs_normalization: bool = True
     """Running observation normalisation in actor and critic."""

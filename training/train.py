@@ -389,7 +389,7 @@ def project_std_after_steps(runner: OnPolicyRunner, max_std: float) -> None:
     step (and now, for a loaded one above it).
 
     rsl-rl's ``std_range`` clamps the std in the forward pass only: a parameter above the cap
-    gets no gradient, so the joint explores at the cap for the rest of the run (run 9,
+    gets no gradient, so the joint explores at the cap for the rest of the run (run 10,
     docs/training.md). Projected, the parameter sits at the cap and the surrogate's gradient
     can lower it.
     """
