@@ -30,3 +30,17 @@ def test_per_step_reward_divides_by_episode_length():
 def test_plot_writes_a_png(tmp_path):
     out = curve.plot(_scalars(), "synthetic", tmp_path / "c.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_resumed_segments_merge_into_one_curve_the_later_winning():
+    # Segment 1 logged 0..9, its run was resumed from the checkpoint of iteration 6 (segment 2:
+    # 6..11): iterations 6-9 of segment 1 are dropped, one curve of 12 points remains.
+    one = {"Train/mean_episode_length": [[i, 1.0] for i in range(10)]}
+    two = {"Train/mean_episode_length": [[i, 2.0] for i in range(6, 12)],
+           "/curriculum/level": [[i, 0.5] for i in range(6, 12)]}  # fmt: skip
+    merged, resumes = curve.merge_segments([one, two])
+    rows = merged["Train/mean_episode_length"]
+    assert [r[0] for r in rows] == list(range(12))
+    assert [r[1] for r in rows] == [1.0] * 6 + [2.0] * 6
+    assert merged["/curriculum/level"] == [[i, 0.5] for i in range(6, 12)]
+    assert resumes == [6]

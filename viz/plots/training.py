@@ -4,6 +4,10 @@ survival) and the episode length; for a terrain run, a fourth panel with the cur
 (mean, and per terrain type where the run logged it).
 
     python -m viz.plots.training --run logs/ours --out docs/img/training_cpu_curve.png
+
+A run resumed into new folders is one curve: pass its folders in order (``--run A --run B``);
+where a later segment re-logs iterations of an earlier one, the later wins, and a dotted line
+marks each resume.
 """
 
 from __future__ import annotations
@@ -34,6 +38,32 @@ def per_step(scalars: dict, objective: str) -> tuple[np.ndarray, np.ndarray]:
     return it, total / np.maximum(np.interp(it, it_len, length), 1.0)
 
 
+def merge_segments(segments: list[dict]) -> tuple[dict, list[int]]:
+    """One run's scalars from the folders of its resumed segments, in order.
+
+    Args:
+        segments: ``{tag: [[iteration, value]]}`` per segment (:func:`export_scalars`).
+
+    Returns:
+        The merged scalars (per tag, an earlier segment's points from the next segment's first
+        iteration on are dropped: a resume continues from its checkpoint) and the first
+        iteration of every segment after the first.
+    """
+    merged: dict[str, list] = {}
+    starts = []
+    for k, seg in enumerate(segments):
+        first = min((row[0] for rows in seg.values() for row in rows), default=None)
+        if first is None:
+            continue
+        if k:
+            starts.append(int(first))
+        for tag in merged:
+            merged[tag] = [row for row in merged[tag] if row[0] < first]
+        for tag, rows in seg.items():
+            merged.setdefault(tag, []).extend(sorted(rows))
+    return merged, starts
+
+
 def summarize(scalars: dict, tenth: float = 0.1) -> dict:
     """First-tenth and last-tenth means of the plotted curves (for the README's numbers)."""
     curves = {tag: _series(scalars, tag)[1] for tag in
@@ -47,8 +77,15 @@ def summarize(scalars: dict, tenth: float = 0.1) -> dict:
     return out
 
 
-def plot(scalars: dict, title: str, out_path: Path, control_dt: float = 0.02) -> Path:
-    """Three panels over PPO iterations (four with curriculum levels); writes ``out_path``."""
+def plot(
+    scalars: dict,
+    title: str,
+    out_path: Path,
+    control_dt: float = 0.02,
+    resumes: tuple[int, ...] = (),
+) -> Path:
+    """Three panels over PPO iterations (four with curriculum levels), a dotted line at each
+    iteration in ``resumes``; writes ``out_path``."""
     levels = sorted(t for t in scalars if t.startswith("/curriculum/level"))
     fig, axes = plt.subplots(1, 3 + bool(levels), figsize=(13 + 4 * bool(levels), 3.4))
     for o in OBJECTIVES:
@@ -67,6 +104,8 @@ def plot(scalars: dict, title: str, out_path: Path, control_dt: float = 0.02) ->
         axes[3].legend(fontsize=7)
     for ax in axes:
         ax.set_xlabel("PPO iteration")
+        for it in resumes:
+            ax.axvline(it, color="0.5", ls=":", lw=0.8)
     axes[0].legend()
     fig.suptitle(title)
     fig.tight_layout()
@@ -80,12 +119,17 @@ def main() -> None:
     from training.run_scalars import export_scalars
 
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--run", required=True, help="run folder with tensorboard events")
+    parser.add_argument(
+        "--run",
+        required=True,
+        action="append",
+        help="run folder with tensorboard events; repeat for resumed segments",
+    )
     parser.add_argument("--out", default="training_curve.png")
     parser.add_argument("--title", default="")
     args = parser.parse_args()
-    scalars = export_scalars(Path(args.run))
-    print(plot(scalars, args.title or args.run, Path(args.out)))
+    scalars, resumes = merge_segments([export_scalars(Path(r)) for r in args.run])
+    print(plot(scalars, args.title or args.run[-1], Path(args.out), resumes=tuple(resumes)))
     for tag, (first, last) in summarize(scalars).items():
         print(f"{tag}: first tenth {first:.3f} -> last tenth {last:.3f}")
 
