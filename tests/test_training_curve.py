@@ -37,10 +37,12 @@ def test_resumed_segments_merge_into_one_curve_the_later_winning():
     # 6..11): iterations 6-9 of segment 1 are dropped, one curve of 12 points remains.
     one = {"Train/mean_episode_length": [[i, 1.0] for i in range(10)]}
     two = {"Train/mean_episode_length": [[i, 2.0] for i in range(6, 12)],
-           "/curriculum/level": [[i, 0.5] for i in range(6, 12)]}  # fmt: skip
+           "/curriculum/level": [[i, 0.5] for i in range(6, 12)],
+           # rsl-rl's wall-clock tags: stepped by seconds (3), not iterations.
+           "Train/mean_episode_length/time": [[3, 2.0]]}  # fmt: skip
     merged, resumes = curve.merge_segments([one, two])
     rows = merged["Train/mean_episode_length"]
     assert [r[0] for r in rows] == list(range(12))
     assert [r[1] for r in rows] == [1.0] * 6 + [2.0] * 6
     assert merged["/curriculum/level"] == [[i, 0.5] for i in range(6, 12)]
-    assert resumes == [6]
+    assert resumes == [6] and "Train/mean_episode_length/time" not in merged

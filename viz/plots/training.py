@@ -46,12 +46,14 @@ def merge_segments(segments: list[dict]) -> tuple[dict, list[int]]:
 
     Returns:
         The merged scalars (per tag, an earlier segment's points from the next segment's first
-        iteration on are dropped: a resume continues from its checkpoint) and the first
-        iteration of every segment after the first.
+        iteration on are dropped: a resume continues from its checkpoint; the wall-clock
+        ``/time`` tags are left out) and the first iteration of every segment after the first.
     """
     merged: dict[str, list] = {}
     starts = []
     for k, seg in enumerate(segments):
+        # rsl-rl's "/time" tags are stepped by wall-clock seconds, not iterations.
+        seg = {tag: rows for tag, rows in seg.items() if not tag.endswith("/time") and rows}
         first = min((row[0] for rows in seg.values() for row in rows), default=None)
         if first is None:
             continue
@@ -86,7 +88,9 @@ def plot(
 ) -> Path:
     """Three panels over PPO iterations (four with curriculum levels), a dotted line at each
     iteration in ``resumes``; writes ``out_path``."""
-    levels = sorted(t for t in scalars if t.startswith("/curriculum/level"))
+    levels = sorted(
+        t for t in scalars if t.startswith("/curriculum/level") and "level_change" not in t
+    )
     fig, axes = plt.subplots(1, 3 + bool(levels), figsize=(13 + 4 * bool(levels), 3.4))
     for o in OBJECTIVES:
         axes[0].plot(*_series(scalars, f"/reward/clf_{o}"), label=o.replace("_", " "))
