@@ -25,8 +25,9 @@ pytestmark = pytest.mark.skipif(not POLICY.is_file(), reason="no shipped terrain
 # marker to go (issue 24's goal; the shipped checkpoint is run 6 at iteration 800).
 @pytest.mark.xfail(strict=True, reason="issue 24 is open: the shipped checkpoint (run 6, "
                    "iteration 800) climbs no flight, 24 of 32 fall at 0.10 m up (policies/"
-                   "g1_terrain_scan/eval.md); the test guards the goal for the resumed "
-                   "run")  # fmt: skip
+                   "g1_terrain_scan/eval.md), and no later checkpoint climbs well enough to "
+                   "ship (run 10 at the recipe's 4 h: 14 of 32 fall, none reach the top; "
+                   "docs/training.md)")  # fmt: skip
 def test_shipped_policy_climbs_a_four_step_flight():
     (r,) = evaluate_terrains(POLICY, episodes=2, duration_s=15.0, cases=SHORT_FLIGHT, nthread=1)
     assert r.falls == 0, r

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from training.run_scalars import merge_segments
 from viz.plots import training as curve
 
 
@@ -40,7 +41,7 @@ def test_resumed_segments_merge_into_one_curve_the_later_winning():
            "/curriculum/level": [[i, 0.5] for i in range(6, 12)],
            # rsl-rl's wall-clock tags: stepped by seconds (3), not iterations.
            "Train/mean_episode_length/time": [[3, 2.0]]}  # fmt: skip
-    merged, resumes = curve.merge_segments([one, two])
+    merged, resumes = merge_segments([one, two])
     rows = merged["Train/mean_episode_length"]
     assert [r[0] for r in rows] == list(range(12))
     assert [r[1] for r in rows] == [1.0] * 6 + [2.0] * 6

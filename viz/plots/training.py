@@ -38,34 +38,6 @@ def per_step(scalars: dict, objective: str) -> tuple[np.ndarray, np.ndarray]:
     return it, total / np.maximum(np.interp(it, it_len, length), 1.0)
 
 
-def merge_segments(segments: list[dict]) -> tuple[dict, list[int]]:
-    """One run's scalars from the folders of its resumed segments, in order.
-
-    Args:
-        segments: ``{tag: [[iteration, value]]}`` per segment (:func:`export_scalars`).
-
-    Returns:
-        The merged scalars (per tag, an earlier segment's points from the next segment's first
-        iteration on are dropped: a resume continues from its checkpoint; the wall-clock
-        ``/time`` tags are left out) and the first iteration of every segment after the first.
-    """
-    merged: dict[str, list] = {}
-    starts = []
-    for k, seg in enumerate(segments):
-        # rsl-rl's "/time" tags are stepped by wall-clock seconds, not iterations.
-        seg = {tag: rows for tag, rows in seg.items() if not tag.endswith("/time") and rows}
-        first = min((row[0] for rows in seg.values() for row in rows), default=None)
-        if first is None:
-            continue
-        if k:
-            starts.append(int(first))
-        for tag in merged:
-            merged[tag] = [row for row in merged[tag] if row[0] < first]
-        for tag, rows in seg.items():
-            merged.setdefault(tag, []).extend(sorted(rows))
-    return merged, starts
-
-
 def summarize(scalars: dict, tenth: float = 0.1) -> dict:
     """First-tenth and last-tenth means of the plotted curves (for the README's numbers)."""
     curves = {tag: _series(scalars, tag)[1] for tag in
@@ -120,7 +92,7 @@ def plot(
 
 
 def main() -> None:
-    from training.run_scalars import export_scalars
+    from training.run_scalars import export_scalars, merge_segments
 
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument(
